@@ -1,0 +1,1 @@
+"""The vitaceval application: service, pages, jobs and the command line."""

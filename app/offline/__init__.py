@@ -1,0 +1,1 @@
+"""Offline evaluation of checkpoints on held-out episodes (torch). The web process never imports this package's torch-using modules."""

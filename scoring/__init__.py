@@ -1,0 +1,1 @@
+"""vitaceval's scoring library: rubrics, HNS, success criteria, statistics, tables, exports."""
