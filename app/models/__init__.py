@@ -1,0 +1,32 @@
+"""The database tables and the API schemas built on them (SQLModel's Base/Create/Update/Public)."""
+
+from app.models.benchmark import Benchmark, BenchmarkCreate, BenchmarkPublic, BenchmarkUpdate
+from app.models.campaign import Campaign, CampaignCreate, CampaignPublic, CampaignUpdate
+from app.models.history import HistoryEntry, HistoryPublic, ImportBatch
+from app.models.policy import (
+    Checkpoint, CheckpointCreate, CheckpointPublic, CheckpointUpdate,
+    Policy, PolicyCreate, PolicyPublic, PolicyUpdate,
+)
+from app.models.task import (
+    Criterion, CriterionIn, CriterionPublic, Penalty, PenaltyBase, Stage, StageBase, StagePublic,
+    Task, TaskCreate, TaskPublic, TaskUpdate,
+)
+from app.models.trial import (
+    StageScore, StageScoreBase, StageScorePublic, Trial, TrialCreate, TrialPublic, TrialUpdate,
+)
+from app.models.user import (
+    ApiToken, ApiTokenCreate, ApiTokenCreated, ApiTokenPublic, Role, User, UserCreate,
+    UserPublic, UserUpdate,
+)
+
+__all__ = [
+    "ApiToken", "ApiTokenCreate", "ApiTokenCreated", "ApiTokenPublic", "Benchmark",
+    "BenchmarkCreate", "BenchmarkPublic", "BenchmarkUpdate", "Campaign", "CampaignCreate",
+    "CampaignPublic", "CampaignUpdate", "Checkpoint", "CheckpointCreate", "CheckpointPublic",
+    "CheckpointUpdate", "Criterion", "CriterionIn", "CriterionPublic", "HistoryEntry",
+    "HistoryPublic", "ImportBatch", "Penalty", "PenaltyBase", "Policy", "PolicyCreate",
+    "PolicyPublic", "PolicyUpdate", "Role", "Stage", "StageBase", "StagePublic", "StageScore",
+    "StageScoreBase", "StageScorePublic", "Task", "TaskCreate", "TaskPublic", "TaskUpdate",
+    "Trial", "TrialCreate", "TrialPublic", "TrialUpdate", "User", "UserCreate", "UserPublic",
+    "UserUpdate",
+]

@@ -1,0 +1,62 @@
+"""Campaigns: a planned series of trials of one policy (optionally one checkpoint) on one task."""
+
+from datetime import datetime
+from typing import Literal
+
+import sqlalchemy as sa
+from sqlmodel import Field, SQLModel
+
+from app.models._types import MAX_ID, FreeText, Name, Slug, UTCDateTime, utcnow
+
+CampaignStatus = Literal["open", "frozen"]
+
+
+class CampaignBase(SQLModel):
+    name: str = Field(default="", max_length=200)
+    planned_trials: int = Field(default=10, ge=0, le=100_000)
+    blind: bool = Field(default=False, description="Graders do not see which policy runs.")
+    status: CampaignStatus = Field(default="open", sa_type=sa.String(16))
+    notes: FreeText = Field(default="", sa_type=sa.Text)
+
+
+class Campaign(CampaignBase, table=True):
+    id: int | None = Field(default=None, primary_key=True)
+    task_id: int = Field(foreign_key="task.id", index=True)
+    policy_id: int = Field(foreign_key="policy.id", index=True)
+    checkpoint_id: int | None = Field(default=None, foreign_key="checkpoint.id")
+    version: int = 1
+    created_by_id: int | None = Field(default=None, foreign_key="user_account.id")
+    created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
+    updated_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
+    deleted_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
+
+
+class CampaignCreate(CampaignBase):
+    name: Name | None = Field(default=None, max_length=200)  # type: ignore[assignment]
+    task: Slug = Field(max_length=64)
+    policy: Name = Field(max_length=200)
+    checkpoint_id: int | None = Field(default=None, ge=1, le=MAX_ID)
+    status: Literal["open"] = "open"  # type: ignore[assignment]
+
+
+class CampaignUpdate(SQLModel):
+    name: Name | None = Field(default=None, max_length=200)
+    planned_trials: int | None = Field(default=None, ge=0, le=100_000)
+    blind: bool | None = None
+    status: CampaignStatus | None = None
+    notes: FreeText | None = None
+    checkpoint_id: int | None = Field(default=None, ge=1, le=MAX_ID)
+    version: int | None = Field(default=None, ge=1, le=MAX_ID)
+    reason: FreeText = ""
+
+
+class CampaignPublic(CampaignBase):
+    id: int
+    task: str
+    policy: str | None = Field(description="Hidden (null) from graders in a blind campaign.")
+    checkpoint_id: int | None
+    n_trials: int
+    version: int
+    created_at: datetime
+    updated_at: datetime
+    deleted_at: datetime | None

@@ -1,0 +1,105 @@
+"""Helpers every service uses: the one commit, version checks, history records, pagination."""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime
+from typing import Any, TypeVar
+
+from sqlalchemy import func, update
+from sqlalchemy.exc import IntegrityError
+from sqlmodel import Session, SQLModel, select
+
+from app.errors import Conflict, PreconditionRequired, StaleVersion
+from app.models import Benchmark, HistoryEntry, User
+from app.models._types import utcnow
+
+T = TypeVar("T", bound=SQLModel)
+MAX_PAGE = 1000
+
+
+def commit(session: Session) -> None:
+    """The one place that commits. A violated unique constraint becomes a 409."""
+    try:
+        session.commit()
+    except IntegrityError as exc:
+        session.rollback()
+        raise Conflict(
+            "this would duplicate something that already exists",
+            details={"constraint": _constraint(exc)},
+        ) from None
+
+
+def _constraint(exc: IntegrityError) -> str:
+    diag = getattr(exc.orig, "diag", None)
+    name = getattr(diag, "constraint_name", None)
+    return name or str(exc.orig).splitlines()[0]
+
+
+def lock_benchmark(session: Session, benchmark_id: int) -> None:
+    """Start a write to a benchmark's data: take its row lock and bump its data version.
+
+    Every write that can change a computed number calls this first, so writers to one
+    benchmark are serialised (SQLite's write lock, PostgreSQL's row lock) and every cached
+    result keyed by the old data version is dropped.
+    """
+    session.execute(
+        update(Benchmark)
+        .where(Benchmark.id == benchmark_id)
+        .values(data_version=Benchmark.data_version + 1)
+    )
+
+
+def check_version(obj: Any, expected: int | None, *, what: str) -> None:
+    """Optimistic concurrency: the caller must say which version it edited."""
+    if expected is None:
+        raise PreconditionRequired(
+            f"say which version of the {what} you edited: send 'version' in the body "
+            f'or an If-Match header (current version is {obj.version})',
+            details={"current_version": obj.version},
+        )
+    if expected != obj.version:
+        raise StaleVersion(
+            f"the {what} changed since you loaded it (you edited version {expected}, "
+            f"it is now version {obj.version}); reload it and apply your edit again",
+            details={"your_version": expected, "current_version": obj.version},
+        )
+
+
+def jsonable(value: Any) -> Any:
+    """A value as it is written into the history (JSON)."""
+    if isinstance(value, datetime):
+        return value.isoformat()
+    if isinstance(value, SQLModel):
+        return value.model_dump(mode="json")
+    return json.loads(json.dumps(value, default=str))
+
+
+def apply_changes(obj: Any, updates: dict[str, Any]) -> dict[str, Any]:
+    """Set the fields that differ; return ``{field: {"old": …, "new": …}}`` for the history."""
+    changes: dict[str, Any] = {}
+    for field, new in updates.items():
+        old = getattr(obj, field)
+        if old != new:
+            changes[field] = {"old": jsonable(old), "new": jsonable(new)}
+            setattr(obj, field, new)
+    return changes
+
+
+def record(
+    session: Session, *, entity: str, entity_id: int, action: str, changes: dict[str, Any],
+    actor: User | None, reason: str = "", trial_id: int | None = None,
+) -> None:
+    """Append one entry to the history."""
+    session.add(HistoryEntry(
+        entity=entity, entity_id=entity_id, trial_id=trial_id, action=action, changes=changes,
+        actor_id=actor.id if actor else None, actor=actor.username if actor else "cli",
+        reason=reason, at=utcnow(),
+    ))
+
+
+def paginate(session: Session, stmt: Any, *, offset: int, limit: int) -> tuple[list, int]:
+    """One page of ``stmt``'s rows and the total count."""
+    total = session.exec(select(func.count()).select_from(stmt.subquery())).one()
+    rows = session.exec(stmt.offset(offset).limit(min(limit, MAX_PAGE))).all()
+    return list(rows), int(total)

@@ -1,0 +1,74 @@
+"""Configuration: one pydantic-settings ``Settings`` read from ``VITACEVAL_*`` variables."""
+
+from __future__ import annotations
+
+import os
+import secrets
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+SQLITE_FILE = "vitaceval.sqlite"
+SECRET_FILE = "secret_key"
+
+
+class Settings(BaseSettings):
+    """Everything the service can be told from the environment (prefix ``VITACEVAL_``)."""
+
+    model_config = SettingsConfigDict(env_prefix="VITACEVAL_", extra="ignore")
+
+    data_dir: Path = Path("./var")
+    database_url: str | None = None
+    secret_key: SecretStr | None = None
+    max_upload_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
+    public_read: bool = False
+    session_max_age_s: int = 14 * 24 * 3600
+    cookie_secure: bool = False
+    sqlite_busy_timeout_ms: int = 15_000
+    cache_entries: int = 256
+    debug_sql: bool = False
+
+    @property
+    def database_uri(self) -> str:
+        """The SQLAlchemy URL: ``VITACEVAL_DATABASE_URL`` or a SQLite file in the data dir."""
+        if self.database_url:
+            url = self.database_url
+            if url.startswith("postgresql://") or url.startswith("postgres://"):
+                url = "postgresql+psycopg://" + url.split("://", 1)[1]
+            return url
+        return f"sqlite:///{(self.data_dir / SQLITE_FILE).resolve()}"
+
+    @property
+    def is_sqlite(self) -> bool:
+        """Whether the database is SQLite."""
+        return self.database_uri.startswith("sqlite")
+
+    def secret(self) -> str:
+        """The signing key: given, or read from (created once in) ``data_dir/secret_key``."""
+        if self.secret_key is not None:
+            return self.secret_key.get_secret_value()
+        path = self.data_dir / SECRET_FILE
+        if path.is_file():
+            return path.read_text(encoding="utf-8").strip()
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        key = secrets.token_urlsafe(48)
+        # Write aside, then link into place: two processes starting at once agree on one key.
+        tmp = path.with_name(f".{SECRET_FILE}.{os.getpid()}")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(key)
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            key = path.read_text(encoding="utf-8").strip()
+        finally:
+            tmp.unlink()
+        return key
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings (cached; tests build their own ``Settings``)."""
+    return Settings()
