@@ -1,1 +1,96 @@
-"""vitaceval's scoring library: rubrics, HNS, success criteria, statistics, tables, exports."""
+"""vitaceval's scoring library: rubrics, HNS, success criteria, statistics, tables, exports.
+
+Pure and deterministic: it imports only the standard library, numpy, pandas, scipy and
+statsmodels, works on plain data, and takes every random seed explicitly.
+"""
+
+from ._audit import AuditFinding, PublishedTable, audit_tables, load_paper_tables
+from ._benchmarks import (
+    BUILTIN_BENCHMARKS,
+    DEFAULT_BENCHMARK,
+    benchmark_from_dict,
+    load_benchmark,
+    parse_benchmark,
+)
+from ._errors import (
+    BenchmarkError,
+    Problem,
+    ScoringError,
+    TrialDataError,
+    UnknownNameError,
+)
+from ._export import FORMATS, ExportOptions, export, latex_escape
+from ._rubric import MAX_SCORE, Benchmark, Criterion, Penalty, Policy, Stage, Task
+from ._scores import CellSummary, Rate, summarize, trial_results
+from ._stats import (
+    PowerResult,
+    bootstrap_mean_ci,
+    exact_test_pvalue,
+    holm_adjust,
+    newcombe_diff_ci,
+    power_exact,
+    sample_size,
+    wilson_interval,
+)
+from ._tables import (
+    TABLES,
+    Table,
+    ablation,
+    build_table,
+    leaderboard,
+    long_horizon,
+    success_matrix,
+    task_detail,
+)
+from ._trials import TaskScores, TrialSet, read_trials_csv
+
+__all__ = [
+    "BUILTIN_BENCHMARKS",
+    "DEFAULT_BENCHMARK",
+    "FORMATS",
+    "MAX_SCORE",
+    "TABLES",
+    "AuditFinding",
+    "Benchmark",
+    "BenchmarkError",
+    "CellSummary",
+    "Criterion",
+    "ExportOptions",
+    "Penalty",
+    "Policy",
+    "PowerResult",
+    "Problem",
+    "PublishedTable",
+    "Rate",
+    "ScoringError",
+    "Stage",
+    "Table",
+    "Task",
+    "TaskScores",
+    "TrialDataError",
+    "TrialSet",
+    "UnknownNameError",
+    "ablation",
+    "audit_tables",
+    "benchmark_from_dict",
+    "bootstrap_mean_ci",
+    "build_table",
+    "exact_test_pvalue",
+    "export",
+    "holm_adjust",
+    "latex_escape",
+    "leaderboard",
+    "load_benchmark",
+    "load_paper_tables",
+    "long_horizon",
+    "newcombe_diff_ci",
+    "parse_benchmark",
+    "power_exact",
+    "read_trials_csv",
+    "sample_size",
+    "success_matrix",
+    "summarize",
+    "task_detail",
+    "trial_results",
+    "wilson_interval",
+]

@@ -1,0 +1,221 @@
+"""Render a :class:`Table` as CSV, LaTeX (booktabs, via pandas' Styler), Markdown or JSON."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ._errors import UnknownNameError
+from ._tables import Column, Table
+
+FORMATS = ("csv", "latex", "md", "json")
+HIGHLIGHTS = ("bold", "paper", "none")
+_LATEX_SPECIAL = {
+    "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+    "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
+    "<": r"\textless{}", ">": r"\textgreater{}", "|": r"\textbar{}",
+}
+
+
+@dataclass(frozen=True)
+class ExportOptions:
+    """How numbers are printed.
+
+    ``digits`` (default 2) applies to HNS, deltas and interval bounds; stage means get
+    ``digits - 1`` (at least 1), success percentages none. CSV keeps full precision unless
+    ``digits`` is given. ``truncate`` cuts digits instead of rounding
+    (what some published tables did). ``ci`` adds intervals to every cell that has one.
+    """
+
+    ci: bool = False
+    digits: int | None = None
+    truncate: bool = False
+    highlight: str = "bold"
+    caption: str | None = None
+    label: str | None = None
+    comment: bool = True
+
+
+def export(table: Table, fmt: str, **options) -> str:
+    """The table in ``fmt`` (csv, latex, md, json); see :class:`ExportOptions` for options."""
+    opts = ExportOptions(**options)
+    if opts.highlight not in HIGHLIGHTS:
+        raise UnknownNameError("highlight", opts.highlight, list(HIGHLIGHTS))
+    if fmt == "json":
+        return json.dumps({"rows": table.rows, "meta": table.meta}, indent=2, ensure_ascii=False,
+                          allow_nan=False) + "\n"
+    if fmt == "csv":
+        return _csv(table, opts)
+    if fmt == "latex":
+        return _latex(table, opts)
+    if fmt == "md":
+        return _markdown(table, opts)
+    raise UnknownNameError("format", fmt, list(FORMATS))
+
+
+def display_frame(table: Table, opts: ExportOptions) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Formatted strings (row header first) and a same-shaped mask of best cells."""
+    headers = [_row_header(table)] + [col.header for _, col in table.display_columns]
+    text, best = [], []
+    winners = [_best_values(table, j, col, opts) for j, (_, col) in enumerate(table.display_columns)]
+    for label, cells in table.display_rows:
+        row, mask = [label], [False]
+        for j, (_, col) in enumerate(table.display_columns):
+            c = cells[j]
+            row.append(_cell_text(col, c, opts) if c is not None else "–")
+            mask.append(c is not None and winners[j] is not None
+                        and _rounded(col, col.value(c), opts) == winners[j])
+        text.append(row)
+        best.append(mask)
+    return (pd.DataFrame(text, columns=_unique(headers)),
+            pd.DataFrame(best, columns=_unique(headers)))
+
+
+def latex_escape(text: str) -> str:
+    """Escape every LaTeX special character so any name compiles."""
+    return "".join(_LATEX_SPECIAL.get(ch, ch) for ch in text)
+
+
+def caption_for(table: Table, opts: ExportOptions) -> str:
+    """The default caption: the title, n per cell and the interval methods."""
+    m = table.meta
+    n = f"n = {m['n_min']}" if m["n_min"] == m["n_max"] else f"n = {m['n_min']}–{m['n_max']}"
+    parts = [f"{table.title}. {n} trials per cell"]
+    if opts.ci and m.get("intervals"):
+        methods = "; ".join(f"{k}: {v}" for k, v in m["intervals"].items() if k != "confidence")
+        parts.append(f"{m['intervals']['confidence']} intervals ({methods})")
+    if table.name in ("success-matrix", "leaderboard", "ablation"):
+        parts.append(f"comparisons: {m['comparison']}")
+    return ". ".join(parts) + "."
+
+
+def provenance_comment(table: Table) -> str:
+    """One line naming the table, rubric fingerprint and data hash."""
+    m = table.meta
+    return (f"vitaceval table={table.name} benchmark={m['benchmark']} "
+            f"rubric=sha256:{m['rubric_fingerprint']} data=sha256:{m['data_hash']}")
+
+
+# --- formats ---------------------------------------------------------------------------------
+
+
+def _csv(table: Table, opts: ExportOptions) -> str:
+    frame = table.frame.copy()
+    if not opts.ci:
+        frame = frame[[c for c in frame.columns if "ci_low" not in c and "ci_high" not in c]]
+    if opts.digits is not None:
+        for c in frame.columns:
+            if pd.api.types.is_float_dtype(frame[c]):
+                frame[c] = frame[c].map(lambda v: _fmt_num(v, opts.digits, opts.truncate))
+    body = frame.to_csv(index=False, lineterminator="\n")
+    return (f"# {provenance_comment(table)}\n" if opts.comment else "") + body
+
+
+def _latex(table: Table, opts: ExportOptions) -> str:
+    text, best = display_frame(table, opts)
+    styler = text.style.hide(axis="index").format(escape="latex").format_index(
+        escape="latex", axis=1)
+    if opts.highlight != "none":
+        props = "textbf:--rwrap;" + (" cellcolor:{green!25};" if opts.highlight == "paper" else "")
+        styler = styler.apply(lambda _: np.where(best.to_numpy(), props, ""), axis=None)
+    caption = opts.caption if opts.caption is not None else caption_for(table, opts)
+    body = styler.to_latex(
+        hrules=True, column_format="l" + "c" * (text.shape[1] - 1), position="htb",
+        position_float="centering", caption=latex_escape(caption),
+        label=opts.label or f"tab:{table.name}",
+    )
+    head = f"% {provenance_comment(table)}\n" if opts.comment else ""
+    return head + body
+
+
+def _markdown(table: Table, opts: ExportOptions) -> str:
+    text, best = display_frame(table, opts)
+    text = text.map(lambda s: s.replace("|", "\\|"))
+    text.columns = [c.replace("|", "\\|") for c in text.columns]
+    if opts.highlight != "none":
+        text = text.where(~best.to_numpy(), "**" + text + "**")
+    md = text.to_markdown(index=False)
+    caption = opts.caption if opts.caption is not None else caption_for(table, opts)
+    head = f"<!-- {provenance_comment(table)} -->\n\n" if opts.comment else ""
+    return f"{head}{md}\n\n{caption}\n"
+
+
+# --- cells -----------------------------------------------------------------------------------
+
+
+def _row_header(table: Table) -> str:
+    return "Task: variant" if table.name == "ablation" else "Policy"
+
+
+def _unique(headers: list[str]) -> list[str]:
+    seen: dict[str, int] = {}
+    out = []
+    for h in headers:
+        seen[h] = seen.get(h, 0) + 1
+        out.append(h if seen[h] == 1 else f"{h} ({seen[h]})")
+    return out
+
+
+def _digits(col: Column, opts: ExportOptions) -> int:
+    digits = 2 if opts.digits is None else opts.digits
+    if col.kind == "mean":
+        return max(1, digits - 1)
+    if col.kind == "percent":
+        return 0
+    return digits
+
+
+def _rounded(col: Column, value: float, opts: ExportOptions) -> str:
+    v = value * 100 if col.kind == "percent" else value
+    return _fmt_num(v, _digits(col, opts), opts.truncate)
+
+
+def _best_values(table: Table, j: int, col: Column, opts: ExportOptions) -> str | None:
+    """The printed text of the column's best value (ties share it), or None."""
+    if col.best is None:
+        return None
+    values = [col.value(cells[j]) for _, cells in table.display_rows if cells[j] is not None]
+    values = [v for v in values if v is not None and not math.isnan(v)]
+    if len(values) < 2:
+        return None
+    return _rounded(col, max(values), opts)
+
+
+def _cell_text(col: Column, c, opts: ExportOptions) -> str:
+    value = col.value(c)
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    d = _digits(col, opts)
+    if col.kind == "rate" and col.k is not None:
+        k, n = col.k(c)
+        main = f"{k}/{n}"
+    elif col.kind == "percent":
+        main = f"{_fmt_num(value * 100, 0, opts.truncate)}%"
+    elif col.kind == "delta":
+        main = _fmt_num(value, d, opts.truncate, sign=True)
+    else:
+        main = _fmt_num(value, d, opts.truncate)
+    if opts.ci and col.low is not None and col.high is not None:
+        lo, hi = col.low(c), col.high(c)
+        if lo is not None and hi is not None and not (math.isnan(lo) or math.isnan(hi)):
+            scale, dd = (100, 0) if col.kind == "percent" else (1, max(d, 2))
+            main += (f" [{_fmt_num(lo * scale, dd, opts.truncate)}, "
+                     f"{_fmt_num(hi * scale, dd, opts.truncate)}]")
+    return main
+
+
+def _fmt_num(value, digits: int, truncate: bool, sign: bool = False) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    v = float(value)
+    if truncate:
+        factor = 10**digits
+        v = math.trunc(round(v * factor, 9)) / factor
+    text = f"{v:+.{digits}f}" if sign else f"{v:.{digits}f}"
+    if float(text) == 0:  # no "-0.00"
+        text = text.replace("-", "+" if sign else "")
+    return text

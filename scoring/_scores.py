@@ -1,0 +1,187 @@
+"""Per-trial results and per-(task, policy) summaries: stage means, HNS, success, interventions."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from ._stats import BCA, CONFIDENCE, N_RESAMPLES, WILSON, bootstrap_mean_ci, wilson_interval
+from ._trials import TaskScores, TrialSet
+
+
+@dataclass(frozen=True)
+class Rate:
+    """k successes of n with a Wilson interval."""
+
+    k: int
+    n: int
+    ci_low: float = float("nan")
+    ci_high: float = float("nan")
+
+    @property
+    def rate(self) -> float:
+        """k / n (NaN when n is 0)."""
+        return self.k / self.n if self.n else float("nan")
+
+    def to_dict(self) -> dict:
+        """JSON-ready form: k, n, rate, ci_low, ci_high."""
+        return {"k": self.k, "n": self.n, "rate": self.rate, "ci_low": _num(self.ci_low),
+                "ci_high": _num(self.ci_high)}
+
+
+@dataclass(frozen=True)
+class CellSummary:
+    """Everything the tables report for one (task, policy): n trials, stage means, HNS, success.
+
+    ``hns_values`` keeps the raw per-trial points so a reader can see what the mean hides.
+    ``interventions`` counts trials with at least one intervention; ``intervention_stages``
+    counts intervened stages.
+    """
+
+    task: str
+    policy: str
+    n: int
+    stage_means: tuple[float, ...]
+    stage_stds: tuple[float, ...]
+    hns: float
+    hns_std: float
+    hns_ci_low: float
+    hns_ci_high: float
+    hns_values: tuple[float, ...]
+    success: dict[str, Rate]
+    interventions: int
+    intervention_stages: int
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def intervention_rate(self) -> float:
+        """Share of trials with at least one intervention."""
+        return self.interventions / self.n if self.n else float("nan")
+
+    def to_dict(self) -> dict:
+        """JSON-ready row: policy, n, stage_means, hns (unrounded), success{criterion: …}, …"""
+        return {
+            "task": self.task, "policy": self.policy, "n": self.n,
+            "stage_means": [_num(x) for x in self.stage_means],
+            "stage_stds": [_num(x) for x in self.stage_stds],
+            "hns": _num(self.hns), "hns_std": _num(self.hns_std),
+            "hns_ci_low": _num(self.hns_ci_low), "hns_ci_high": _num(self.hns_ci_high),
+            "hns_values": [_num(x) for x in self.hns_values],
+            "success": {name: r.to_dict() for name, r in self.success.items()},
+            "interventions": self.interventions, "intervention_rate": _num(self.intervention_rate),
+            "intervention_stages": self.intervention_stages,
+            **self.extra,
+        }
+
+
+def trial_results(trials: TrialSet) -> pd.DataFrame:
+    """One row per trial: task, policy, trial, s1…sK (effective), hns, one bool per criterion.
+
+    Columns ``s{i}`` hold effective scores; criterion columns are named ``success:{name}``;
+    ``interventions`` counts intervened stages of the trial.
+    """
+    frames = []
+    for b in trials:
+        df = pd.DataFrame(b.effective, columns=[f"s{i + 1}" for i in range(b.task.n_stages)])
+        df.insert(0, "trial", b.trial)
+        df.insert(0, "policy", np.asarray(b.policies, dtype=object)[b.policy_codes])
+        df.insert(0, "task", b.task.slug)
+        df["hns"] = b.hns
+        for c in b.task.criteria:
+            df[f"success:{c.name}"] = b.success(c.name)
+        df["interventions"] = b.intervention.sum(axis=1)
+        frames.append(df)
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def summarize(
+    trials: TrialSet, *, tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
+    intervals: bool = True, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
+    seed: int = 0,
+) -> list[CellSummary]:
+    """Summaries per (task, policy) for the chosen tasks and policies, in benchmark order.
+
+    Stage means and HNS are means over trials of effective scores; HNS intervals are BCa
+    bootstrap (seeded), success intervals Wilson. ``intervals=False`` leaves intervals NaN.
+    """
+    cells: list[CellSummary] = []
+    hns_samples: list[np.ndarray] = []
+    for slug in tasks if tasks is not None else trials.tasks:
+        if slug not in trials.blocks:
+            trials.benchmark.task(slug)
+            continue
+        block = trials.blocks[slug]
+        for cell, values in _summarize_block(block, policies, intervals, confidence):
+            cells.append(cell)
+            hns_samples.append(values)
+    if intervals and cells:
+        low, high = bootstrap_mean_ci(hns_samples, confidence=confidence, n_resamples=n_resamples,
+                                      seed=seed)
+        cells = [_with_hns_ci(c, lo, hi) for c, lo, hi in zip(cells, low, high, strict=True)]
+    return cells
+
+
+def interval_methods(*, n_resamples: int = N_RESAMPLES, seed: int = 0,
+                     confidence: float = CONFIDENCE) -> dict[str, str]:
+    """How the intervals of :func:`summarize` are computed, for a table's meta."""
+    return {"confidence": f"{confidence:.0%}", "success": WILSON,
+            "hns": BCA.format(n=n_resamples, seed=seed)}
+
+
+def _summarize_block(block: TaskScores, policies, intervals: bool, confidence: float):
+    chosen = [p for p in block.policies if policies is None or p in policies]
+    if not chosen:
+        return
+    b = block.bounds
+    starts = b[:-1]
+    n = np.diff(b)
+    eff = block.effective.astype(np.float64)
+    sums = np.add.reduceat(eff, starts, axis=0) if len(eff) else eff
+    sq = np.add.reduceat(eff * eff, starts, axis=0)
+    hns = block.hns
+    hns_sum = np.add.reduceat(hns, starts)
+    hns_sq = np.add.reduceat(hns * hns, starts)
+    crit = {c.name: np.add.reduceat(block.success(c.name).astype(np.int64), starts)
+            for c in block.task.criteria}
+    any_iv = np.add.reduceat(block.intervention.any(axis=1).astype(np.int64), starts)
+    iv_stages = np.add.reduceat(block.intervention.sum(axis=1).astype(np.int64), starts)
+    k_all = np.stack(list(crit.values()))
+    if intervals:
+        lo_all, hi_all = wilson_interval(k_all, np.broadcast_to(n, k_all.shape), confidence)
+    else:
+        lo_all = hi_all = np.full(k_all.shape, np.nan)
+    names = list(crit)
+    for i, policy in enumerate(block.policies):
+        if policy not in chosen:
+            continue
+        ni = int(n[i])
+        means = sums[i] / ni
+        stds = np.sqrt(np.maximum(sq[i] / ni - means**2, 0) * ni / max(ni - 1, 1))
+        m = hns_sum[i] / ni
+        sd = float(np.sqrt(max(hns_sq[i] / ni - m * m, 0.0) * ni / max(ni - 1, 1)))
+        values = hns[int(starts[i]):int(b[i + 1])]
+        cell = CellSummary(
+            task=block.task.slug, policy=policy, n=ni, stage_means=tuple(means.tolist()),
+            stage_stds=tuple(stds.tolist()), hns=float(m), hns_std=sd,
+            hns_ci_low=float("nan"), hns_ci_high=float("nan"),
+            hns_values=tuple(values.tolist()),
+            success={name: Rate(int(k_all[j, i]), ni, float(lo_all[j, i]), float(hi_all[j, i]))
+                     for j, name in enumerate(names)},
+            interventions=int(any_iv[i]), intervention_stages=int(iv_stages[i]),
+        )
+        yield cell, values
+
+
+def _with_hns_ci(cell: CellSummary, low: float, high: float) -> CellSummary:
+    from dataclasses import replace
+
+    return replace(cell, hns_ci_low=float(low), hns_ci_high=float(high))
+
+
+def _num(x: float) -> float | None:
+    """JSON has no NaN: missing numbers become null."""
+    x = float(x)
+    return None if np.isnan(x) else x

@@ -1,0 +1,417 @@
+"""The paper's tables, built once from trial data and rendered by :mod:`scoring._export`.
+
+Every builder returns a :class:`Table`: ``cells`` (one :class:`CellSummary` per task × policy
+with table-specific ``extra`` keys), ``frame`` (a numeric DataFrame whose columns each
+builder documents), the ``display`` layout used by LaTeX and Markdown, and ``meta``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pandas as pd
+
+from ._errors import ScoringError, UnknownNameError
+from ._rubric import Benchmark, Task
+from ._scores import CellSummary, interval_methods, summarize
+from ._stats import (
+    CONFIDENCE,
+    NEWCOMBE,
+    N_RESAMPLES,
+    bootstrap_diff_ci,
+    comparison_method,
+    exact_test_pvalue,
+    holm_adjust,
+    newcombe_diff_ci,
+)
+from ._trials import TrialSet
+
+TABLES = ("success-matrix", "task-detail", "long-horizon", "ablation")
+ALPHA = 0.05
+
+
+@dataclass(frozen=True)
+class Column:
+    """One display column: header, the value getter, and how to print it."""
+
+    header: str
+    value: Callable[[CellSummary], float]
+    kind: str  # "text", "mean", "hns", "rate", "count", "delta"
+    low: Callable[[CellSummary], float] | None = None
+    high: Callable[[CellSummary], float] | None = None
+    k: Callable[[CellSummary], int] | None = None
+    best: str | None = "max"  # direction that is best, or None for no highlight
+
+
+@dataclass(frozen=True)
+class Table:
+    """A built table: cells, numeric frame, display layout and provenance."""
+
+    name: str
+    title: str
+    cells: list[CellSummary]
+    frame: pd.DataFrame
+    display_rows: list[tuple[str, list[CellSummary | None]]]
+    display_columns: list[tuple[str, Column]]  # (group, column); group "" for single-task tables
+    meta: dict
+
+    @property
+    def rows(self) -> list[dict]:
+        """JSON-ready rows, one per (task, policy) cell, unrounded."""
+        return [c.to_dict() for c in self.cells]
+
+
+def build_table(
+    name: str, trials: TrialSet, *, task: str | None = None, tasks: Sequence[str] | None = None,
+    policies: Sequence[str] | None = None, reference: str | None = None,
+    criterion: str = "success", intervals: bool = True, confidence: float = CONFIDENCE,
+    n_resamples: int = N_RESAMPLES, seed: int = 0,
+) -> Table:
+    """Build one of :data:`TABLES` from validated trials."""
+    opts = dict(intervals=intervals, confidence=confidence, n_resamples=n_resamples, seed=seed)
+    if name == "success-matrix":
+        return success_matrix(trials, tasks=tasks, policies=policies, criterion=criterion, **opts)
+    if name == "task-detail":
+        return task_detail(trials, task=_one_task(trials, task, "short"), policies=policies, **opts)
+    if name == "long-horizon":
+        return long_horizon(trials, task=_one_task(trials, task, "long"), policies=policies, **opts)
+    if name == "ablation":
+        return ablation(trials, reference=reference, tasks=tasks, criterion=criterion, **opts)
+    raise UnknownNameError("table", name, list(TABLES))
+
+
+def success_matrix(
+    trials: TrialSet, *, tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
+    criterion: str = "success", intervals: bool = True, confidence: float = CONFIDENCE,
+    n_resamples: int = N_RESAMPLES, seed: int = 0,
+) -> Table:
+    """Policies × tasks, each cell k/n under ``criterion`` (the seed paper's main table).
+
+    Frame columns: ``policy``, ``role``, then for each task slug T: ``T:k``, ``T:n``, ``T:rate``,
+    ``T:ci_low``, ``T:ci_high`` (Wilson), ``T:best`` (highest rate in the column),
+    ``T:p_adj`` (Holm-adjusted exact-test p-value against the column's best) and
+    ``T:tied_with_best`` (not significantly worse than the best at α = 0.05).
+    Tasks that lack ``criterion`` are left out.
+    """
+    bm = trials.benchmark
+    chosen = [t for t in (tasks or trials.tasks) if criterion in bm.task(t).criterion_names]
+    if not chosen:
+        raise ScoringError(f"no task with trials has a criterion named '{criterion}'")
+    cells = summarize(trials, tasks=chosen, policies=policies, intervals=False,
+                      confidence=confidence)
+    cells = _rates_with_ci(cells, confidence) if intervals else cells
+    cells = _mark_best(cells, criterion)
+    policy_order = _ordered_policies(bm, cells)
+    by = {(c.task, c.policy): c for c in cells}
+    frame = pd.DataFrame({"policy": policy_order, "role": [_role(bm, p) for p in policy_order]})
+    for t in chosen:
+        col = [by.get((t, p)) for p in policy_order]
+        frame[f"{t}:k"] = [c.success[criterion].k if c else np.nan for c in col]
+        frame[f"{t}:n"] = [c.n if c else np.nan for c in col]
+        for key in ("rate", "ci_low", "ci_high"):
+            frame[f"{t}:{key}"] = [getattr(c.success[criterion], key) if c else np.nan
+                                   for c in col]
+        for key in ("best", "p_adj", "tied_with_best"):
+            frame[f"{t}:{key}"] = [c.extra[key] if c else np.nan for c in col]
+    rate = _success_column(criterion, header="{task}")
+    columns = [(bm.task(t).name, replace(rate, header=bm.task(t).name)) for t in chosen]
+    display = [(p, [by.get((t, p)) for t in chosen]) for p in policy_order]
+    meta = _meta("success-matrix", trials, cells, chosen, criterion=criterion, intervals=intervals,
+                 confidence=confidence, n_resamples=n_resamples, seed=seed, bootstrap=False)
+    return Table("success-matrix", f"Success rate ({criterion})", cells, frame, display,
+                 [("", c) for _, c in columns], meta)
+
+
+def task_detail(
+    trials: TrialSet, *, task: str, policies: Sequence[str] | None = None, intervals: bool = True,
+    confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES, seed: int = 0,
+) -> Table:
+    """One task, a row per policy: stage means, HNS and success rate (the appendix tables).
+
+    Frame columns: ``policy``, ``role``, ``n``, ``stage {i}`` (mean effective score of stage i),
+    ``hns``, ``hns_ci_low``, ``hns_ci_high`` (BCa), then per criterion C: ``C:k``, ``C:n``,
+    ``C:rate``, ``C:ci_low``, ``C:ci_high`` (Wilson), and ``interventions`` (trials with any).
+    """
+    return _per_task_table("task-detail", trials, task, policies, intervals, confidence,
+                           n_resamples, seed, stage_header="Stage {i}")
+
+
+def long_horizon(
+    trials: TrialSet, *, task: str, policies: Sequence[str] | None = None, intervals: bool = True,
+    confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES, seed: int = 0,
+) -> Table:
+    """Per-stage means per policy, overall HNS and every success criterion (long-horizon table).
+
+    Frame columns as :func:`task_detail`; display headers are stage numbers 1…K, ``Overall``
+    (HNS) and one column per criterion.
+    """
+    return _per_task_table("long-horizon", trials, task, policies, intervals, confidence,
+                           n_resamples, seed, stage_header="{i}")
+
+
+def ablation(
+    trials: TrialSet, *, reference: str | None = None, tasks: Sequence[str] | None = None,
+    criterion: str = "success", intervals: bool = True, confidence: float = CONFIDENCE,
+    n_resamples: int = N_RESAMPLES, seed: int = 0,
+) -> Table:
+    """A reference policy against its declared ablations on every task both were run on.
+
+    Frame columns: ``task``, ``policy``, ``role`` ("reference" or "ablation"), ``n``,
+    ``success_rate``, ``hns``, and for ablation rows ``delta_success`` (ablation − reference)
+    with Newcombe ``delta_success_ci_low/high``, ``p_value`` (exact test) and Holm ``p_adj``
+    over the whole table, ``delta_hns`` with BCa ``delta_hns_ci_low/high``.
+    """
+    bm = trials.benchmark
+    reference = reference or _default_reference(bm)
+    bm.policy(reference)
+    variants = [p.name for p in bm.ablations_of(reference)]
+    if not variants:
+        raise ScoringError(f"policy '{reference}' has no declared ablations (ablation_of)")
+    chosen = [t for t in (tasks or trials.tasks)
+              if criterion in bm.task(t).criterion_names
+              and reference in trials.blocks[t].policies
+              and any(v in trials.blocks[t].policies for v in variants)]
+    if not chosen:
+        raise ScoringError(f"no task has trials of '{reference}' and one of its ablations")
+    opts = dict(confidence=confidence, n_resamples=n_resamples, seed=seed)
+    cells = summarize(trials, tasks=chosen, policies=[reference, *variants], intervals=intervals,
+                      **opts)
+    by = {(c.task, c.policy): c for c in cells}
+    pairs = [(by[(t, v)], by[(t, reference)]) for t in chosen for v in variants if (t, v) in by]
+    out = _ablation_deltas(pairs, criterion, intervals, **opts)
+    cells = [by[(t, reference)] if i == 0 else out.get((t, v), None)
+             for t in chosen for i, v in enumerate([reference, *variants])]
+    cells = [c for c in cells if c is not None]
+    frame = pd.DataFrame([{
+        "task": c.task, "policy": c.policy,
+        "role": "reference" if c.policy == reference else "ablation", "n": c.n,
+        "success_rate": c.success[criterion].rate, "hns": c.hns,
+        **{k: c.extra.get(k, np.nan) for k in (
+            "delta_success", "delta_success_ci_low", "delta_success_ci_high", "p_value", "p_adj",
+            "delta_hns", "delta_hns_ci_low", "delta_hns_ci_high")},
+    } for c in cells])
+    columns = [
+        ("", _success_column(criterion, header="Success")),
+        ("", Column("Δ success", lambda c: c.extra.get("delta_success", np.nan), "delta",
+                    low=lambda c: c.extra.get("delta_success_ci_low", np.nan),
+                    high=lambda c: c.extra.get("delta_success_ci_high", np.nan), best=None)),
+        ("", Column("HNS", lambda c: c.hns, "hns", low=lambda c: c.hns_ci_low,
+                    high=lambda c: c.hns_ci_high, best=None)),
+        ("", Column("Δ HNS", lambda c: c.extra.get("delta_hns", np.nan), "delta",
+                    low=lambda c: c.extra.get("delta_hns_ci_low", np.nan),
+                    high=lambda c: c.extra.get("delta_hns_ci_high", np.nan), best=None)),
+    ]
+    display = [(f"{bm.task(c.task).name}: {c.policy}", [c] * len(columns)) for c in cells]
+    meta = _meta("ablation", trials, cells, chosen, criterion=criterion, intervals=intervals,
+                 bootstrap=True, **opts)
+    meta.update(reference=reference, delta_success_ci=NEWCOMBE,
+                delta_hns_ci=meta["intervals"]["hns"] if intervals else None)
+    return Table("ablation", f"Ablations of {reference}", cells, frame, display, columns, meta)
+
+
+def leaderboard(
+    trials: TrialSet, *, task: str, criterion: str | None = None,
+    policies: Sequence[str] | None = None, intervals: bool = True, seed: int = 0,
+    n_resamples: int = N_RESAMPLES,
+) -> Table:
+    """One task's policies ranked by success rate under ``criterion`` (default: the first), then HNS.
+
+    Each row gets ``best`` and ``tied_with_best`` (Holm-adjusted exact test against the best).
+    """
+    bm_task = trials.benchmark.task(task)
+    criterion = criterion or bm_task.criteria[0].name
+    bm_task.criterion(criterion)
+    table = task_detail(trials, task=task, policies=policies, intervals=intervals, seed=seed,
+                        n_resamples=n_resamples)
+    cells = _mark_best(table.cells, criterion)
+    cells.sort(key=lambda c: (-c.success[criterion].rate, -c.hns, c.policy))
+    for rank, c in enumerate(cells, 1):
+        c.extra["rank"] = rank
+        c.extra["role"] = _role(trials.benchmark, c.policy)
+    frame = table.frame.set_index("policy").loc[[c.policy for c in cells]].reset_index()
+    frame["best"] = [c.extra["best"] for c in cells]
+    frame["tied_with_best"] = [c.extra["tied_with_best"] for c in cells]
+    frame["p_adj"] = [c.extra["p_adj"] for c in cells]
+    meta = dict(table.meta, table="leaderboard", criterion=criterion)
+    display = [(c.policy, [c] * len(table.display_columns)) for c in cells]
+    return replace(table, name="leaderboard", cells=cells, frame=frame, display_rows=display,
+                   meta=meta)
+
+
+# --- helpers --------------------------------------------------------------------------------
+
+
+def _per_task_table(name, trials, task, policies, intervals, confidence, n_resamples, seed,
+                    stage_header) -> Table:
+    bm = trials.benchmark
+    t: Task = bm.task(task)
+    trials.block(task)
+    cells = summarize(trials, tasks=[task], policies=policies, intervals=intervals,
+                      confidence=confidence, n_resamples=n_resamples, seed=seed)
+    rows = []
+    for c in cells:
+        row = {"policy": c.policy, "role": _role(bm, c.policy), "n": c.n}
+        row.update({f"stage {i + 1}": m for i, m in enumerate(c.stage_means)})
+        row.update(hns=c.hns, hns_ci_low=c.hns_ci_low, hns_ci_high=c.hns_ci_high)
+        for cname, r in c.success.items():
+            row.update({f"{cname}:k": r.k, f"{cname}:n": r.n, f"{cname}:rate": r.rate,
+                        f"{cname}:ci_low": r.ci_low, f"{cname}:ci_high": r.ci_high})
+        row["interventions"] = c.interventions
+        rows.append(row)
+    columns = [Column(stage_header.format(i=i + 1, name=s.name), _stage_mean(i), "mean")
+               for i, s in enumerate(t.stages)]
+    columns.append(Column("Overall" if name == "long-horizon" else "HNS", lambda c: c.hns, "hns",
+                          low=lambda c: c.hns_ci_low, high=lambda c: c.hns_ci_high))
+    for crit in t.criteria:
+        header = "Success Rate" if len(t.criteria) == 1 else f"Success ({crit.name})"
+        columns.append(_success_column(crit.name, header=header, kind="percent"))
+    meta = _meta(name, trials, cells, [task], criterion=None, intervals=intervals,
+                 confidence=confidence, n_resamples=n_resamples, seed=seed, bootstrap=True)
+    display = [(c.policy, [c] * len(columns)) for c in cells]
+    return Table(name, t.name, cells, pd.DataFrame(rows), display, [("", c) for c in columns],
+                 meta)
+
+
+def _stage_mean(i: int) -> Callable[[CellSummary], float]:
+    return lambda c: c.stage_means[i]
+
+
+def _success_column(criterion: str, *, header: str, kind: str = "rate") -> Column:
+    return Column(header, lambda c: c.success[criterion].rate, kind,
+                  low=lambda c: c.success[criterion].ci_low,
+                  high=lambda c: c.success[criterion].ci_high,
+                  k=lambda c: (c.success[criterion].k, c.success[criterion].n))
+
+
+def _rates_with_ci(cells: list[CellSummary], confidence: float) -> list[CellSummary]:
+    """Wilson intervals are cheap; the success matrix needs no bootstrap of HNS."""
+    from ._stats import wilson_interval
+
+    out = []
+    for c in cells:
+        succ = {}
+        for name, r in c.success.items():
+            lo, hi = wilson_interval(r.k, r.n, confidence)
+            succ[name] = replace(r, ci_low=float(lo), ci_high=float(hi))
+        out.append(replace(c, success=succ, extra=dict(c.extra)))
+    return out
+
+
+def _mark_best(cells: list[CellSummary], criterion: str) -> list[CellSummary]:
+    """Flag each task's best rate and the cells not significantly worse (Holm over the table)."""
+    cells = [replace(c, extra=dict(c.extra)) for c in cells]
+    best: dict[str, CellSummary] = {}
+    for c in cells:
+        b = best.get(c.task)
+        if b is None or c.success[criterion].rate > b.success[criterion].rate:
+            best[c.task] = c
+    pvals = []
+    for c in cells:
+        b = best[c.task].success[criterion]
+        r = c.success[criterion]
+        pvals.append(np.nan if c is best[c.task] else exact_test_pvalue(r.k, r.n, b.k, b.n))
+    adjusted, reject = holm_adjust(pvals, ALPHA)
+    for c, p, rej in zip(cells, adjusted, reject, strict=True):
+        c.extra["best"] = bool(c.success[criterion].rate == best[c.task].success[criterion].rate)
+        c.extra["p_adj"] = None if np.isnan(p) else float(p)
+        c.extra["tied_with_best"] = bool(not rej)
+    return cells
+
+
+def _ablation_deltas(pairs, criterion, intervals, *, confidence, n_resamples, seed):
+    out: dict[tuple[str, str], CellSummary] = {}
+    if not pairs:
+        return out
+    ka = [a.success[criterion].k for a, _ in pairs]
+    na = [a.n for a, _ in pairs]
+    kr = [r.success[criterion].k for _, r in pairs]
+    nr = [r.n for _, r in pairs]
+    d_lo, d_hi = newcombe_diff_ci(ka, na, kr, nr, confidence)
+    pvals = [exact_test_pvalue(a, b, c, d) for a, b, c, d in zip(ka, na, kr, nr, strict=True)]
+    adjusted, _ = holm_adjust(pvals, ALPHA)
+    if intervals:
+        h_lo, h_hi = bootstrap_diff_ci(
+            [(np.asarray(a.hns_values), np.asarray(r.hns_values)) for a, r in pairs],
+            confidence=confidence, n_resamples=n_resamples, seed=seed)
+    else:
+        h_lo = h_hi = np.full(len(pairs), np.nan)
+    for i, (a, r) in enumerate(pairs):
+        extra = dict(a.extra, reference=r.policy,
+                     delta_success=a.success[criterion].rate - r.success[criterion].rate,
+                     delta_success_ci_low=_f(d_lo[i]), delta_success_ci_high=_f(d_hi[i]),
+                     p_value=pvals[i], p_adj=_f(adjusted[i]), delta_hns=a.hns - r.hns,
+                     delta_hns_ci_low=_f(h_lo[i]), delta_hns_ci_high=_f(h_hi[i]))
+        out[(a.task, a.policy)] = replace(a, extra=extra)
+    return out
+
+
+def _f(x) -> float | None:
+    return None if x is None or np.isnan(x) else float(x)
+
+
+def _one_task(trials: TrialSet, task: str | None, horizon: str) -> str:
+    if task:
+        return task
+    candidates = [t for t in trials.tasks if trials.benchmark.task(t).horizon == horizon]
+    if len(candidates) == 1:
+        return candidates[0]
+    raise ScoringError(f"choose a task (--task); {horizon}-horizon tasks with trials: "
+                       + (", ".join(candidates) or "none"))
+
+
+def _default_reference(bm: Benchmark) -> str:
+    ours = [p.name for p in bm.policies if p.role == "ours" and bm.ablations_of(p.name)]
+    if len(ours) == 1:
+        return ours[0]
+    raise ScoringError("choose a reference policy (--reference): "
+                       + ("several" if ours else "no") + " 'ours' policy with ablations declared")
+
+
+def _ordered_policies(bm: Benchmark, cells: list[CellSummary]) -> list[str]:
+    present = {c.policy for c in cells}
+    declared = [p.name for p in bm.policies if p.name in present]
+    return declared + sorted(present - set(declared))
+
+
+def _role(bm: Benchmark, policy: str) -> str:
+    return bm.policy(policy).role if bm.has_policy(policy) else "baseline"
+
+
+def _meta(name, trials: TrialSet, cells, tasks, *, criterion, intervals, confidence, n_resamples,
+          seed, bootstrap) -> dict:
+    bm = trials.benchmark
+    ns = [c.n for c in cells]
+    fps = {t: bm.task(t).fingerprint for t in tasks}
+    meta = {
+        "table": name, "benchmark": bm.name, "tasks": list(tasks), "criterion": criterion,
+        "rubric_fingerprint": _combine(fps), "task_fingerprints": fps,
+        "data_hash": _cells_hash(trials, cells),
+        "n_min": min(ns) if ns else 0, "n_max": max(ns) if ns else 0,
+        "intervals": interval_methods(n_resamples=n_resamples, seed=seed, confidence=confidence)
+        if intervals else None,
+        "comparison": f"{comparison_method(max(ns) if ns else 0)}, Holm-adjusted, α = {ALPHA}",
+    }
+    if meta["intervals"] and not bootstrap:
+        meta["intervals"].pop("hns")
+    return meta
+
+
+def _combine(fps: dict[str, str]) -> str:
+    if len(fps) == 1:
+        return next(iter(fps.values()))
+    return hashlib.sha256("".join(f"{k}={v};" for k, v in sorted(fps.items())).encode()).hexdigest()
+
+
+def _cells_hash(trials: TrialSet, cells: list[CellSummary]) -> str:
+    """sha256 of the trials behind the table's cells (other tasks/policies do not change it)."""
+    h = hashlib.sha256()
+    for task, policy in sorted({(c.task, c.policy) for c in cells}):
+        b = trials.blocks[task]
+        s = b.policy_slice(policy)
+        h.update(f"{task}\x1f{policy}\x1e".encode())
+        for arr, dtype in ((b.trial[s], "<i8"), (b.raw[s], "i1"), (b.intervention[s], "?")):
+            h.update(np.ascontiguousarray(arr, dtype=dtype).tobytes())
+    return h.hexdigest()

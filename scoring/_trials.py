@@ -1,0 +1,337 @@
+"""Trial scores: the tidy CSV interchange format, validation, and the per-task score blocks.
+
+The tidy format has one row per stage score::
+
+    task,policy,trial,stage,score,intervention[,grader,notes]
+
+``stage`` is 1-based, ``score`` is the raw 0–3 score the grader gave, ``intervention`` says
+whether a human intervened during that stage. Effective scores (after penalty rules) are
+derived, never stored in the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import re
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ._errors import Problem, TrialDataError
+from ._rubric import MAX_SCORE, Benchmark, Task
+
+REQUIRED_COLUMNS = ("task", "policy", "trial", "stage", "score", "intervention")
+OPTIONAL_COLUMNS = ("grader", "notes")
+_TRUE = {"true", "1", "yes", "y", "t"}
+_FALSE = {"false", "0", "no", "n", "f", ""}
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+_MAX_PROBLEMS = 200
+
+
+@dataclass(frozen=True)
+class TaskScores:
+    """All trials of one task as dense arrays, trials sorted by (policy, trial).
+
+    ``raw``/``effective``/``intervention`` have shape (n_trials, n_stages); ``policy_codes``
+    index into ``policies`` and are non-decreasing, so each policy's trials are contiguous.
+    """
+
+    task: Task
+    policies: tuple[str, ...]
+    policy_codes: np.ndarray
+    trial: np.ndarray
+    raw: np.ndarray
+    intervention: np.ndarray
+    effective: np.ndarray
+
+    @property
+    def n_trials(self) -> int:
+        """Number of trials of this task."""
+        return len(self.trial)
+
+    @cached_property
+    def hns(self) -> np.ndarray:
+        """Per-trial HNS = Σ wᵢ·sᵢ / (3·Σ wᵢ) over effective scores."""
+        w = np.asarray(self.task.weights, dtype=np.float64)
+        return (self.effective @ w) / (MAX_SCORE * w.sum())
+
+    def success(self, criterion: str) -> np.ndarray:
+        """Per-trial success under the named criterion (bool array)."""
+        c = self.task.criterion(criterion)
+        ok = (self.effective >= np.asarray(c.min_scores, dtype=np.int8)).all(axis=1)
+        if c.no_intervention:
+            ok &= ~self.intervention.any(axis=1)
+        return ok
+
+    @cached_property
+    def bounds(self) -> np.ndarray:
+        """Start offsets of each policy's run of trials, plus the end (len = n_policies + 1)."""
+        counts = np.bincount(self.policy_codes, minlength=len(self.policies))
+        return np.concatenate([[0], np.cumsum(counts)])
+
+    def policy_slice(self, policy: str) -> slice:
+        """The rows of one policy."""
+        i = self.policies.index(policy)
+        return slice(int(self.bounds[i]), int(self.bounds[i + 1]))
+
+
+class TrialSet:
+    """Validated trial scores for one benchmark; build with :meth:`from_frame` or :func:`read_trials_csv`."""
+
+    def __init__(self, benchmark: Benchmark, frame: pd.DataFrame, blocks: dict[str, TaskScores]):
+        self.benchmark = benchmark
+        self._frame = frame
+        self.blocks = blocks
+
+    @classmethod
+    def from_frame(
+        cls, df: pd.DataFrame, benchmark: Benchmark, *, source: str = "<data>", line_offset: int | None = None
+    ) -> TrialSet:
+        """Validate a tidy DataFrame; raise :class:`TrialDataError` listing every problem.
+
+        ``line_offset`` maps row i to a file line (2 for a CSV with a header); None reports rows.
+        """
+        return _build(df, benchmark, source=source, line_offset=line_offset)
+
+    def __len__(self) -> int:
+        return sum(b.n_trials for b in self.blocks.values())
+
+    def __iter__(self) -> Iterator[TaskScores]:
+        return iter(self.blocks.values())
+
+    @property
+    def tasks(self) -> list[str]:
+        """Slugs of tasks that have trials, in benchmark order."""
+        return list(self.blocks)
+
+    def block(self, task: str) -> TaskScores:
+        """The score block of one task (raises if it has no trials)."""
+        self.benchmark.task(task)
+        if task not in self.blocks:
+            raise TrialDataError([Problem(None, "task", f"no trials for task '{task}'")])
+        return self.blocks[task]
+
+    def to_frame(self) -> pd.DataFrame:
+        """The tidy rows, sorted by task (benchmark order), policy, trial and stage."""
+        return self._frame.copy()
+
+    def to_csv(self) -> str:
+        """The tidy CSV interchange format (round-trips through :func:`read_trials_csv`)."""
+        out = self._frame.copy()
+        out["intervention"] = out["intervention"].map({True: "true", False: "false"})
+        return out.to_csv(index=False, lineterminator="\n")
+
+    @cached_property
+    def data_hash(self) -> str:
+        """sha256 of the canonical sorted scores; row order and optional columns do not matter."""
+        h = hashlib.sha256()
+        for slug, b in self.blocks.items():
+            h.update(json.dumps([slug, list(b.policies)], ensure_ascii=False).encode())
+            for arr, dtype in ((b.policy_codes, "<i4"), (b.trial, "<i8"), (b.raw, "i1"),
+                               (b.intervention, "?")):
+                h.update(np.ascontiguousarray(arr, dtype=dtype).tobytes())
+        return h.hexdigest()
+
+
+def read_trials_csv(
+    src: str | Path | io.IOBase, benchmark: Benchmark, *, source: str | None = None
+) -> TrialSet:
+    """Read and validate the tidy trial CSV from a path, a file object or CSV text."""
+    if isinstance(src, Path) or (isinstance(src, str) and "\n" not in src and "," not in src):
+        name = source or str(src)
+        try:
+            handle: io.IOBase | str = open(src, encoding="utf-8", newline="")  # noqa: SIM115
+        except OSError as exc:
+            raise TrialDataError([Problem(None, "file", f"cannot read: {exc.strerror}")],
+                                 source=name) from None
+    else:
+        name = source or "<csv>"
+        handle = io.StringIO(src) if isinstance(src, str) else src
+    try:
+        df = pd.read_csv(handle, dtype=str, keep_default_na=False, skipinitialspace=True)
+    except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
+        raise TrialDataError([Problem(None, "file", f"not a readable CSV: {exc}")],
+                             source=name) from None
+    finally:
+        if not isinstance(handle, str) and isinstance(src, str | Path) and hasattr(handle, "close"):
+            handle.close()
+    df.columns = [str(c).strip().lower() for c in df.columns]
+    return _build(df, benchmark, source=name, line_offset=2)
+
+
+class _Problems:
+    """Collects row-level problems (capped) and raises them together."""
+
+    def __init__(self, source: str, line_offset: int | None):
+        self.source = source
+        self.offset = line_offset
+        self.items: list[Problem] = []
+        self.total = 0
+
+    def add_rows(self, mask: np.ndarray, field: str, message: str | Callable[[int], str]) -> None:
+        """Record a problem for every row where ``mask`` is set; messages are built lazily."""
+        rows = np.flatnonzero(mask)
+        self.total += len(rows)
+        for i in rows[: max(0, _MAX_PROBLEMS - len(self.items))]:
+            msg = message if isinstance(message, str) else message(int(i))
+            line = int(i) + self.offset if self.offset is not None else None
+            self.items.append(Problem(line, field, msg if line is not None else f"row {i}: {msg}"))
+
+    def raise_if_any(self) -> None:
+        if self.total:
+            raise TrialDataError(self.items, source=self.source, total=self.total)
+
+
+def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: int | None) -> TrialSet:
+    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
+    if missing:
+        raise TrialDataError(
+            [Problem(None, c, f"missing column (required: {', '.join(REQUIRED_COLUMNS)})") for c in missing],
+            source=source,
+        )
+    df = df.reset_index(drop=True)
+    p = _Problems(source, line_offset)
+    task = _text(df["task"])
+    policy = _text(df["policy"])
+    known_tasks = {t.slug: t for t in benchmark.tasks}
+    known = ", ".join(known_tasks)
+    p.add_rows(~task.isin(list(known_tasks)).to_numpy(), "task",
+               lambda i: f"unknown task '{task.iloc[i]}' (known: {known})")
+    bad_policy = (policy.str.len() == 0) | policy.str.contains(_CONTROL) | (policy.str.len() > 200)
+    p.add_rows(bad_policy.to_numpy(), "policy", "policy name must be 1–200 printable characters")
+    trial = _integers(df["trial"], p, "trial", low=1, high=10**12, what="a trial number ≥ 1")
+    stage = _integers(df["stage"], p, "stage", low=1, high=10**6, what="a stage number ≥ 1")
+    score = _integers(df["score"], p, "score", low=0, high=MAX_SCORE, what="an integer score 0–3")
+    intervention = _booleans(df["intervention"], p)
+    n_stages = task.map({s: t.n_stages for s, t in known_tasks.items()})
+    over = (stage > n_stages.fillna(10**9).to_numpy()) & (stage > 0)
+    p.add_rows(over, "stage", lambda i: f"stage {stage[i]} does not exist; task "
+               f"'{task.iloc[i]}' has {int(n_stages.iloc[i])} stages")
+    p.raise_if_any()
+
+    tidy = pd.DataFrame({
+        "task": task, "policy": policy, "trial": trial, "stage": stage.astype(np.int64),
+        "score": score.astype(np.int8), "intervention": intervention,
+    })
+    for col in OPTIONAL_COLUMNS:
+        tidy[col] = _text(df[col]) if col in df.columns else ""
+    task_order = [t.slug for t in benchmark.tasks]
+    policy_order = _policy_order(benchmark, policy)
+    t_code = pd.Categorical(task, categories=task_order).codes.astype(np.int64)
+    p_code = pd.Categorical(policy, categories=policy_order).codes.astype(np.int64)
+    order = np.lexsort((stage, trial, p_code, t_code))
+    tidy = tidy.iloc[order].reset_index(drop=True)
+    t_code, p_code, trial_s, stage_s = t_code[order], p_code[order], trial[order], stage[order]
+    _check_complete(t_code, p_code, trial_s, stage_s, order, n_stages.to_numpy()[order], p, tidy)
+    p.raise_if_any()
+    blocks = _blocks(benchmark, tidy, t_code, p_code, policy_order)
+    return TrialSet(benchmark, tidy, blocks)
+
+
+def _text(col: pd.Series) -> pd.Series:
+    return col.astype(str).str.strip()
+
+
+def _integers(col: pd.Series, p: _Problems, field: str, *, low: int, high: int, what: str) -> np.ndarray:
+    if pd.api.types.is_integer_dtype(col.dtype) and not pd.api.types.is_bool_dtype(col.dtype):
+        values = col.to_numpy(dtype=np.int64)
+        bad = (values < low) | (values > high)
+    else:
+        text = col.astype(str).str.strip()
+        num = pd.to_numeric(text, errors="coerce")
+        values_f = num.to_numpy(dtype=np.float64, na_value=np.nan)
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(values_f) | (values_f != np.round(values_f)) | (values_f < low) | (
+                values_f > high)
+        values = np.where(bad, 0, np.nan_to_num(values_f)).astype(np.int64)
+    p.add_rows(bad, field, lambda i: f"{col.iloc[i]!r} is not {what}")
+    return values
+
+
+def _booleans(col: pd.Series, p: _Problems) -> np.ndarray:
+    if pd.api.types.is_bool_dtype(col.dtype):
+        return col.to_numpy(dtype=bool)
+    text = col.astype(str).str.strip().str.lower()
+    is_true = text.isin(_TRUE).to_numpy()
+    bad = ~(is_true | text.isin(_FALSE).to_numpy())
+    p.add_rows(bad, "intervention", lambda i: f"{col.iloc[i]!r} is not true/false")
+    return is_true
+
+
+def _policy_order(benchmark: Benchmark, policy: pd.Series) -> list[str]:
+    declared = [pol.name for pol in benchmark.policies]
+    seen = set(declared)
+    extra = sorted(set(policy.unique()) - seen)
+    return declared + extra
+
+
+def _check_complete(t_code, p_code, trial, stage, order, n_stages, p: _Problems, tidy) -> None:
+    same_trial = (t_code[1:] == t_code[:-1]) & (p_code[1:] == p_code[:-1]) & (trial[1:] == trial[:-1])
+    dup = np.zeros(len(stage), dtype=bool)
+    dup[1:] = same_trial & (stage[1:] == stage[:-1])
+    if dup.any():
+        _add_at(p, order[dup], "stage", "duplicate score for the same (task, policy, trial, stage)")
+        return
+    starts = np.flatnonzero(np.concatenate([[True], ~same_trial]))
+    counts = np.diff(np.concatenate([starts, [len(stage)]]))
+    expected = n_stages[starts].astype(np.int64)
+    incomplete = counts != expected
+    if incomplete.any():
+        p.total += max(0, int(incomplete.sum()) - _MAX_PROBLEMS)
+        bad = zip(starts[incomplete], counts[incomplete], expected[incomplete], strict=True)
+        for s, c, e in list(bad)[:_MAX_PROBLEMS]:
+            have = sorted(int(x) for x in stage[s:s + c])
+            missing = sorted(set(range(1, e + 1)) - set(have))
+            row = tidy.iloc[s]
+            msg = (f"trial {row['trial']} of policy '{row['policy']}' on task '{row['task']}' "
+                   f"is missing stage(s) {', '.join(map(str, missing))}")
+            _add_at(p, np.array([order[s]]), "stage", msg)
+
+
+def _add_at(p: _Problems, rows: np.ndarray, field: str, message: str) -> None:
+    mask = np.zeros(int(rows.max()) + 1, dtype=bool)
+    mask[rows] = True
+    p.add_rows(mask, field, message)
+
+
+def _blocks(benchmark: Benchmark, tidy: pd.DataFrame, t_code, p_code, policy_order) -> dict[str, TaskScores]:
+    blocks: dict[str, TaskScores] = {}
+    bounds = np.searchsorted(t_code, np.arange(len(benchmark.tasks) + 1))
+    score = tidy["score"].to_numpy()
+    interv = tidy["intervention"].to_numpy()
+    trial = tidy["trial"].to_numpy()
+    for i, task in enumerate(benchmark.tasks):
+        lo, hi = int(bounds[i]), int(bounds[i + 1])
+        if lo == hi:
+            continue
+        k = task.n_stages
+        raw = score[lo:hi].reshape(-1, k)
+        iv = interv[lo:hi].reshape(-1, k)
+        codes_all = p_code[lo:hi:k]
+        used = np.unique(codes_all)
+        remap = np.full(len(policy_order), -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        blocks[task.slug] = TaskScores(
+            task=task, policies=tuple(policy_order[j] for j in used),
+            policy_codes=remap[codes_all], trial=trial[lo:hi:k], raw=raw, intervention=iv,
+            effective=_apply_penalties(task, raw, iv),
+        )
+    return blocks
+
+
+def _apply_penalties(task: Task, raw: np.ndarray, intervention: np.ndarray) -> np.ndarray:
+    """Effective scores: for each penalty rule, ``max(0, raw - deduct)`` where it triggers."""
+    if not task.penalties:
+        return raw
+    eff = raw.copy()
+    for pen in task.penalties:
+        j = pen.stage - 1
+        hit = intervention[:, j]
+        eff[hit, j] = np.maximum(0, eff[hit, j] - pen.deduct)
+    return eff
