@@ -2,8 +2,104 @@
 
 from __future__ import annotations
 
+import json
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
 import typer
+
+import scoring
+
+
+class TableName(StrEnum):
+    success_matrix = "success-matrix"
+    task_detail = "task-detail"
+    long_horizon = "long-horizon"
+    ablation = "ablation"
+
+
+class Format(StrEnum):
+    csv = "csv"
+    latex = "latex"
+    md = "md"
+    json = "json"
+
+
+class Highlight(StrEnum):
+    bold = "bold"
+    paper = "paper"
+    none = "none"
+
+
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code=2)
+
+
+def table(
+    name: Annotated[TableName, typer.Argument(help="Which table to build.")],
+    trials: Annotated[Path, typer.Option("--trials", help="Tidy trial CSV: task,policy,trial,stage,score,intervention")],
+    benchmark: Annotated[str, typer.Option(help="Built-in benchmark name or a benchmark TOML file.")] = scoring.DEFAULT_BENCHMARK,
+    task: Annotated[str | None, typer.Option(help="Task slug (task-detail, long-horizon).")] = None,
+    tasks: Annotated[str | None, typer.Option(help="Comma-separated task slugs (success-matrix, ablation).")] = None,
+    policies: Annotated[str | None, typer.Option(help="Comma-separated policy names to include.")] = None,
+    reference: Annotated[str | None, typer.Option(help="Reference policy of the ablation table.")] = None,
+    criterion: Annotated[str, typer.Option(help="Success criterion name.")] = "success",
+    fmt: Annotated[Format, typer.Option("--format", help="Output format.")] = Format.md,
+    ci: Annotated[bool, typer.Option("--ci/--no-ci", help="Print intervals in cells.")] = False,
+    digits: Annotated[int | None, typer.Option(min=0, max=6, help="Decimals for HNS (stage means get one fewer).")] = None,
+    truncate: Annotated[bool, typer.Option(help="Truncate instead of rounding.")] = False,
+    highlight: Annotated[Highlight, typer.Option(help="Best cells: bold, paper (bold + green), none.")] = Highlight.bold,
+    caption: Annotated[str | None, typer.Option(help="Caption (default states n per cell and methods).")] = None,
+    seed: Annotated[int, typer.Option(help="Bootstrap seed.")] = 0,
+) -> None:
+    """Build one of the paper's tables from a trial CSV and print it."""
+    try:
+        bm = scoring.load_benchmark(benchmark)
+        data = scoring.read_trials_csv(trials, bm)
+        built = scoring.build_table(
+            name.value, data, task=task, tasks=_split(tasks), policies=_split(policies),
+            reference=reference, criterion=criterion, seed=seed,
+        )
+        out = scoring.export(built, fmt.value, ci=ci, digits=digits, truncate=truncate,
+                             highlight=highlight.value, caption=caption)
+    except scoring.ScoringError as exc:
+        raise _fail(str(exc)) from None
+    sys.stdout.write(out)
+
+
+def audit(
+    paper: Annotated[bool, typer.Option("--paper", help="Audit the seed paper's printed tables (shipped).")] = False,
+    file: Annotated[Path | None, typer.Argument(help="A TOML file of printed tables.")] = None,
+    benchmark: Annotated[str, typer.Option(help="Benchmark the tables refer to.")] = scoring.DEFAULT_BENCHMARK,
+    as_json: Annotated[bool, typer.Option("--json", help="Print findings as JSON.")] = False,
+) -> None:
+    """Check a published table for internal consistency; exit 1 when an error is found."""
+    if paper == (file is not None):
+        raise _fail("give either --paper or a FILE of printed tables")
+    try:
+        bm = scoring.load_benchmark(benchmark)
+        findings = scoring.audit_tables(scoring.load_paper_tables(file), bm)
+    except (scoring.ScoringError, OSError) as exc:
+        raise _fail(str(exc)) from None
+    if as_json:
+        typer.echo(json.dumps([f.to_dict() for f in findings], indent=2))
+    else:
+        for f in findings:
+            typer.echo(f"{f.severity.upper():5} {f.table} · {f.policy} · {f.field}: {f.message}")
+        errors = sum(f.severity == "error" for f in findings)
+        typer.echo(f"{errors} error(s), {len(findings) - errors} note(s)")
+    if any(f.severity == "error" for f in findings):
+        raise typer.Exit(code=1)
+
+
+def _split(value: str | None) -> list[str] | None:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else None
 
 
 def register(cli: typer.Typer) -> None:
     """Add the scoring commands to the root command line."""
+    cli.command("table")(table)
+    cli.command("audit")(audit)

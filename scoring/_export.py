@@ -120,7 +120,7 @@ def _latex(table: Table, opts: ExportOptions) -> str:
     styler = text.style.hide(axis="index").format(escape="latex").format_index(
         escape="latex", axis=1)
     if opts.highlight != "none":
-        props = "textbf:--rwrap;" + (" cellcolor:{green!25};" if opts.highlight == "paper" else "")
+        props = ("cellcolor:{green!25}; " if opts.highlight == "paper" else "") + "textbf:--rwrap;"
         styler = styler.apply(lambda _: np.where(best.to_numpy(), props, ""), axis=None)
     caption = opts.caption if opts.caption is not None else caption_for(table, opts)
     body = styler.to_latex(

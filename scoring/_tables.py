@@ -194,7 +194,7 @@ def ablation(
             "delta_hns", "delta_hns_ci_low", "delta_hns_ci_high")},
     } for c in cells])
     columns = [
-        ("", _success_column(criterion, header="Success")),
+        ("", replace(_success_column(criterion, header="Success"), best=None)),
         ("", Column("Δ success", lambda c: c.extra.get("delta_success", np.nan), "delta",
                     low=lambda c: c.extra.get("delta_success_ci_low", np.nan),
                     high=lambda c: c.extra.get("delta_success_ci_high", np.nan), best=None)),
@@ -266,7 +266,8 @@ def _per_task_table(name, trials, task, policies, intervals, confidence, n_resam
     columns.append(Column("Overall" if name == "long-horizon" else "HNS", lambda c: c.hns, "hns",
                           low=lambda c: c.hns_ci_low, high=lambda c: c.hns_ci_high))
     for crit in t.criteria:
-        header = "Success Rate" if len(t.criteria) == 1 else f"Success ({crit.name})"
+        header = ("Success Rate" if len(t.criteria) == 1
+                  else crit.name.replace("_", " ").capitalize())
         columns.append(_success_column(crit.name, header=header, kind="percent"))
     meta = _meta(name, trials, cells, [task], criterion=None, intervals=intervals,
                  confidence=confidence, n_resamples=n_resamples, seed=seed, bootstrap=True)

@@ -1,0 +1,101 @@
+"""The tidy trial CSV: validation with file, line and field; penalties; round trips."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from scoring import TrialDataError, read_trials_csv
+
+from .conftest import csv_text
+
+GOOD = [
+    "peg_insertion,ACT,1,1,3,false",
+    "peg_insertion,ACT,1,2,2,false",
+    "peg_insertion,ACT,2,1,2,true",
+    "peg_insertion,ACT,2,2,0,false",
+]
+
+
+def problems(text: str, bm) -> list[tuple[int | None, str, str]]:
+    with pytest.raises(TrialDataError) as err:
+        read_trials_csv(text, bm, source="trials.csv")
+    assert "trials.csv" in str(err.value)
+    return [(p.line, p.field, p.message) for p in err.value.problems]
+
+
+def test_valid_file_gives_effective_scores_and_hns(seed_benchmark):
+    ts = read_trials_csv(csv_text(GOOD), seed_benchmark)
+    block = ts.block("peg_insertion")
+    assert block.effective.tolist() == [[3, 2], [2, 0]]
+    assert block.hns.tolist() == pytest.approx([(3 + 4) / 9, 2 / 9])
+    assert block.success("success").tolist() == [True, False]
+
+
+@pytest.mark.parametrize(("row", "line", "field", "words"), [
+    ("peg_insertion,ACT,2,2,4,false", 5, "score", "'4' is not an integer score 0–3"),
+    ("peg_insertion,ACT,2,2,1.5,false", 5, "score", "'1.5' is not an integer score 0–3"),
+    ("peg_insertion,ACT,2,2,-1,false", 5, "score", "not an integer score"),
+    ("peg_insertion,ACT,2,2,abc,false", 5, "score", "'abc'"),
+    ("peg_insertion,ACT,2,2,,false", 5, "score", "''"),
+    ("peg_insertion,ACT,2,2,2,maybe", 5, "intervention", "'maybe' is not true/false"),
+    ("peg_insert,ACT,2,2,2,false", 5, "task", "unknown task 'peg_insert'"),
+    ("peg_insertion,ACT,2,3,2,false", 5, "stage", "stage 3 does not exist; task 'peg_insertion' has 2"),
+    ("peg_insertion,ACT,0,2,2,false", 5, "trial", "trial number"),
+])
+def test_bad_value_names_line_and_field(seed_benchmark, row, line, field, words):
+    rows = [*GOOD[:3], row]
+    found = problems(csv_text(rows), seed_benchmark)
+    assert any(l == line and f == field and words in m for l, f, m in found), found
+
+
+def test_missing_stage_and_duplicate(seed_benchmark):
+    found = problems(csv_text(GOOD[:3]), seed_benchmark)
+    assert found == [(4, "stage", "trial 2 of policy 'ACT' on task 'peg_insertion' is missing stage(s) 2")]
+    found = problems(csv_text([*GOOD, "peg_insertion,ACT,2,2,1,false"]), seed_benchmark)
+    assert [(f, m) for _, f, m in found] == [
+        ("stage", "duplicate score for the same (task, policy, trial, stage)")]
+    assert found[0][0] in (5, 6)
+
+
+def test_missing_column_and_control_characters(seed_benchmark):
+    with pytest.raises(TrialDataError, match="'intervention': missing column"):
+        read_trials_csv("task,policy,trial,stage,score\npeg_insertion,ACT,1,1,3\n", seed_benchmark)
+    found = problems(csv_text(["peg_insertion,AC\x07T,1,1,3,false", "peg_insertion,AC\x07T,1,2,3,false"]),
+                     seed_benchmark)
+    assert found[0][1] == "policy"
+
+
+def test_every_problem_is_reported_not_just_the_first(seed_benchmark):
+    rows = [f"peg_insertion,ACT,{i},1,9,false" for i in range(1, 40)]
+    with pytest.raises(TrialDataError) as err:
+        read_trials_csv(csv_text(rows), seed_benchmark)
+    assert err.value.total == 39 and "39 problem(s)" in str(err.value)
+
+
+def test_vase_penalty_keeps_raw_and_lowers_effective(seed_benchmark):
+    rows = ["vase_wipe,ACT,1,1,3,true", "vase_wipe,ACT,1,2,3,false",
+            "vase_wipe,ACT,2,1,0,true", "vase_wipe,ACT,2,2,3,false"]
+    block = read_trials_csv(csv_text(rows), seed_benchmark).block("vase_wipe")
+    assert block.raw.tolist() == [[3, 3], [0, 3]]
+    assert block.effective.tolist() == [[2, 3], [0, 3]]  # floor at 0
+    assert block.success("success").tolist() == [False, False]
+
+
+def test_round_trip_and_order_independent_hash(seed_benchmark, paper_trials):
+    again = read_trials_csv(paper_trials.to_csv(), seed_benchmark)
+    pd.testing.assert_frame_equal(again.to_frame(), paper_trials.to_frame())
+    shuffled = paper_trials.to_frame().sample(frac=1, random_state=3)
+    assert read_trials_csv(shuffled.to_csv(index=False), seed_benchmark).data_hash == paper_trials.data_hash
+    changed = paper_trials.to_frame()
+    changed.loc[0, "score"] = (changed.loc[0, "score"] + 1) % 4
+    assert read_trials_csv(changed.to_csv(index=False), seed_benchmark).data_hash != paper_trials.data_hash
+
+
+def test_unreadable_files(seed_benchmark, tmp_path):
+    with pytest.raises(TrialDataError, match="cannot read"):
+        read_trials_csv(tmp_path / "missing.csv", seed_benchmark)
+    bad = tmp_path / "bad.csv"
+    bad.write_bytes(b"task,policy\n\xff\xfe\x00bad")
+    with pytest.raises(TrialDataError, match="not a readable CSV"):
+        read_trials_csv(bad, seed_benchmark)
