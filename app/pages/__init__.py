@@ -1,0 +1,16 @@
+"""The browser dashboard: server-rendered pages over the same services as the API.
+
+Routers stay thin: each page calls services (``app.services``) and renders a template from
+``templates/``; every number comes from the scoring library. Errors are shown in the page
+(``_route.PageRoute``); every form post carries the session's CSRF token (``_deps``).
+"""
+
+from fastapi import APIRouter
+
+from app.pages import assets, auth, grading, home
+
+pages_router = APIRouter()
+for _module in (assets, auth, home, grading):
+    pages_router.include_router(_module.router)
+
+__all__ = ["pages_router"]

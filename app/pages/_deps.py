@@ -1,0 +1,72 @@
+"""Who is asking, for pages: the session cookie only, and the CSRF token of every form post.
+
+Pages never take bearer tokens. A form post must carry the session's token in the hidden
+``csrf_token`` field (or ``X-CSRF-Token`` for a script); without it the post is refused.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Request
+
+from app import auth
+from app.deps import SessionDep
+from app.errors import Forbidden, Unauthenticated
+from app.models import Role, User
+from app.services import users
+
+_FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
+
+
+async def page_user(request: Request, session: SessionDep) -> User | None:
+    """The signed-in user (or None); refuses an unsafe request without the CSRF token."""
+    request.state.user = None
+    request.state.csrf_token = ""
+    data = request.app.state.signer.load(request.cookies.get(auth.SESSION_COOKIE))
+    user = users.user_by_id(session, user_id=data.user_id) if data else None
+    if user is None or auth.password_fingerprint(user.password_hash) != data.fingerprint:
+        return None
+    if request.method in auth.UNSAFE_METHODS:
+        sent = request.headers.get(auth.CSRF_HEADER)
+        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        if sent is None and ctype in _FORM_TYPES:
+            sent = (await request.form()).get(auth.CSRF_FIELD)
+        if not auth.same_token(str(sent) if sent is not None else None, data.csrf):
+            raise Forbidden("This form's security token is missing or out of date, so it was "
+                            "not accepted. Reload the page and send it again.",
+                            code="csrf_failed")
+    request.state.user = user
+    request.state.csrf_token = data.csrf
+    return user
+
+
+PageUser = Annotated[User | None, Depends(page_user)]
+
+
+def page_reader(request: Request, user: PageUser) -> User | None:
+    """Anyone signed in, or anyone at all when the site is public to read."""
+    if user is None and not request.app.state.settings.public_read:
+        raise Unauthenticated("sign in to see this page")
+    return user
+
+
+def page_role(role: Role):
+    """A dependency letting through signed-in users of ``role`` or above."""
+
+    def dependency(user: PageUser) -> User:
+        if user is None:
+            raise Unauthenticated("sign in to see this page")
+        if Role(user.role).rank < role.rank:
+            raise Forbidden(f"This page needs the {role.value} role; you are signed in as "
+                            f"{user.username} ({Role(user.role).value}). Ask an admin if "
+                            "you need more access.")
+        return user
+
+    return dependency
+
+
+PageReader = Annotated[User | None, Depends(page_reader)]
+PageGrader = Annotated[User, Depends(page_role(Role.grader))]
+PageResearcher = Annotated[User, Depends(page_role(Role.researcher))]
+PageAdmin = Annotated[User, Depends(page_role(Role.admin))]

@@ -1,0 +1,37 @@
+"""plotly.js from the installed plotly package, so charts work without the internet."""
+
+from __future__ import annotations
+
+import gzip
+from functools import lru_cache
+from pathlib import Path
+
+import plotly
+from fastapi import APIRouter, Request
+from fastapi.responses import Response
+
+router = APIRouter(include_in_schema=False)
+PLOTLY_JS = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
+
+
+@lru_cache(maxsize=1)
+def _plotly_bodies() -> tuple[bytes, bytes]:
+    raw = PLOTLY_JS.read_bytes()
+    return raw, gzip.compress(raw, compresslevel=6, mtime=0)
+
+
+@router.get("/static/vendor/plotly.min.js")
+def plotly_js(request: Request) -> Response:
+    """The minified plotly.js bundle (gzipped for browsers that accept it)."""
+    raw, packed = _plotly_bodies()
+    headers = {"Cache-Control": "public, max-age=31536000, immutable",
+               "Vary": "Accept-Encoding"}
+    if "gzip" in request.headers.get("accept-encoding", ""):
+        headers["Content-Encoding"] = "gzip"
+        return Response(packed, media_type="text/javascript", headers=headers)
+    return Response(raw, media_type="text/javascript", headers=headers)
+
+
+def plotly_url() -> str:
+    """The versioned URL of the bundle (the version changes with the plotly package)."""
+    return f"/static/vendor/plotly.min.js?v={plotly.__version__}"

@@ -1,0 +1,220 @@
+"""Grading at the robot: score the next trial of a campaign, and edit a past one with a reason."""
+
+from __future__ import annotations
+
+import uuid
+from typing import Any
+
+from fastapi import APIRouter, Request
+from pydantic import ValidationError
+from starlette.datastructures import FormData
+
+from app.deps import SessionDep
+from app.errors import AppError, NotFound
+from app.models import StageScoreBase, TrialCreate, TrialUpdate
+from app.models._types import MAX_ID
+from app.pages._common import cache, secret
+from app.pages._deps import PageGrader
+from app.pages._render import redirect, render
+from app.pages._route import PageRoute
+from app.services import pages_support, trials
+
+router = APIRouter(route_class=PageRoute, include_in_schema=False)
+_DETAILS = ("initial_condition", "video_url", "notes", "station")
+
+
+@router.get("/campaigns/{campaign_id}/grade")
+def grade_form(request: Request, campaign_id: int, session: SessionDep, user: PageGrader,
+               saved: int | None = None):
+    """The grading form for the next trial of a campaign."""
+    ctx = pages_support.grading_context(session, campaign_id=_id(campaign_id), viewer=user,
+                                        secret=secret(request))
+    saved_uuid = _saved_uuid(session, saved, campaign_id, user)
+    return _form_page(request, ctx, values={}, client_uuid=str(uuid.uuid4()),
+                      saved_uuid=saved_uuid)
+
+
+@router.post("/campaigns/{campaign_id}/trials")
+async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
+                       user: PageGrader):
+    """Store a graded trial (retrying with the same form is safe: the client UUID dedupes)."""
+    campaign_id = _id(campaign_id)
+    form = await request.form()
+    ctx = pages_support.grading_context(session, campaign_id=campaign_id, viewer=user,
+                                        secret=secret(request))
+    values = _values(form, len(ctx.task.stages))
+    client_uuid = _uuid(form.get("client_uuid"))
+    errors = _missing(values, ctx)
+    if not errors:
+        try:
+            data = TrialCreate(campaign_id=campaign_id, client_uuid=client_uuid,
+                               scores=_scores(values), **_details(values))
+            trial, created = trials.create_trial(session, data=data, actor=user)
+        except ValidationError as exc:
+            errors = [_validation_message(exc)]
+        except AppError as exc:
+            session.rollback()
+            errors = [exc.message]
+    if errors:
+        return _form_page(request, ctx, values=values, client_uuid=client_uuid, errors=errors,
+                          status_code=422)
+    outcome = pages_support.trial_outcomes(session, task_slug=ctx.task.slug, items=[trial],
+                                           cache=cache(request))[0]
+    verb = "saved" if created else "was already saved"
+    return redirect(request, f"/campaigns/{campaign_id}/grade?saved={trial.id}",
+                    flash=f"Trial {trial.index} {verb}. {_summary(outcome)}")
+
+
+@router.get("/trials/{trial_id}/edit")
+def edit_form(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
+    """A stored trial in the grading form, with its history; saving asks for a reason."""
+    trial = trials.get_trial(session, trial_id=_id(trial_id), viewer=user)
+    ctx = pages_support.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
+                                        secret=secret(request))
+    return _edit_page(request, session, ctx, trial, values=_trial_values(trial))
+
+
+@router.post("/trials/{trial_id}/edit")
+async def save_edit(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
+    """Save an edit of a trial; the reason goes into its history."""
+    trial = trials.get_trial(session, trial_id=_id(trial_id), viewer=user)
+    ctx = pages_support.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
+                                        secret=secret(request))
+    form = await request.form()
+    values = _values(form, len(ctx.task.stages))
+    values["reason"] = str(form.get("reason", "")).strip()
+    errors = _missing(values, ctx)
+    if not values["reason"]:
+        errors.append("Say why you change this trial: the reason is kept in its history.")
+    if not errors:
+        try:
+            data = TrialUpdate(scores=_scores(values), version=_int(form.get("version")),
+                               reason=values["reason"], **_details(values))
+            trials.update_trial(session, trial_id=trial.id, data=data, if_match=None,
+                                actor=user)
+        except ValidationError as exc:
+            errors = [_validation_message(exc)]
+        except AppError as exc:
+            session.rollback()
+            errors = [exc.message]
+            if exc.code == "stale_version":
+                errors = ["Someone changed this trial after you opened it. Your edit is "
+                          "still in the form: compare it with the history below, then save "
+                          "again."]
+                trial = trials.get_trial(session, trial_id=trial.id, viewer=user)
+    if errors:
+        return _edit_page(request, session, ctx, trial, values=values, errors=errors,
+                          status_code=409 if "after you opened" in errors[0] else 422)
+    return redirect(request, f"/campaigns/{trial.campaign_id}",
+                    flash=f"Trial {trial.index} updated; the change is in its history.")
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def _form_page(request: Request, ctx, *, values: dict, client_uuid: str | None,
+               errors: list[str] | None = None, saved_uuid: str | None = None,
+               status_code: int = 200):
+    return render(request, "grading/grade.html", {
+        "ctx": ctx, "c": ctx.campaign, "task": ctx.task, "values": values, "errors": errors or [],
+        "client_uuid": client_uuid or str(uuid.uuid4()), "saved_uuid": saved_uuid,
+        "mode": "new", "action": f"/campaigns/{ctx.campaign.id}/trials",
+        "draft_key": f"vitaceval.draft.campaign.{ctx.campaign.id}",
+        "index": ctx.next_index,
+    }, status_code=status_code)
+
+
+def _edit_page(request: Request, session, ctx, trial, *, values: dict,
+               errors: list[str] | None = None, status_code: int = 200):
+    history = trials.trial_history(session, trial_id=trial.id)
+    return render(request, "grading/grade.html", {
+        "ctx": ctx, "c": ctx.campaign, "task": ctx.task, "values": values, "errors": errors or [],
+        "mode": "edit", "trial": trial, "history": history, "client_uuid": None,
+        "action": f"/trials/{trial.id}/edit", "index": trial.index,
+        "draft_key": f"vitaceval.draft.trial.{trial.id}.v{trial.version}", "saved_uuid": None,
+    }, status_code=status_code)
+
+
+def _values(form: FormData, n_stages: int) -> dict[str, Any]:
+    """What the form sent, kept as typed so a refused form comes back filled in."""
+    values: dict[str, Any] = {"scores": {}, "interventions": set(), "rationales": {}}
+    for i in range(1, n_stages + 1):
+        raw = str(form.get(f"score_{i}", ""))
+        if raw in ("0", "1", "2", "3"):
+            values["scores"][i] = int(raw)
+        if form.get(f"intervention_{i}"):
+            values["interventions"].add(i)
+        values["rationales"][i] = str(form.get(f"rationale_{i}", "")).strip()
+    for key in _DETAILS:
+        values[key] = str(form.get(key, "")).strip()
+    return values
+
+
+def _trial_values(trial) -> dict[str, Any]:
+    return {
+        "scores": {s.stage: s.score for s in trial.scores},
+        "interventions": {s.stage for s in trial.scores if s.intervention},
+        "rationales": {s.stage: s.rationale for s in trial.scores},
+        **{key: getattr(trial, key) or "" for key in _DETAILS},
+    }
+
+
+def _missing(values: dict, ctx) -> list[str]:
+    missing = [f"{i} ({s.name})" for i, s in enumerate(ctx.task.stages, 1)
+               if i not in values["scores"]]
+    if not missing:
+        return []
+    return [f"Score every stage before saving: stage {', '.join(missing)} has no score yet."]
+
+
+def _scores(values: dict) -> list[StageScoreBase]:
+    return [StageScoreBase(score=values["scores"][i], intervention=i in values["interventions"],
+                           rationale=values["rationales"].get(i, ""))
+            for i in sorted(values["scores"])]
+
+
+def _details(values: dict) -> dict[str, str]:
+    return {key: values[key] for key in _DETAILS}
+
+
+def _summary(outcome) -> str:
+    marks = " · ".join(f"{name} {'✓' if ok else '✗'}" for name, ok in outcome.criteria.items())
+    return f"HNS {outcome.hns:.2f} · {marks}"
+
+
+def _saved_uuid(session, saved: int | None, campaign_id: int, user) -> str | None:
+    """The client UUID of the trial just saved, so the page clears that draft only."""
+    if saved is None or not 1 <= saved <= MAX_ID:
+        return None
+    try:
+        trial = trials.get_trial(session, trial_id=saved, viewer=user)
+    except AppError:
+        return None
+    return trial.client_uuid if trial.campaign_id == campaign_id else None
+
+
+def _validation_message(exc: ValidationError) -> str:
+    first = exc.errors()[0]
+    where = ".".join(str(x) for x in first.get("loc", ()) if x != "body")
+    return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}"
+
+
+def _uuid(value: Any) -> str | None:
+    try:
+        return str(uuid.UUID(str(value)))
+    except (ValueError, TypeError):
+        return None
+
+
+def _int(value: Any) -> int | None:
+    try:
+        number = int(str(value))
+    except (ValueError, TypeError):
+        return None
+    return number if 1 <= number <= MAX_ID else None
+
+
+def _id(value: int) -> int:
+    if not 1 <= value <= MAX_ID:
+        raise NotFound(f"no such id {value}")
+    return value
