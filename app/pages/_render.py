@@ -15,6 +15,7 @@ from fastapi.templating import Jinja2Templates
 from itsdangerous import BadSignature, URLSafeSerializer
 
 from app.models import Role
+from app.pages.assets import plotly_url
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
@@ -76,7 +77,8 @@ def role_at_least(user: Any, role: str) -> bool:
 
 
 templates.env.filters.update(fmt=fmt, pct=pct, interval=interval)
-templates.env.globals.update(static=static_url, query=query, role_at_least=role_at_least)
+templates.env.globals.update(static=static_url, query=query, role_at_least=role_at_least,
+                             plotly_url=plotly_url)
 templates.env.trim_blocks = True
 templates.env.lstrip_blocks = True
 

@@ -33,7 +33,8 @@ from app.services import results, trials
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
 from app.services.campaigns import get_campaign, sees_policy
-from app.services.tasks import get_task, get_task_row
+from app.services.policies import list_policies
+from app.services.tasks import get_task, get_task_row, list_tasks
 
 LETTERS = string.ascii_uppercase
 
@@ -377,3 +378,47 @@ def policy_choices(session: Session) -> list[dict[str, Any]]:
              "benchmark_title": b.title,
              "checkpoints": [{"id": c.id, "name": c.name} for c in ckpts.get(p.id, [])]}
             for p, b in rows]
+
+
+def table_choices(session: Session, *, benchmark: str | None) -> dict[str, Any]:
+    """What the table pages offer to choose from: tasks, policies, criteria, references."""
+    benches = session.exec(select(Benchmark).where(Benchmark.deleted_at.is_(None))
+                           .order_by(Benchmark.id)).all()
+    bench = next((b for b in benches if b.name == benchmark), benches[0] if benches else None)
+    if bench is None:
+        return {"benchmark": None, "benchmarks": [], "tasks": [], "policies": [],
+                "task_names": {}, "policy_names": [], "criteria": [], "references": [],
+                "long_tasks": []}
+    task_list, _ = list_tasks(session, benchmark=bench.name, limit=1000)
+    policy_list, _ = list_policies(session, benchmark=bench.name, limit=1000)
+    tasks_out = [{"slug": t.slug, "name": t.name, "horizon": t.horizon,
+                  "criteria": [c.name for c in t.criteria], "stages": [s.name for s in t.stages]}
+                 for t in task_list]
+    criteria: list[str] = []
+    for t in tasks_out:
+        criteria += [c for c in t["criteria"] if c not in criteria]
+    ablated = [p.ablation_of for p in policy_list if p.ablation_of]
+    return {
+        "benchmark": bench.name, "benchmarks": [b.name for b in benches], "tasks": tasks_out,
+        "task_names": {t["slug"]: t["name"] for t in tasks_out},
+        "policies": [{"name": p.name, "role": p.role, "ablation_of": p.ablation_of}
+                     for p in policy_list],
+        "policy_names": [p.name for p in policy_list], "criteria": criteria,
+        "references": [p.name for p in policy_list if p.name in ablated],
+        "long_tasks": [t for t in tasks_out if t["horizon"] == "long"],
+    }
+
+
+def matrix_rows(rows: list[dict[str, Any]], *, criterion: str,
+                order: list[str]) -> dict[str, Any]:
+    """Success-matrix cells (the API's JSON rows) laid out policies × tasks, in benchmark order."""
+    task_order: list[str] = []
+    by: dict[str, dict[str, dict]] = {}
+    for r in rows:
+        if r["task"] not in task_order:
+            task_order.append(r["task"])
+        by.setdefault(r["policy"], {})[r["task"]] = {
+            **r["success"][criterion], "best": r.get("best"),
+            "tied_with_best": r.get("tied_with_best"), "p_adj": r.get("p_adj")}
+    policies = [p for p in order if p in by] + sorted(set(by) - set(order))
+    return {"tasks": task_order, "rows": [{"policy": p, "cells": by[p]} for p in policies]}

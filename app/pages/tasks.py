@@ -1,0 +1,46 @@
+"""The task page: rubric, leaderboard and charts of one task."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+
+from app import charts
+from app.deps import SessionDep
+from app.pages._common import cache, secret
+from app.pages._deps import PageReader
+from app.pages._render import query, render
+from app.pages._route import PageRoute
+from app.services import pages_support, results, tasks
+
+router = APIRouter(route_class=PageRoute, include_in_schema=False)
+
+
+@router.get("/tasks/{slug}")
+def task_page(request: Request, slug: str, session: SessionDep, user: PageReader,
+              criterion: str | None = None):
+    """Rubric, sortable leaderboard (n, HNS ± CI, k/n with CI per criterion) and charts."""
+    task = tasks.get_task(session, slug=slug)
+    names = [c.name for c in task.criteria]
+    chosen = criterion if criterion in names else names[0]
+    board = pages_support.leaderboard_data(session, task=slug, criterion=chosen,
+                                           cache=cache(request))
+    rows = board["rows"]
+    figures = {}
+    if rows:
+        frame = charts.leaderboard_frame(rows, chosen)
+        figures["hns"] = charts.to_json(charts.hns_chart(frame))
+        figures["stages"] = charts.to_json(
+            charts.stage_heatmap(frame, [s.name for s in task.stages]))
+        if task.horizon == "long":
+            funnel = pages_support.stage_funnel(session, task=slug, cache=cache(request))
+            figures["funnel"] = charts.to_json(charts.funnel_chart(funnel))
+    table_name = "long-horizon" if task.horizon == "long" else "task-detail"
+    latex = (results.table(session, name=table_name, task=slug, fmt="latex",
+                           cache=cache(request)).body.decode("utf-8") if rows else None)
+    return render(request, "tasks/task.html", {
+        "task": task, "rows": rows, "meta": board.get("meta", {}), "criterion": chosen,
+        "figures": figures, "latex": latex, "table_name": table_name,
+        "table_query": query(task=slug),
+        "campaigns": pages_support.campaign_rows(session, viewer=user, secret=secret(request),
+                                                 task=slug, limit=50),
+    })
