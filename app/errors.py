@@ -74,3 +74,8 @@ class InvalidData(AppError):
 class PreconditionRequired(AppError):
     status_code = 428
     code = "precondition_required"
+
+
+def error_payload(exc: AppError) -> dict[str, Any]:
+    """The one JSON shape of every error response."""
+    return {"error": {"code": exc.code, "message": exc.message, "details": exc.details}}

@@ -4,19 +4,48 @@ from app.models.benchmark import Benchmark, BenchmarkCreate, BenchmarkPublic, Be
 from app.models.campaign import Campaign, CampaignCreate, CampaignPublic, CampaignUpdate
 from app.models.history import HistoryEntry, HistoryPublic, ImportBatch
 from app.models.policy import (
-    Checkpoint, CheckpointCreate, CheckpointPublic, CheckpointUpdate,
-    Policy, PolicyCreate, PolicyPublic, PolicyUpdate,
+    Checkpoint,
+    CheckpointCreate,
+    CheckpointPublic,
+    CheckpointUpdate,
+    Policy,
+    PolicyCreate,
+    PolicyPublic,
+    PolicyUpdate,
 )
 from app.models.task import (
-    Criterion, CriterionIn, CriterionPublic, Penalty, PenaltyBase, Stage, StageBase, StagePublic,
-    Task, TaskCreate, TaskPublic, TaskUpdate,
+    Criterion,
+    CriterionIn,
+    CriterionPublic,
+    Penalty,
+    PenaltyBase,
+    Stage,
+    StageBase,
+    StagePublic,
+    Task,
+    TaskCreate,
+    TaskPublic,
+    TaskUpdate,
 )
 from app.models.trial import (
-    StageScore, StageScoreBase, StageScorePublic, Trial, TrialCreate, TrialPublic, TrialUpdate,
+    StageScore,
+    StageScoreBase,
+    StageScorePublic,
+    Trial,
+    TrialCreate,
+    TrialPublic,
+    TrialUpdate,
 )
 from app.models.user import (
-    ApiToken, ApiTokenCreate, ApiTokenCreated, ApiTokenPublic, Role, User, UserCreate,
-    UserPublic, UserUpdate,
+    ApiToken,
+    ApiTokenCreate,
+    ApiTokenCreated,
+    ApiTokenPublic,
+    Role,
+    User,
+    UserCreate,
+    UserPublic,
+    UserUpdate,
 )
 
 __all__ = [

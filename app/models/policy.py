@@ -7,7 +7,14 @@ import sqlalchemy as sa
 from sqlmodel import JSON, Field, SQLModel, UniqueConstraint
 
 from app.models._types import (
-    MAX_ID, Factors, FreeText, Name, ShortText, Slug, UTCDateTime, utcnow,
+    MAX_ID,
+    Factors,
+    FreeText,
+    Name,
+    ShortText,
+    Slug,
+    UTCDateTime,
+    utcnow,
 )
 
 PolicyRole = Literal["baseline", "ours", "ablation"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
 from typing import Any
 
 _MISSING = object()
@@ -18,6 +18,7 @@ class ResultCache:
         self.maxsize = maxsize
         self._data: OrderedDict[Hashable, Any] = OrderedDict()
         self._lock = threading.Lock()
+        self._inflight: dict[Hashable, threading.Lock] = {}
         self.hits = 0
         self.misses = 0
 
@@ -41,6 +42,30 @@ class ResultCache:
             self._data.move_to_end(key)
             while len(self._data) > self.maxsize:
                 self._data.popitem(last=False)
+
+    def get_or_compute(self, key: Hashable, compute: Callable[[], tuple[Any, bool]]) -> Any:
+        """The cached value, or ``compute()``'s; concurrent callers of one key compute once.
+
+        ``compute`` returns ``(value, cacheable)``: a value read while the data changed
+        underneath is returned but not kept.
+        """
+        value = self.get(key)
+        if value is not None:
+            return value
+        with self._lock:
+            gate = self._inflight.setdefault(key, threading.Lock())
+        with gate:
+            value = self.get(key)
+            if value is not None:
+                return value
+            try:
+                value, cacheable = compute()
+            finally:
+                with self._lock:
+                    self._inflight.pop(key, None)
+            if cacheable:
+                self.put(key, value)
+            return value
 
     def clear(self) -> None:
         """Forget everything."""

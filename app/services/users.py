@@ -9,7 +9,13 @@ from sqlmodel import Session, select
 from app.auth import hash_password, hash_token, new_token, verify_password
 from app.errors import Conflict, Forbidden, NotFound
 from app.models import (
-    ApiToken, ApiTokenCreated, ApiTokenPublic, Role, User, UserCreate, UserUpdate,
+    ApiToken,
+    ApiTokenCreated,
+    ApiTokenPublic,
+    Role,
+    User,
+    UserCreate,
+    UserUpdate,
 )
 from app.models._types import utcnow
 from app.services._base import apply_changes, commit, paginate, record

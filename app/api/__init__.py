@@ -1,0 +1,33 @@
+"""The JSON API under /api/v1: one router per resource."""
+
+from fastapi import APIRouter, Depends
+from sqlalchemy import text
+
+from app.api import (
+    auth,
+    benchmarks,
+    campaigns,
+    imports,
+    policies,
+    tables,
+    tasks,
+    trials,
+    users,
+)
+from app.deps import SessionDep, require_json
+
+api_router = APIRouter()
+_json = [Depends(require_json)]
+for module_router in (auth.router, users.router, benchmarks.router, tasks.router,
+                      policies.router, policies.checkpoints, campaigns.router, trials.router,
+                      tables.router):
+    api_router.include_router(module_router, dependencies=_json)
+api_router.include_router(benchmarks.document_router)
+api_router.include_router(imports.router)
+
+
+@api_router.get("/health", tags=["health"])
+def health(session: SessionDep) -> dict:
+    """Whether the service and its database answer."""
+    session.execute(text("SELECT 1"))
+    return {"status": "ok", "database": session.get_bind().dialect.name}

@@ -1,0 +1,136 @@
+"""FastAPI dependencies as ``Annotated`` aliases: the session, settings, cache and who is asking.
+
+Credentials: ``Authorization: Bearer <token>`` or the signed session cookie. No or bad
+credentials give 401, a role that is too low 403. A cookie-authenticated request that changes
+something must carry the session's CSRF token in ``X-CSRF-Token``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, Header, Request
+from sqlmodel import Session
+
+from app import auth
+from app.errors import AppError, Forbidden, Unauthenticated, UnsupportedMediaType
+from app.models import Role, User
+from app.services import users
+from app.services._cache import ResultCache
+from app.settings import Settings
+
+
+def get_settings(request: Request) -> Settings:
+    """The settings the app was created with."""
+    return request.app.state.settings
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """A database session for one request; closing it rolls back anything uncommitted."""
+    with Session(request.app.state.engine, expire_on_commit=False) as session:
+        yield session
+
+
+def get_cache(request: Request) -> ResultCache:
+    """The app's result cache."""
+    return request.app.state.cache
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+SessionDep = Annotated[Session, Depends(get_session)]
+CacheDep = Annotated[ResultCache, Depends(get_cache)]
+
+
+def get_optional_user(request: Request, session: SessionDep) -> User | None:
+    """The signed-in user, or None for an anonymous request."""
+    header = request.headers.get("authorization")
+    if header is not None:
+        scheme, _, token = header.partition(" ")
+        if scheme.lower() != "bearer" or not token.strip():
+            raise Unauthenticated("use 'Authorization: Bearer <token>' (create a token with "
+                                  "`vitaceval token create USER`)")
+        user = users.user_for_token(session, token=token.strip())
+        if user is None:
+            raise Unauthenticated("this API token is unknown, revoked or expired")
+        return user
+    signer: auth.SessionSigner = request.app.state.signer
+    data = signer.load(request.cookies.get(auth.SESSION_COOKIE))
+    if data is None:
+        return None
+    user = users.user_by_id(session, user_id=data.user_id)
+    if user is None or auth.password_fingerprint(user.password_hash) != data.fingerprint:
+        return None
+    if request.method in auth.UNSAFE_METHODS and not auth.same_token(
+        request.headers.get(auth.CSRF_HEADER), data.csrf
+    ):
+        raise Forbidden("missing or wrong CSRF token: send the session's token in X-CSRF-Token",
+                        code="csrf_failed")
+    request.state.csrf_token = data.csrf
+    return user
+
+
+OptionalUser = Annotated[User | None, Depends(get_optional_user)]
+
+
+def get_current_user(user: OptionalUser) -> User:
+    """The signed-in user; 401 when there is none."""
+    if user is None:
+        raise Unauthenticated("sign in first (browser) or send 'Authorization: Bearer <token>'")
+    return user
+
+
+CurrentUser = Annotated[User, Depends(get_current_user)]
+
+
+def get_reader(user: OptionalUser, settings: SettingsDep) -> User | None:
+    """Who may read: any signed-in user, or anyone when ``public_read`` is on."""
+    if user is None and not settings.public_read:
+        raise Unauthenticated("sign in first (browser) or send 'Authorization: Bearer <token>'")
+    return user
+
+
+Reader = Annotated[User | None, Depends(get_reader)]
+
+
+def require_role(role: Role):
+    """A dependency that lets through users of ``role`` or above (403 otherwise)."""
+
+    def dependency(user: CurrentUser) -> User:
+        if Role(user.role).rank < role.rank:
+            raise Forbidden(f"this needs the {role.value} role or above; you are "
+                            f"{Role(user.role).value}")
+        return user
+
+    return dependency
+
+
+GraderUser = Annotated[User, Depends(require_role(Role.grader))]
+ResearcherUser = Annotated[User, Depends(require_role(Role.researcher))]
+AdminUser = Annotated[User, Depends(require_role(Role.admin))]
+
+
+def if_match_version(if_match: Annotated[str | None, Header()] = None) -> int | None:
+    """The version in an ``If-Match`` header (``"3"``, ``W/"3"`` or ``3``), if any."""
+    if if_match is None:
+        return None
+    value = if_match.strip().removeprefix("W/").strip('"')
+    if not value.isdigit() or len(value) > 9:
+        raise AppError('If-Match must be the version you edited, e.g. If-Match: "3"',
+                       code="bad_if_match")
+    return int(value)
+
+
+IfMatch = Annotated[int | None, Depends(if_match_version)]
+
+
+def require_json(request: Request) -> None:
+    """Bodies of JSON endpoints must say ``Content-Type: application/json``."""
+    if request.method not in auth.UNSAFE_METHODS:
+        return
+    has_body = request.headers.get("content-length", "0") != "0" or (
+        "transfer-encoding" in request.headers)
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if has_body and ctype != "application/json":
+        raise UnsupportedMediaType(
+            f"send JSON with 'Content-Type: application/json' (got '{ctype or 'none'}')")

@@ -1,0 +1,46 @@
+"""Running the Alembic migrations from code (``vitaceval db upgrade``, ``serve``, the tests)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Engine
+
+from app.settings import Settings
+
+ROOT = Path(__file__).resolve().parent.parent
+MIGRATIONS = ROOT / "migrations"
+
+
+def alembic_config(settings: Settings | None = None) -> Config:
+    """An Alembic config pointing at ``migrations/`` and at the settings' database."""
+    cfg = Config(str(ROOT / "alembic.ini")) if (ROOT / "alembic.ini").is_file() else Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS))
+    cfg.attributes["settings"] = settings or Settings()
+    return cfg
+
+
+def upgrade(settings: Settings, *, engine: Engine | None = None, revision: str = "head") -> None:
+    """Bring the database up to ``revision`` (creating the SQLite file if needed)."""
+    cfg = alembic_config(settings)
+    if engine is None:
+        command.upgrade(cfg, revision)
+        return
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, revision)
+
+
+def current_revision(engine: Engine) -> str | None:
+    """The revision the database is at (None for an empty database)."""
+    with engine.connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()
+
+
+def head_revision() -> str:
+    """The newest revision in ``migrations/``."""
+    return ScriptDirectory.from_config(alembic_config()).get_current_head()

@@ -1,0 +1,267 @@
+"""Bulk import and export of trials in the tidy CSV format (or the same rows as JSON).
+
+An import is all-or-nothing: the scoring library validates every row (and reports every
+problem with its line), the service checks names and trial numbers against the database,
+and everything is written in one transaction. Each (task, policy) goes into that pair's
+newest open campaign, or a new one. Trial numbers become campaign indices, so exporting
+what was imported gives the same rows back.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import insert, select
+from sqlmodel import Session
+
+import scoring
+from app.errors import Conflict, InvalidData
+from app.models import Benchmark, Campaign, ImportBatch, Policy, StageScore, Task, Trial, User
+from app.models._types import check_name, utcnow
+from app.services._base import commit, lock_benchmark
+from app.services._cache import ResultCache
+from app.services._rubric import scoring_benchmark
+from app.services.benchmarks import default_benchmark
+from app.services.results import trial_frame
+
+_CHUNK = 5_000
+
+
+@dataclass
+class ImportReport:
+    """What an import stored."""
+
+    import_id: int
+    benchmark: str
+    trials: int
+    stage_scores: int
+    campaigns: list[int] = field(default_factory=list)
+    created_policies: list[str] = field(default_factory=list)
+
+
+def import_trials(
+    session: Session, *, csv_text: str | None = None, rows: list[dict[str, Any]] | None = None,
+    source: str = "<upload>", benchmark: str | None = None, create_policies: bool = False,
+    actor: User | None, cache: ResultCache | None = None,
+) -> ImportReport:
+    """Validate and store trial rows (CSV text or JSON rows) in one transaction."""
+    raw = csv_text if csv_text is not None else pd.DataFrame(rows or []).to_csv(index=False)
+    digest = hashlib.sha256(raw.encode("utf-8", "surrogatepass")).hexdigest()
+    tasks_in, policies_in = _names(csv_text, rows)
+    bench = _target_benchmark(session, tasks_in, benchmark)
+    rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache)
+    known = {p.name for p in rubric.policies}
+    new_policies = sorted(policies_in - known)
+    if new_policies and not create_policies:
+        raise InvalidData(
+            f"unknown polic{'y' if len(new_policies) == 1 else 'ies'} "
+            f"{', '.join(repr(p) for p in new_policies[:10])} in benchmark '{bench.name}'; "
+            "create them first or import with create_policies=true",
+            code="unknown_policy", details={"unknown": new_policies, "known": sorted(known)},
+        )
+    for name in new_policies:
+        _check_policy_name(name)
+    trials = _validate(csv_text, rows, rubric, source)
+    frame = trials.to_frame()
+    lock_benchmark(session, bench.id)
+    policy_ids = _ensure_policies(session, bench.id, new_policies)
+    task_ids = dict(session.execute(select(Task.slug, Task.id).where(
+        Task.benchmark_id == bench.id, Task.deleted_at.is_(None))).all())
+    batch = ImportBatch(benchmark_id=bench.id, source=source[:200], sha256=digest,
+                        created_by_id=actor.id if actor else None,
+                        actor=actor.username if actor else "cli")
+    session.add(batch)
+    session.flush()
+    campaigns = _target_campaigns(session, frame, task_ids, policy_ids, actor)
+    n_trials, n_scores = _insert(session, frame, campaigns, batch, actor)
+    batch.n_trials, batch.n_scores = n_trials, n_scores
+    commit(session)
+    return ImportReport(import_id=batch.id, benchmark=bench.name, trials=n_trials,
+                        stage_scores=n_scores, campaigns=sorted(set(campaigns.values())),
+                        created_policies=new_policies)
+
+
+def export_trials_csv(
+    session: Session, *, benchmark: str | None = None, task: str | None = None,
+    policy: str | None = None, cache: ResultCache | None = None,
+) -> str:
+    """Stored trials in the tidy CSV format (what ``import_trials`` reads back unchanged)."""
+    if task:
+        row = session.execute(select(Task).where(Task.slug == task,
+                                                 Task.deleted_at.is_(None))).scalar_one_or_none()
+        if row is None:
+            raise InvalidData(f"no task '{task}'", code="unknown_task")
+        bench = session.get(Benchmark, row.benchmark_id)
+    else:
+        bench = default_benchmark(session, name=benchmark)
+    rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache)
+    task_ids = [session.execute(select(Task.id).where(Task.slug == task)).scalar_one()] \
+        if task else None
+    policy_ids = None
+    if policy:
+        pid = session.execute(select(Policy.id).where(
+            Policy.benchmark_id == bench.id, Policy.name == policy,
+            Policy.deleted_at.is_(None))).scalar_one_or_none()
+        if pid is None:
+            raise InvalidData(f"no policy '{policy}' in benchmark '{bench.name}'",
+                              code="unknown_policy")
+        policy_ids = [pid]
+    frame = trial_frame(session, benchmark_id=bench.id, task_ids=task_ids,
+                        policy_ids=policy_ids, with_text=True)
+    return scoring.TrialSet.from_frame(frame, rubric, source="database").to_csv()
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def _names(csv_text: str | None, rows: list[dict] | None) -> tuple[set[str], set[str]]:
+    """The task and policy names a payload mentions (a first, forgiving look)."""
+    tasks: set[str] = set()
+    policies: set[str] = set()
+    if rows is not None:
+        for r in rows:
+            if isinstance(r, dict):
+                tasks.add(str(r.get("task", "")).strip())
+                policies.add(str(r.get("policy", "")).strip())
+    elif csv_text is not None:
+        try:
+            for r in csv.DictReader(io.StringIO(csv_text), skipinitialspace=True):
+                r = {str(k).strip().lower(): v for k, v in r.items() if k is not None}
+                tasks.add(str(r.get("task") or "").strip())
+                policies.add(str(r.get("policy") or "").strip())
+        except csv.Error:
+            pass  # the scoring library reports the malformed CSV with its line
+    tasks.discard("")
+    policies.discard("")
+    return tasks, policies
+
+
+def _target_benchmark(session: Session, tasks: set[str], name: str | None) -> Benchmark:
+    if name:
+        return default_benchmark(session, name=name)
+    ids = set(session.execute(select(Task.benchmark_id).where(
+        Task.slug.in_(tasks), Task.deleted_at.is_(None))).scalars()) if tasks else set()
+    if len(ids) > 1:
+        raise InvalidData("the rows name tasks of several benchmarks; import one benchmark "
+                          "at a time", code="several_benchmarks")
+    if ids:
+        return session.get(Benchmark, ids.pop())
+    return default_benchmark(session, name=None)
+
+
+def _check_policy_name(name: str) -> None:
+    try:
+        check_name(name)
+    except ValueError as exc:
+        raise InvalidData(f"policy name {name!r} {exc}", code="invalid_name") from None
+    if len(name) > 200:
+        raise InvalidData("policy names are at most 200 characters", code="invalid_name")
+
+
+def _validate(csv_text: str | None, rows: list[dict] | None, rubric: scoring.Benchmark,
+              source: str) -> scoring.TrialSet:
+    if csv_text is not None:
+        if not csv_text.strip():
+            raise InvalidData("the CSV is empty; expected the header "
+                              "task,policy,trial,stage,score,intervention[,grader,notes]",
+                              code="empty_import")
+        return scoring.read_trials_csv(csv_text, rubric, source=source)
+    if not rows:
+        raise InvalidData("no rows to import", code="empty_import")
+    bad = [i for i, r in enumerate(rows) if not isinstance(r, dict)]
+    if bad:
+        raise InvalidData(f"row {bad[0]} is not an object", code="invalid_rows")
+    df = pd.DataFrame(rows)
+    for col in ("grader", "notes"):
+        if col in df.columns:
+            df[col] = df[col].fillna("").astype(str)
+    return scoring.TrialSet.from_frame(df, rubric, source=source, line_offset=0)
+
+
+def _ensure_policies(session: Session, benchmark_id: int, new: list[str]) -> dict[str, int]:
+    deleted = set(session.execute(select(Policy.name).where(
+        Policy.benchmark_id == benchmark_id, Policy.name.in_(new),
+        Policy.deleted_at.is_not(None))).scalars()) if new else set()
+    if deleted:
+        raise Conflict(f"polic(ies) {', '.join(sorted(deleted))} were deleted; their names "
+                       "cannot be reused", code="deleted_policy")
+    for name in new:
+        session.add(Policy(benchmark_id=benchmark_id, name=name))
+    session.flush()
+    return dict(session.execute(select(Policy.name, Policy.id).where(
+        Policy.benchmark_id == benchmark_id, Policy.deleted_at.is_(None))).all())
+
+
+def _target_campaigns(session: Session, frame: pd.DataFrame, task_ids: dict[str, int],
+                      policy_ids: dict[str, int], actor: User | None) -> dict[tuple, int]:
+    """The campaign of every (task, policy): its newest open one, or a new one."""
+    out: dict[tuple[str, str], int] = {}
+    now = utcnow()
+    problems = []
+    for (task, policy), group in frame.groupby(["task", "policy"], sort=False):
+        tid, pid = task_ids[task], policy_ids[policy]
+        cid = session.execute(select(Campaign.id).where(
+            Campaign.task_id == tid, Campaign.policy_id == pid, Campaign.status == "open",
+            Campaign.deleted_at.is_(None)).order_by(Campaign.id.desc()).limit(1)).scalar()
+        if cid is None:
+            camp = Campaign(name=f"{policy} on {task} (import {now:%Y-%m-%d})", task_id=tid,
+                            policy_id=pid, planned_trials=int(group["trial"].nunique()),
+                            created_by_id=actor.id if actor else None)
+            session.add(camp)
+            session.flush()
+            cid = camp.id
+        else:
+            wanted = [int(x) for x in np.unique(group["trial"].to_numpy())]
+            taken = set(session.execute(select(Trial.index).where(
+                Trial.campaign_id == cid, Trial.index.in_(wanted))).scalars())
+            problems += [{"task": task, "policy": policy, "trial": t, "campaign_id": cid}
+                         for t in sorted(taken)]
+        out[(task, policy)] = cid
+    if problems:
+        p = problems[0]
+        raise Conflict(
+            f"{len(problems)} trial(s) already exist, e.g. trial {p['trial']} of "
+            f"'{p['policy']}' on '{p['task']}' (campaign {p['campaign_id']}); nothing was "
+            "imported. Renumber the trials or freeze that campaign to import into a new one",
+            code="duplicate_trial_index", details={"problems": problems[:200]},
+        )
+    return out
+
+
+def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
+            batch: ImportBatch, actor: User | None) -> tuple[int, int]:
+    """Insert trials then their scores with executemany; returns (trials, stage scores)."""
+    keys = ["task", "policy", "trial"]
+    first = frame.drop_duplicates(keys)  # rows are sorted by task, policy, trial, stage
+    now = utcnow()
+    actor_id = actor.id if actor else None
+    trial_rows = [
+        {"campaign_id": campaigns[(t, p)], "index": int(n), "grader": str(g)[:200],
+         "import_id": batch.id, "created_by_id": actor_id, "created_at": now, "updated_at": now,
+         "version": 1, "initial_condition": "", "station": "", "video_url": "", "notes": ""}
+        for t, p, n, g in zip(first["task"], first["policy"], first["trial"], first["grader"],
+                              strict=True)
+    ]
+    ids: list[int] = []
+    for i in range(0, len(trial_rows), _CHUNK):
+        result = session.execute(
+            insert(Trial).returning(Trial.id, sort_by_parameter_order=True),
+            trial_rows[i:i + _CHUNK])
+        ids.extend(result.scalars().all())
+    trial_id = np.repeat(np.asarray(ids, dtype=np.int64),
+                         frame.groupby(keys, sort=False).size().to_numpy())
+    scores = [
+        {"trial_id": int(tid), "stage": int(st), "score": int(sc), "intervention": bool(iv),
+         "rationale": str(nt)}
+        for tid, st, sc, iv, nt in zip(trial_id, frame["stage"], frame["score"],
+                                       frame["intervention"], frame["notes"], strict=True)
+    ]
+    for i in range(0, len(scores), _CHUNK * 5):
+        session.execute(insert(StageScore), scores[i:i + _CHUNK * 5])
+    return len(ids), len(scores)

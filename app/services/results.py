@@ -1,0 +1,189 @@
+"""Numbers from stored trials: leaderboards and paper tables, computed by the scoring library.
+
+Trial scores are read with one lean SELECT of integers into a DataFrame (no ORM objects) and
+handed to ``scoring.TrialSet.from_frame``; results are cached per benchmark data version,
+which every write bumps (see ``_base.lock_benchmark``), so a repeated request costs a lookup.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import text
+from sqlmodel import Session, select
+
+import scoring
+from app.errors import InvalidData
+from app.models import Benchmark, Policy, Task
+from app.services._cache import ResultCache
+from app.services._rubric import scoring_benchmark
+from app.services.benchmarks import default_benchmark
+from app.services.tasks import get_task_row
+
+MEDIA_TYPES = {"json": "application/json", "csv": "text/csv; charset=utf-8",
+               "latex": "application/x-latex; charset=utf-8",
+               "md": "text/markdown; charset=utf-8"}
+
+_SCORES_SQL = """
+SELECT c.task_id, c.policy_id, tr.campaign_id, tr."index", s.stage, s.score, s.intervention{text}
+FROM stage_score s
+JOIN trial tr ON tr.id = s.trial_id
+JOIN campaign c ON c.id = tr.campaign_id
+JOIN task t ON t.id = c.task_id
+JOIN policy p ON p.id = c.policy_id
+WHERE t.benchmark_id = :benchmark_id AND tr.deleted_at IS NULL AND c.deleted_at IS NULL
+  AND t.deleted_at IS NULL AND p.deleted_at IS NULL{where}
+"""
+_COLUMNS = ["task_id", "policy_id", "campaign_id", "index", "stage", "score", "intervention"]
+
+
+@dataclass(frozen=True)
+class Rendered:
+    """A computed result, rendered once: the body and its media type."""
+
+    body: bytes
+    media_type: str
+
+
+def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
+                policy_ids: Sequence[int] | None = None, with_text: bool = False) -> pd.DataFrame:
+    """The tidy trial frame (task, policy, trial, stage, score, intervention[, grader, notes]).
+
+    ``trial`` numbers each (task, policy)'s trials across its campaigns: campaign by campaign
+    (oldest first), a campaign's indices shifted past the previous campaign's largest one.
+    """
+    where, params = "", {"benchmark_id": benchmark_id}
+    if task_ids is not None:
+        where += f" AND c.task_id IN ({_ints(task_ids)})"
+    if policy_ids is not None:
+        where += f" AND c.policy_id IN ({_ints(policy_ids)})"
+    sql = _SCORES_SQL.format(text=", tr.grader, s.rationale" if with_text else "", where=where)
+    rows = session.execute(text(sql), params).all()
+    columns = _COLUMNS + (["grader", "notes"] if with_text else [])
+    df = pd.DataFrame.from_records(rows, columns=columns, coerce_float=False)
+    tasks = dict(session.execute(select(Task.id, Task.slug)).all())
+    policies = dict(session.execute(select(Policy.id, Policy.name)).all())
+    out = pd.DataFrame({
+        "task": df["task_id"].map(tasks).astype(object),
+        "policy": df["policy_id"].map(policies).astype(object),
+        "trial": _trial_numbers(df),
+        "stage": df["stage"].astype(np.int64),
+        "score": df["score"].astype(np.int64),
+        "intervention": df["intervention"].astype(bool),
+    })
+    if with_text:
+        out["grader"] = df["grader"].astype(object)
+        out["notes"] = df["notes"].astype(object)
+    return out
+
+
+def _ints(values: Sequence[int]) -> str:
+    return ",".join(str(int(v)) for v in values) or "NULL"
+
+
+def _trial_numbers(df: pd.DataFrame) -> np.ndarray:
+    if df.empty:
+        return np.zeros(0, dtype=np.int64)
+    camp = (df.groupby("campaign_id", sort=True)
+            .agg(task_id=("task_id", "first"), policy_id=("policy_id", "first"),
+                 top=("index", "max")))
+    camp["offset"] = camp.groupby(["task_id", "policy_id"])["top"].cumsum() - camp["top"]
+    return (df["index"].to_numpy(np.int64)
+            + df["campaign_id"].map(camp["offset"]).to_numpy(np.int64))
+
+
+def load_trials(
+    session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
+    cache: ResultCache | None = None,
+) -> tuple[scoring.TrialSet, int, bool]:
+    """The stored trials as a validated TrialSet, its data version, and whether it is stable."""
+    bench, version = scoring_benchmark(session, benchmark_id=benchmark_id, cache=cache)
+    frame = trial_frame(session, benchmark_id=benchmark_id, task_ids=task_ids)
+    after = session.execute(select(Benchmark.data_version)
+                            .where(Benchmark.id == benchmark_id)).scalar_one()
+    return scoring.TrialSet.from_frame(frame, bench, source="database"), version, after == version
+
+
+def leaderboard(
+    session: Session, *, task: str, criterion: str | None = None, seed: int = 0,
+    cache: ResultCache | None = None,
+) -> Rendered:
+    """One task's leaderboard as JSON: rows (policy, role, n, HNS and CI, success, ties), meta."""
+    row = get_task_row(session, slug=task)
+    version = _version(session, row.benchmark_id)
+    key = ("leaderboard", row.benchmark_id, version, task, criterion, seed)
+
+    def compute() -> tuple[Rendered, bool]:
+        trials, v, stable = load_trials(session, benchmark_id=row.benchmark_id,
+                                        task_ids=[row.id], cache=cache)
+        if task not in trials.blocks:
+            body = {"task": task, "criterion": criterion, "rows": [],
+                    "meta": {"benchmark": trials.benchmark.name, "tasks": [task], "n_trials": 0}}
+        else:
+            table = scoring.leaderboard(trials, task=task, criterion=criterion, seed=seed)
+            body = {"task": task, "criterion": table.meta.get("criterion"), "rows": table.rows,
+                    "meta": table.meta}
+        return Rendered(_json(body), MEDIA_TYPES["json"]), stable and v == version
+
+    return _cached(cache, key, compute)
+
+
+def table(
+    session: Session, *, name: str, benchmark: str | None = None, task: str | None = None,
+    tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
+    reference: str | None = None, criterion: str = "success", fmt: str = "json",
+    seed: int = 0, cache: ResultCache | None = None,
+) -> Rendered:
+    """One of ``scoring.TABLES`` rendered as json (``{"rows", "meta"}``), csv, latex or md."""
+    if name not in scoring.TABLES:
+        raise scoring.UnknownNameError("table", name, list(scoring.TABLES))
+    if fmt not in scoring.FORMATS:
+        raise scoring.UnknownNameError("format", fmt, list(scoring.FORMATS))
+    anchor = task or (tasks[0] if tasks else None)
+    benchmark_id = (get_task_row(session, slug=anchor).benchmark_id if anchor
+                    else default_benchmark(session, name=benchmark).id)
+    version = _version(session, benchmark_id)
+    key = ("table", benchmark_id, version, name, task, tuple(tasks or ()),
+           tuple(policies or ()), reference, criterion, fmt, seed)
+
+    def compute() -> tuple[Rendered, bool]:
+        trials, v, stable = load_trials(session, benchmark_id=benchmark_id, cache=cache)
+        _check_policies(trials, policies)
+        built = scoring.build_table(name, trials, task=task, tasks=tasks, policies=policies,
+                                    reference=reference, criterion=criterion, seed=seed)
+        body = scoring.export(built, fmt)
+        return Rendered(body.encode("utf-8"), MEDIA_TYPES[fmt]), stable and v == version
+
+    return _cached(cache, key, compute)
+
+
+def _check_policies(trials: scoring.TrialSet, policies: Sequence[str] | None) -> None:
+    if not policies:
+        return
+    known = {p.name for p in trials.benchmark.policies}
+    for block in trials:
+        known.update(block.policies)
+    unknown = [p for p in policies if p not in known]
+    if unknown:
+        raise InvalidData(f"unknown policy '{unknown[0]}'", code="unknown_policy",
+                          details={"known": sorted(known)})
+
+
+def _version(session: Session, benchmark_id: int) -> int:
+    return session.execute(select(Benchmark.data_version)
+                           .where(Benchmark.id == benchmark_id)).scalar_one()
+
+
+def _cached(cache: ResultCache | None, key: tuple, compute) -> Rendered:
+    if cache is None:
+        return compute()[0]
+    return cache.get_or_compute(key, compute)
+
+
+def _json(body: dict) -> bytes:
+    return json.dumps(body, ensure_ascii=False, allow_nan=False,
+                      separators=(",", ":")).encode("utf-8")

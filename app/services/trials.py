@@ -1,0 +1,298 @@
+"""Trials and stage scores: record, read, edit with optimistic concurrency, soft-delete, history.
+
+Creating a trial with a client UUID that is already stored returns the stored trial: a client
+that lost the response can retry safely. Every change to a stored score is appended to the
+history with the old value, who changed it, when and why.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import func, insert
+from sqlmodel import Session, select
+
+from app.errors import Conflict, InvalidData, NotFound
+from app.models import (
+    Campaign,
+    HistoryEntry,
+    HistoryPublic,
+    ImportBatch,
+    Policy,
+    Stage,
+    StageScore,
+    StageScorePublic,
+    Task,
+    Trial,
+    TrialCreate,
+    TrialPublic,
+    TrialUpdate,
+    User,
+)
+from app.models._types import utcnow
+from app.services._base import check_version, commit, jsonable, lock_benchmark, record
+from app.services.campaigns import sees_policy
+
+_TRIAL_FIELDS = ("index", "grader", "started_at", "ended_at", "initial_condition", "station",
+                 "video_url", "notes")
+
+
+@dataclass(frozen=True)
+class _Context:
+    campaign: Campaign
+    task: Task
+    policy: Policy
+
+
+def create_trial(session: Session, *, data: TrialCreate, actor: User | None
+                 ) -> tuple[TrialPublic, bool]:
+    """Record a trial with one score per stage; returns (trial, created?)."""
+    uuid = str(data.client_uuid) if data.client_uuid else None
+    if uuid and (existing := _by_uuid(session, uuid)) is not None:
+        return get_trial(session, trial_id=existing, viewer=actor), False
+    benchmark_id = _benchmark_of_campaign(session, data.campaign_id)
+    lock_benchmark(session, benchmark_id)
+    # Under the lock: a concurrent retry with the same UUID has committed or not started.
+    if uuid and (existing := _by_uuid(session, uuid)) is not None:
+        commit(session)
+        return get_trial(session, trial_id=existing, viewer=actor), False
+    ctx = _context(session, data.campaign_id)
+    _ensure_open(ctx.campaign)
+    _check_scores(session, ctx.task, len(data.scores))
+    index = data.index or _next_index(session, ctx.campaign.id)
+    _ensure_free_index(session, ctx.campaign.id, index)
+    now = utcnow()
+    trial = Trial(
+        campaign_id=ctx.campaign.id, index=index, client_uuid=uuid,
+        grader=data.grader or (actor.username if actor else ""), started_at=data.started_at,
+        ended_at=data.ended_at, initial_condition=data.initial_condition, station=data.station,
+        video_url=data.video_url, notes=data.notes, created_by_id=actor.id if actor else None,
+        created_at=now, updated_at=now,
+    )
+    session.add(trial)
+    session.flush()
+    session.execute(insert(StageScore), [
+        {"trial_id": trial.id, "stage": i, "score": s.score, "intervention": s.intervention,
+         "rationale": s.rationale} for i, s in enumerate(data.scores, 1)
+    ])
+    commit(session)
+    scores = [StageScorePublic(stage=i, score=s.score, intervention=s.intervention,
+                               rationale=s.rationale) for i, s in enumerate(data.scores, 1)]
+    return _public(trial, ctx, scores, viewer=actor), True
+
+
+def get_trial(session: Session, *, trial_id: int, viewer: User | None,
+              include_deleted: bool = False) -> TrialPublic:
+    """One trial with its stage scores."""
+    trial = session.get(Trial, trial_id)
+    if trial is None or (trial.deleted_at is not None and not include_deleted):
+        raise NotFound(f"no trial with id {trial_id}")
+    ctx = _context(session, trial.campaign_id, include_deleted=True)
+    return _public(trial, ctx, _scores(session, [trial.id])[trial.id], viewer=viewer)
+
+
+def list_trials(
+    session: Session, *, viewer: User | None, campaign_id: int | None = None,
+    task: str | None = None, policy_id: int | None = None, offset: int = 0, limit: int = 100,
+) -> tuple[list[TrialPublic], int]:
+    """Trials (not deleted), filtered, by campaign then index."""
+    stmt = (select(Trial).join(Campaign, Campaign.id == Trial.campaign_id)
+            .where(Trial.deleted_at.is_(None), Campaign.deleted_at.is_(None)))
+    if campaign_id is not None:
+        stmt = stmt.where(Trial.campaign_id == campaign_id)
+    if task:
+        stmt = stmt.join(Task, Task.id == Campaign.task_id).where(Task.slug == task)
+    if policy_id is not None:
+        stmt = stmt.where(Campaign.policy_id == policy_id)
+    total = session.exec(select(func.count()).select_from(stmt.subquery())).one()
+    rows = list(session.exec(stmt.order_by(Trial.campaign_id, Trial.index)
+                             .offset(offset).limit(limit)).all())
+    scores = _scores(session, [t.id for t in rows])
+    contexts: dict[int, _Context] = {}
+    out = []
+    for t in rows:
+        if t.campaign_id not in contexts:
+            contexts[t.campaign_id] = _context(session, t.campaign_id, include_deleted=True)
+        out.append(_public(t, contexts[t.campaign_id], scores[t.id], viewer=viewer))
+    return out, int(total)
+
+
+def update_trial(
+    session: Session, *, trial_id: int, data: TrialUpdate, if_match: int | None,
+    actor: User | None,
+) -> TrialPublic:
+    """Edit a trial's fields and scores; a stale version gets 409, never a silent overwrite."""
+    campaign_id = _campaign_of_trial(session, trial_id)
+    lock_benchmark(session, _benchmark_of_campaign(session, campaign_id, include_deleted=True))
+    trial = session.get(Trial, trial_id, populate_existing=True)
+    check_version(trial, data.version if data.version is not None else if_match, what="trial")
+    ctx = _context(session, trial.campaign_id)
+    _ensure_open(ctx.campaign)
+    fields = data.model_dump(exclude_unset=True, include=set(_TRIAL_FIELDS))
+    fields = {k: v for k, v in fields.items() if v is not None or k in ("started_at", "ended_at")}
+    if fields.get("index", trial.index) != trial.index:
+        _ensure_free_index(session, trial.campaign_id, fields["index"])
+    changes = {}
+    for field, new in fields.items():
+        if getattr(trial, field) != new:
+            changes[field] = {"old": jsonable(getattr(trial, field)), "new": jsonable(new)}
+            setattr(trial, field, new)
+    if changes:
+        record(session, entity="trial", entity_id=trial.id, action="update", changes=changes,
+               actor=actor, reason=data.reason, trial_id=trial.id)
+    score_changes = _update_scores(session, trial, ctx.task, data, actor)
+    if changes or score_changes:
+        trial.version += 1
+        trial.updated_at = utcnow()
+    commit(session)
+    return get_trial(session, trial_id=trial_id, viewer=actor)
+
+
+def delete_trial(session: Session, *, trial_id: int, if_match: int | None, actor: User | None,
+                 reason: str = "") -> None:
+    """Soft-delete a trial: it leaves every table but stays in the database and its history."""
+    campaign_id = _campaign_of_trial(session, trial_id)
+    lock_benchmark(session, _benchmark_of_campaign(session, campaign_id, include_deleted=True))
+    trial = session.get(Trial, trial_id, populate_existing=True)
+    if if_match is not None:
+        check_version(trial, if_match, what="trial")
+    _ensure_open(session.get(Campaign, trial.campaign_id))
+    trial.deleted_at = utcnow()
+    trial.version += 1
+    record(session, entity="trial", entity_id=trial.id, action="delete", changes={},
+           actor=actor, reason=reason, trial_id=trial.id)
+    commit(session)
+
+
+def trial_history(session: Session, *, trial_id: int) -> list[HistoryPublic]:
+    """Everything that happened to a trial, oldest first, starting with its creation."""
+    trial = session.get(Trial, trial_id)
+    if trial is None:
+        raise NotFound(f"no trial with id {trial_id}")
+    creator = session.get(User, trial.created_by_id) if trial.created_by_id else None
+    origin = {}
+    if trial.import_id:
+        batch = session.get(ImportBatch, trial.import_id)
+        origin = {"import_id": batch.id, "source": batch.source}
+    first = HistoryPublic(
+        id=None, entity="trial", entity_id=trial.id, action="create", changes=origin,
+        actor=creator.username if creator else "cli", reason="", at=trial.created_at,
+    )
+    rows = session.exec(select(HistoryEntry).where(HistoryEntry.trial_id == trial_id)
+                        .order_by(HistoryEntry.id)).all()
+    return [first] + [HistoryPublic.model_validate(r, from_attributes=True) for r in rows]
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def _update_scores(session: Session, trial: Trial, task: Task, data: TrialUpdate,
+                   actor: User | None) -> int:
+    if data.scores is None:
+        return 0
+    _check_scores(session, task, len(data.scores))
+    rows = {s.stage: s for s in session.exec(
+        select(StageScore).where(StageScore.trial_id == trial.id))}
+    n = 0
+    for stage, new in enumerate(data.scores, 1):
+        row = rows[stage]
+        changes = {}
+        for field in ("score", "intervention", "rationale"):
+            if getattr(row, field) != getattr(new, field):
+                changes[field] = {"old": getattr(row, field), "new": getattr(new, field)}
+                setattr(row, field, getattr(new, field))
+        if changes:
+            changes["stage"] = stage
+            record(session, entity="stage_score", entity_id=row.id, action="update",
+                   changes=changes, actor=actor, reason=data.reason, trial_id=trial.id)
+            n += 1
+    return n
+
+
+def _by_uuid(session: Session, uuid: str) -> int | None:
+    return session.exec(select(Trial.id).where(Trial.client_uuid == uuid)).first()
+
+
+def _benchmark_of_campaign(session: Session, campaign_id: int,
+                           include_deleted: bool = False) -> int:
+    stmt = (select(Task.benchmark_id).join(Campaign, Campaign.task_id == Task.id)
+            .where(Campaign.id == campaign_id))
+    if not include_deleted:
+        stmt = stmt.where(Campaign.deleted_at.is_(None))
+    benchmark_id = session.exec(stmt).first()
+    if benchmark_id is None:
+        raise NotFound(f"no campaign with id {campaign_id}")
+    return benchmark_id
+
+
+def _campaign_of_trial(session: Session, trial_id: int) -> int:
+    campaign_id = session.exec(select(Trial.campaign_id).where(
+        Trial.id == trial_id, Trial.deleted_at.is_(None))).first()
+    if campaign_id is None:
+        raise NotFound(f"no trial with id {trial_id}")
+    return campaign_id
+
+
+def _context(session: Session, campaign_id: int, include_deleted: bool = False) -> _Context:
+    campaign = session.get(Campaign, campaign_id, populate_existing=True)
+    if campaign is None or (campaign.deleted_at is not None and not include_deleted):
+        raise NotFound(f"no campaign with id {campaign_id}")
+    return _Context(campaign, session.get(Task, campaign.task_id),
+                    session.get(Policy, campaign.policy_id))
+
+
+def _ensure_open(campaign: Campaign) -> None:
+    if campaign.status == "frozen":
+        raise Conflict(f"campaign {campaign.id} is frozen; a researcher can reopen it "
+                       "(PATCH status 'open') before trials change", code="campaign_frozen")
+
+
+def _check_scores(session: Session, task: Task, n_scores: int) -> None:
+    n_stages = session.exec(select(func.count(Stage.id)).where(
+        Stage.task_id == task.id, Stage.deleted_at.is_(None))).one()
+    if n_scores != n_stages:
+        raise InvalidData(
+            f"task '{task.slug}' has {n_stages} stages; send exactly one score per stage "
+            f"(got {n_scores})", code="wrong_stage_count",
+            details={"expected": n_stages, "got": n_scores},
+        )
+
+
+def _next_index(session: Session, campaign_id: int) -> int:
+    top = session.exec(select(func.max(Trial.index)).where(Trial.campaign_id == campaign_id)).one()
+    return int(top or 0) + 1
+
+
+def _ensure_free_index(session: Session, campaign_id: int, index: int) -> None:
+    taken = session.exec(select(Trial.id).where(
+        Trial.campaign_id == campaign_id, Trial.index == index)).first()
+    if taken is not None:
+        raise Conflict(f"campaign {campaign_id} already has a trial {index} (id {taken}); "
+                       "leave index out to get the next free one", code="duplicate_trial_index",
+                       details={"trial_id": taken})
+
+
+def _scores(session: Session, trial_ids: list[int]) -> dict[int, list[StageScorePublic]]:
+    out: dict[int, list[StageScorePublic]] = {t: [] for t in trial_ids}
+    if not trial_ids:
+        return out
+    for s in session.exec(select(StageScore).where(StageScore.trial_id.in_(trial_ids))
+                          .order_by(StageScore.trial_id, StageScore.stage)):
+        out[s.trial_id].append(StageScorePublic(stage=s.stage, score=s.score,
+                                                intervention=s.intervention,
+                                                rationale=s.rationale))
+    return out
+
+
+def _public(trial: Trial, ctx: _Context, scores: list[StageScorePublic], *,
+            viewer: User | None) -> TrialPublic:
+    return TrialPublic(
+        id=trial.id, campaign_id=trial.campaign_id, index=trial.index, task=ctx.task.slug,
+        policy=ctx.policy.name if sees_policy(viewer, ctx.campaign) else None,
+        client_uuid=trial.client_uuid, grader=trial.grader, started_at=trial.started_at,
+        ended_at=trial.ended_at, initial_condition=trial.initial_condition,
+        station=trial.station, video_url=trial.video_url, notes=trial.notes, scores=scores,
+        version=trial.version, created_at=trial.created_at, updated_at=trial.updated_at,
+        deleted_at=trial.deleted_at,
+    )
+
