@@ -19,6 +19,7 @@ def _register() -> None:
 
     register_scoring(cli)
     offline_cli.register(cli)
+    __import__("app.service_cli", fromlist=["register"]).register(cli)
 
 
 def main() -> None:

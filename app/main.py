@@ -91,8 +91,10 @@ def to_app_error(exc: Exception) -> AppError:
         error.status_code = exc.status_code
         return error
     if isinstance(exc, scoring.TrialDataError):
-        return InvalidData(str(exc).splitlines()[0] + ": " + "; ".join(
-            str(p) for p in exc.problems[:3]), code="invalid_trials", details={
+        shown = "; ".join(str(p) for p in exc.problems[:3])
+        more = f" (and {exc.total - 3} more)" if exc.total > 3 else ""
+        return InvalidData(f"{exc.total} problem(s) in {exc.source}: {shown}{more}",
+                           code="invalid_trials", details={
             "problems": [{"line": p.line, "field": p.field, "message": p.message}
                          for p in exc.problems],
             "total": exc.total, "source": exc.source})

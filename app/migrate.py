@@ -35,6 +35,11 @@ def upgrade(settings: Settings, *, engine: Engine | None = None, revision: str =
         command.upgrade(cfg, revision)
 
 
+def downgrade(settings: Settings, *, revision: str) -> None:
+    """Step the database back to ``revision`` ("base" removes every table)."""
+    command.downgrade(alembic_config(settings), revision)
+
+
 def current_revision(engine: Engine) -> str | None:
     """The revision the database is at (None for an empty database)."""
     with engine.connect() as conn:

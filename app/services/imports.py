@@ -62,7 +62,8 @@ def import_trials(
         raise InvalidData(
             f"unknown polic{'y' if len(new_policies) == 1 else 'ies'} "
             f"{', '.join(repr(p) for p in new_policies[:10])} in benchmark '{bench.name}'; "
-            "create them first or import with create_policies=true",
+            "create them first, or let the import create them (create_policies=true; "
+            "--create-policies on the command line)",
             code="unknown_policy", details={"unknown": new_policies, "known": sorted(known)},
         )
     for name in new_policies:
@@ -114,6 +115,8 @@ def export_trials_csv(
         policy_ids = [pid]
     frame = trial_frame(session, benchmark_id=bench.id, task_ids=task_ids,
                         policy_ids=policy_ids, with_text=True)
+    if frame.empty:
+        return ",".join(frame.columns) + "\n"
     return scoring.TrialSet.from_frame(frame, rubric, source="database").to_csv()
 
 

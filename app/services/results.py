@@ -99,13 +99,14 @@ def _trial_numbers(df: pd.DataFrame) -> np.ndarray:
 def load_trials(
     session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
     cache: ResultCache | None = None,
-) -> tuple[scoring.TrialSet, int, bool]:
-    """The stored trials as a validated TrialSet, its data version, and whether it is stable."""
+) -> tuple[scoring.TrialSet | None, int, bool]:
+    """The stored trials as a validated TrialSet (None if there are none), the data version
+    it reflects, and whether that version held while reading (only then is it cacheable)."""
     bench, version = scoring_benchmark(session, benchmark_id=benchmark_id, cache=cache)
     frame = trial_frame(session, benchmark_id=benchmark_id, task_ids=task_ids)
-    after = session.execute(select(Benchmark.data_version)
-                            .where(Benchmark.id == benchmark_id)).scalar_one()
-    return scoring.TrialSet.from_frame(frame, bench, source="database"), version, after == version
+    after = _version(session, benchmark_id)
+    trials = scoring.TrialSet.from_frame(frame, bench, source="database") if len(frame) else None
+    return trials, version, after == version
 
 
 def leaderboard(
@@ -120,9 +121,9 @@ def leaderboard(
     def compute() -> tuple[Rendered, bool]:
         trials, v, stable = load_trials(session, benchmark_id=row.benchmark_id,
                                         task_ids=[row.id], cache=cache)
-        if task not in trials.blocks:
+        if trials is None or task not in trials.blocks:
             body = {"task": task, "criterion": criterion, "rows": [],
-                    "meta": {"benchmark": trials.benchmark.name, "tasks": [task], "n_trials": 0}}
+                    "meta": {"tasks": [task], "n_trials": 0}}
         else:
             table = scoring.leaderboard(trials, task=task, criterion=criterion, seed=seed)
             body = {"task": task, "criterion": table.meta.get("criterion"), "rows": table.rows,
@@ -152,6 +153,9 @@ def table(
 
     def compute() -> tuple[Rendered, bool]:
         trials, v, stable = load_trials(session, benchmark_id=benchmark_id, cache=cache)
+        if trials is None:
+            raise InvalidData("there are no trials yet; record or import some first",
+                              code="no_trials")
         _check_policies(trials, policies)
         built = scoring.build_table(name, trials, task=task, tasks=tasks, policies=policies,
                                     reference=reference, criterion=criterion, seed=seed)

@@ -32,7 +32,6 @@ _POSTGRES_TRIGGERS = [
 
 
 def upgrade() -> None:
-
     op.create_table(
         "benchmark",
         sa.Column("name", sa.String(length=64), nullable=False),
@@ -340,7 +339,12 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-
+    if op.get_bind().dialect.name == "sqlite":
+        op.execute("DROP TRIGGER IF EXISTS history_no_update")
+        op.execute("DROP TRIGGER IF EXISTS history_no_delete")
+    else:
+        op.execute("DROP TRIGGER IF EXISTS history_append_only ON history")
+        op.execute("DROP FUNCTION IF EXISTS history_append_only()")
     op.drop_table("stage_score")
     with op.batch_alter_table("history", schema=None) as batch_op:
         batch_op.drop_index(batch_op.f("ix_history_trial_id"))

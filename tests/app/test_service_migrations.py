@@ -1,0 +1,85 @@
+"""The migrations create exactly the schema the models describe, on SQLite and PostgreSQL."""
+
+from __future__ import annotations
+
+import pytest
+import sqlalchemy as sa
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+from sqlmodel import SQLModel
+
+import app.models  # noqa: F401
+from app.db import create_db_engine
+from app.migrate import current_revision, downgrade, head_revision, upgrade
+from app.settings import Settings
+
+
+def _diff(engine) -> list:
+    with engine.connect() as conn:
+        ctx = MigrationContext.configure(conn, opts={"compare_type": True})
+        return compare_metadata(ctx, SQLModel.metadata)
+
+
+def test_models_and_migrations_agree(settings):
+    engine = create_db_engine(settings)
+    try:
+        assert current_revision(engine) == head_revision()
+        assert _diff(engine) == []
+    finally:
+        engine.dispose()
+
+
+def test_the_comparison_sees_a_missing_column(settings):
+    """The check above can fail: drop a column the models have and it reports it."""
+    engine = create_db_engine(settings)
+    try:
+        with engine.begin() as conn:
+            conn.execute(sa.text("ALTER TABLE checkpoint DROP COLUMN step"))
+        diff = _diff(engine)
+        assert any(d[0] == "add_column" and d[3].name == "step" for d in diff), diff
+    finally:
+        engine.dispose()
+
+
+def test_downgrade_and_upgrade_again(settings):
+    engine = create_db_engine(settings)
+    try:
+        downgrade(settings, revision="base")
+        assert current_revision(engine) is None
+        assert "trial" not in sa.inspect(engine).get_table_names()
+        upgrade(settings)
+        assert current_revision(engine) == head_revision()
+        assert _diff(engine) == []
+    finally:
+        engine.dispose()
+
+
+def test_history_is_append_only_in_the_database(settings):
+    engine = create_db_engine(settings)
+    try:
+        with engine.begin() as conn:
+            conn.execute(sa.text(
+                "INSERT INTO history (entity, entity_id, action, changes, actor, reason, at) "
+                "VALUES ('trial', 1, 'update', '{}', 'x', '', CURRENT_TIMESTAMP)"))
+        for statement in ("UPDATE history SET reason = 'rewritten'", "DELETE FROM history"):
+            with pytest.raises(sa.exc.DatabaseError, match="append-only"), engine.begin() as conn:
+                conn.execute(sa.text(statement))
+        with engine.connect() as conn:
+            assert conn.execute(sa.text("SELECT reason FROM history")).scalars().all() == [""]
+    finally:
+        engine.dispose()
+
+
+def test_sqlite_connections_use_wal_foreign_keys_and_a_busy_timeout(tmp_path):
+    settings = Settings(data_dir=tmp_path, secret_key="x", sqlite_busy_timeout_ms=4321)
+    upgrade(settings)
+    engine = create_db_engine(settings)
+    try:
+        with engine.connect() as conn:
+            pragma = lambda name: conn.exec_driver_sql(f"PRAGMA {name}").scalar()  # noqa: E731
+            assert pragma("journal_mode") == "wal"
+            assert pragma("foreign_keys") == 1
+            assert pragma("busy_timeout") == 4321
+        assert (tmp_path / "vitaceval.sqlite").is_file()
+    finally:
+        engine.dispose()
