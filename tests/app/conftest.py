@@ -181,3 +181,9 @@ def campaign(client, rubric, researcher) -> dict:
                     json={"task": "peg_insertion", "policy": "ViTacFormer"})
     assert r.status_code == 201, r.text
     return r.json()
+
+
+@pytest.fixture(scope="session")
+def paper_csv() -> Path:
+    """The reconstructed paper trials (tidy CSV) shipped with the scoring library."""
+    return PAPER_CSV

@@ -1,0 +1,110 @@
+"""Bulk import (CSV body, multipart file, JSON rows) and export: all-or-nothing, round trip."""
+
+from __future__ import annotations
+
+import io
+
+import pandas as pd
+from sqlalchemy import text
+
+API = "/api/v1"
+CSV = {"Content-Type": "text/csv"}
+
+
+def count(db, table: str) -> int:
+    return db.exec(text(f"SELECT count(*) FROM {table}")).one()[0]
+
+
+def test_paper_csv_round_trips_byte_for_byte(paper_csv, client, grader, rubric):
+    original = paper_csv.read_text(encoding="utf-8")
+    r = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=original)
+    assert r.status_code == 201, r.text
+    assert r.json()["trials"] == 350 and r.json()["stage_scores"] == 970
+    exported = client.get(f"{API}/exports/trials", headers=grader)
+    assert exported.status_code == 200
+    assert exported.headers["content-type"].startswith("text/csv")
+    assert exported.text == original
+
+
+def test_multipart_upload_and_filtered_export(paper_csv, client, grader, rubric):
+    original = paper_csv.read_bytes()
+    r = client.post(f"{API}/imports/trials", headers=grader,
+                    files={"file": ("paper.csv", original, "text/csv")})
+    assert r.status_code == 201, r.text
+    part = client.get(f"{API}/exports/trials?task=vase_wipe&policy=ACT", headers=grader).text
+    frame = pd.read_csv(io.StringIO(part))
+    assert set(frame["task"]) == {"vase_wipe"} and set(frame["policy"]) == {"ACT"}
+    full = pd.read_csv(io.BytesIO(original), keep_default_na=False)
+    want = full[(full.task == "vase_wipe") & (full.policy == "ACT")].reset_index(drop=True)
+    pd.testing.assert_frame_equal(pd.read_csv(io.StringIO(part), keep_default_na=False), want)
+
+
+def test_json_rows_import(client, grader, rubric, db):
+    rows = [{"task": "cap_twist", "policy": "ACT", "trial": t, "stage": s, "score": 2,
+             "intervention": s == 2, "grader": "sam", "notes": f"t{t}s{s}"}
+            for t in (1, 2) for s in (1, 2)]
+    r = client.post(f"{API}/imports/trials", headers=grader, json={"rows": rows})
+    assert r.status_code == 201, r.text
+    assert (r.json()["trials"], count(db, "stage_score")) == (2, 4)
+    back = pd.read_csv(io.StringIO(client.get(f"{API}/exports/trials", headers=grader).text))
+    assert list(back["notes"]) == ["t1s1", "t1s2", "t2s1", "t2s2"]
+    assert list(back["intervention"]) == [False, True, False, True]
+
+
+def test_one_bad_row_stores_nothing_and_names_its_line(paper_csv, client, grader, rubric, db):
+    lines = paper_csv.read_text().splitlines()
+    lines[700] = lines[700].rsplit(",", 4)[0] + ",7,false,paper,"
+    r = client.post(f"{API}/imports/trials", headers={**grader, **CSV},
+                    content="\n".join(lines) + "\n")
+    assert r.status_code == 422
+    err = r.json()["error"]
+    assert err["code"] == "invalid_trials"
+    assert err["details"]["problems"] == [
+        {"line": 701, "field": "score", "message": "'7' is not an integer score 0–3"}]
+    assert "line 701" in err["message"]
+    assert count(db, "trial") == 0 and count(db, "campaign") == 0
+
+
+def test_unknown_policy_is_an_error_unless_asked_to_create(client, grader, researcher,
+                                                          rubric, db):
+    body = ("task,policy,trial,stage,score,intervention\n"
+            "peg_insertion,Octo,1,1,3,false\npeg_insertion,Octo,1,2,3,false\n")
+    r = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=body)
+    assert r.status_code == 422 and r.json()["error"]["code"] == "unknown_policy"
+    assert "create_policies=true" in r.json()["error"]["message"]
+    r = client.post(f"{API}/imports/trials?create_policies=true", headers={**grader, **CSV},
+                    content=body)
+    assert r.status_code == 403
+    assert count(db, "trial") == 0
+    r = client.post(f"{API}/imports/trials?create_policies=true",
+                    headers={**researcher, **CSV}, content=body)
+    assert r.status_code == 201 and r.json()["created_policies"] == ["Octo"]
+    names = [p["name"] for p in client.get(f"{API}/policies?limit=50",
+                                           headers=grader).json()["items"]]
+    assert "Octo" in names
+
+
+def test_importing_the_same_trials_twice_is_a_conflict(paper_csv, client, grader, rubric, db):
+    body = paper_csv.read_text()
+    assert client.post(f"{API}/imports/trials", headers={**grader, **CSV},
+                       content=body).status_code == 201
+    r = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=body)
+    assert r.status_code == 409 and r.json()["error"]["code"] == "duplicate_trial_index"
+    assert len(r.json()["error"]["details"]["problems"]) == 200
+    assert count(db, "trial") == 350
+
+
+def test_new_trials_append_to_the_open_campaign(client, grader, rubric, db):
+    one = "task,policy,trial,stage,score,intervention\npeg_insertion,DP,{n},1,3,false\n" \
+          "peg_insertion,DP,{n},2,1,false\n"
+    for n in (1, 2):
+        r = client.post(f"{API}/imports/trials", headers={**grader, **CSV},
+                        content=one.format(n=n))
+        assert r.status_code == 201
+    assert count(db, "campaign") == 1 and count(db, "trial") == 2
+
+
+def test_export_with_no_trials_is_just_the_header(client, grader, rubric):
+    r = client.get(f"{API}/exports/trials", headers=grader)
+    assert r.status_code == 200
+    assert r.text == "task,policy,trial,stage,score,intervention,grader,notes\n"
