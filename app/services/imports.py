@@ -9,15 +9,15 @@ what was imported gives the same rows back.
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import io
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import insert, select
+from sqlalchemy import select
 from sqlmodel import Session
 
 import scoring
@@ -51,13 +51,14 @@ def import_trials(
     actor: User | None, cache: ResultCache | None = None,
 ) -> ImportReport:
     """Validate and store trial rows (CSV text or JSON rows) in one transaction."""
-    raw = csv_text if csv_text is not None else pd.DataFrame(rows or []).to_csv(index=False)
+    raw = csv_text if csv_text is not None else json.dumps(rows, sort_keys=True, default=str)
     digest = hashlib.sha256(raw.encode("utf-8", "surrogatepass")).hexdigest()
-    tasks_in, policies_in = _names(csv_text, rows)
-    bench = _target_benchmark(session, tasks_in, benchmark)
+    bench = _target_benchmark(session, csv_text, rows, benchmark)
     rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache)
+    trials = _validate(csv_text, rows, rubric, source)
+    frame = trials.to_frame()
     known = {p.name for p in rubric.policies}
-    new_policies = sorted(policies_in - known)
+    new_policies = sorted(set(frame["policy"].unique()) - known)
     if new_policies and not create_policies:
         raise InvalidData(
             f"unknown polic{'y' if len(new_policies) == 1 else 'ies'} "
@@ -68,8 +69,6 @@ def import_trials(
         )
     for name in new_policies:
         _check_policy_name(name)
-    trials = _validate(csv_text, rows, rubric, source)
-    frame = trials.to_frame()
     lock_benchmark(session, bench.id)
     policy_ids = _ensure_policies(session, bench.id, new_policies)
     task_ids = dict(session.execute(select(Task.slug, Task.id).where(
@@ -123,39 +122,36 @@ def export_trials_csv(
 # --- helpers ---------------------------------------------------------------------------------
 
 
-def _names(csv_text: str | None, rows: list[dict] | None) -> tuple[set[str], set[str]]:
-    """The task and policy names a payload mentions (a first, forgiving look)."""
-    tasks: set[str] = set()
-    policies: set[str] = set()
-    if rows is not None:
-        for r in rows:
-            if isinstance(r, dict):
-                tasks.add(str(r.get("task", "")).strip())
-                policies.add(str(r.get("policy", "")).strip())
-    elif csv_text is not None:
-        try:
-            for r in csv.DictReader(io.StringIO(csv_text), skipinitialspace=True):
-                r = {str(k).strip().lower(): v for k, v in r.items() if k is not None}
-                tasks.add(str(r.get("task") or "").strip())
-                policies.add(str(r.get("policy") or "").strip())
-        except csv.Error:
-            pass  # the scoring library reports the malformed CSV with its line
-    tasks.discard("")
-    policies.discard("")
-    return tasks, policies
-
-
-def _target_benchmark(session: Session, tasks: set[str], name: str | None) -> Benchmark:
+def _target_benchmark(session: Session, csv_text: str | None, rows: list[dict] | None,
+                      name: str | None) -> Benchmark:
+    """The named benchmark, the only one there is, or the one the rows' tasks belong to."""
     if name:
         return default_benchmark(session, name=name)
+    live = session.execute(select(Benchmark).where(Benchmark.deleted_at.is_(None))
+                           .limit(2)).scalars().all()
+    if len(live) <= 1:
+        return default_benchmark(session, name=None)
+    tasks = _task_names(csv_text, rows)
     ids = set(session.execute(select(Task.benchmark_id).where(
         Task.slug.in_(tasks), Task.deleted_at.is_(None))).scalars()) if tasks else set()
-    if len(ids) > 1:
-        raise InvalidData("the rows name tasks of several benchmarks; import one benchmark "
-                          "at a time", code="several_benchmarks")
-    if ids:
-        return session.get(Benchmark, ids.pop())
-    return default_benchmark(session, name=None)
+    if len(ids) != 1:
+        raise InvalidData("the rows name tasks of several benchmarks (or of none); import one "
+                          "benchmark at a time and say which with benchmark=NAME",
+                          code="several_benchmarks")
+    return session.get(Benchmark, ids.pop())
+
+
+def _task_names(csv_text: str | None, rows: list[dict] | None) -> set[str]:
+    """The task slugs a payload mentions (a first, forgiving look; validation comes later)."""
+    if rows is not None:
+        return {str(r.get("task", "")).strip() for r in rows if isinstance(r, dict)}
+    try:
+        head = pd.read_csv(io.StringIO(csv_text or ""), dtype=str, keep_default_na=False,
+                           skipinitialspace=True)
+        head.columns = [str(c).strip().lower() for c in head.columns]
+        return set(head["task"].str.strip()) if "task" in head.columns else set()
+    except (ValueError, pd.errors.ParserError):
+        return set()
 
 
 def _check_policy_name(name: str) -> None:
@@ -251,12 +247,15 @@ def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
         for t, p, n, g in zip(first["task"], first["policy"], first["trial"], first["grader"],
                               strict=True)
     ]
-    ids: list[int] = []
+    conn = session.connection()
     for i in range(0, len(trial_rows), _CHUNK):
-        result = session.execute(
-            insert(Trial).returning(Trial.id, sort_by_parameter_order=True),
-            trial_rows[i:i + _CHUNK])
-        ids.extend(result.scalars().all())
+        conn.execute(Trial.__table__.insert(), trial_rows[i:i + _CHUNK])
+    stored = pd.DataFrame(conn.execute(
+        select(Trial.campaign_id, Trial.index, Trial.id).where(Trial.import_id == batch.id)
+    ).all(), columns=["campaign_id", "index", "id"]).set_index(["campaign_id", "index"])["id"]
+    wanted = pd.MultiIndex.from_arrays(
+        [[r["campaign_id"] for r in trial_rows], [r["index"] for r in trial_rows]])
+    ids = stored.reindex(wanted).to_numpy(np.int64)
     trial_id = np.repeat(np.asarray(ids, dtype=np.int64),
                          frame.groupby(keys, sort=False).size().to_numpy())
     scores = [
@@ -266,5 +265,5 @@ def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
                                        frame["intervention"], frame["notes"], strict=True)
     ]
     for i in range(0, len(scores), _CHUNK * 5):
-        session.execute(insert(StageScore), scores[i:i + _CHUNK * 5])
+        conn.execute(StageScore.__table__.insert(), scores[i:i + _CHUNK * 5])
     return len(ids), len(scores)

@@ -149,9 +149,9 @@ def table(
                     else default_benchmark(session, name=benchmark).id)
     version = _version(session, benchmark_id)
     key = ("table", benchmark_id, version, name, task, tuple(tasks or ()),
-           tuple(policies or ()), reference, criterion, fmt, seed)
+           tuple(policies or ()), reference, criterion, seed)
 
-    def compute() -> tuple[Rendered, bool]:
+    def build() -> tuple[scoring.Table, bool]:
         trials, v, stable = load_trials(session, benchmark_id=benchmark_id, cache=cache)
         if trials is None:
             raise InvalidData("there are no trials yet; record or import some first",
@@ -159,10 +159,14 @@ def table(
         _check_policies(trials, policies)
         built = scoring.build_table(name, trials, task=task, tasks=tasks, policies=policies,
                                     reference=reference, criterion=criterion, seed=seed)
-        body = scoring.export(built, fmt)
-        return Rendered(body.encode("utf-8"), MEDIA_TYPES[fmt]), stable and v == version
+        return built, stable and v == version
 
-    return _cached(cache, key, compute)
+    def render() -> tuple[Rendered, bool]:
+        built = _cached(cache, key, build)
+        body = scoring.export(built, fmt).encode("utf-8")
+        return Rendered(body, MEDIA_TYPES[fmt]), True
+
+    return _cached(cache, (*key, fmt), render)
 
 
 def _check_policies(trials: scoring.TrialSet, policies: Sequence[str] | None) -> None:
@@ -182,7 +186,8 @@ def _version(session: Session, benchmark_id: int) -> int:
                            .where(Benchmark.id == benchmark_id)).scalar_one()
 
 
-def _cached(cache: ResultCache | None, key: tuple, compute) -> Rendered:
+def _cached(cache: ResultCache | None, key: tuple, compute):
+    """``compute()``'s value, through the cache when there is one."""
     if cache is None:
         return compute()[0]
     return cache.get_or_compute(key, compute)

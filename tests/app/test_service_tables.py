@@ -1,0 +1,101 @@
+"""Leaderboards and tables come from the scoring library unchanged, and recompute after writes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import scoring
+
+API = "/api/v1"
+
+
+@pytest.fixture(scope="module")
+def library(paper_csv) -> scoring.TrialSet:
+    """The same trials, read by the scoring library directly from the file."""
+    return scoring.read_trials_csv(paper_csv, scoring.load_benchmark(), source=paper_csv.name)
+
+
+def normalized(obj):
+    return json.loads(json.dumps(obj))
+
+
+@pytest.mark.parametrize(("task", "criterion"), [("peg_insertion", None),
+                                                 ("make_hamburger", "strict")])
+def test_leaderboard_is_the_librarys(client, viewer, paper, library, task, criterion):
+    url = f"{API}/tasks/{task}/leaderboard" + (f"?criterion={criterion}" if criterion else "")
+    r = client.get(url, headers=viewer)
+    assert r.status_code == 200 and r.headers["content-type"] == "application/json"
+    want = scoring.leaderboard(library, task=task, criterion=criterion)
+    body = r.json()
+    assert body["rows"] == normalized(want.rows)
+    assert body["meta"]["data_hash"] == want.meta["data_hash"]
+    assert body["meta"]["rubric_fingerprint"] == want.meta["rubric_fingerprint"]
+    top = body["rows"][0]
+    assert top["policy"] == "ViTacFormer" and top["best"] is True
+    for key in ("n", "hns", "hns_ci_low", "hns_ci_high", "tied_with_best", "role"):
+        assert key in top
+
+
+@pytest.mark.parametrize(("table", "query", "kwargs"), [
+    ("success-matrix", "", {}),
+    ("task-detail", "task=vase_wipe", {"task": "vase_wipe"}),
+    ("long-horizon", "task=make_hamburger", {"task": "make_hamburger"}),
+    ("ablation", "reference=ViTacFormer&tasks=peg_insertion,cap_twist",
+     {"reference": "ViTacFormer", "tasks": ["peg_insertion", "cap_twist"]}),
+    ("success-matrix", "policies=ACT&policies=ViTacFormer",
+     {"policies": ["ACT", "ViTacFormer"]}),
+])
+def test_tables_are_the_librarys_exports(client, viewer, paper, library, table, query, kwargs):
+    built = scoring.build_table(table, library, **kwargs)
+    for fmt in ("json", "csv", "latex", "md"):
+        r = client.get(f"{API}/tables/{table}?format={fmt}&{query}", headers=viewer)
+        assert r.status_code == 200, r.text
+        want = scoring.export(built, fmt)
+        if fmt == "json":
+            assert r.json() == json.loads(want) and set(r.json()) == {"rows", "meta"}
+        else:
+            assert r.text == want
+
+
+def test_a_new_trial_changes_the_leaderboard(client, grader, researcher, paper):
+    before = client.get(f"{API}/tasks/cap_twist/leaderboard", headers=grader).json()
+    n = {row["policy"]: row["n"] for row in before["rows"]}
+    camp = client.get(f"{API}/campaigns?task=cap_twist&limit=100", headers=researcher).json()
+    act = next(c for c in camp["items"] if c["policy"] == "ACT")
+    r = client.post(f"{API}/trials", headers=grader, json={
+        "campaign_id": act["id"], "scores": [{"score": 3}, {"score": 3}]})
+    assert r.status_code == 201 and r.json()["index"] == 11
+    after = client.get(f"{API}/tasks/cap_twist/leaderboard", headers=grader).json()
+    assert {row["policy"]: row["n"] for row in after["rows"]} == {**n, "ACT": n["ACT"] + 1}
+    matrix = client.get(f"{API}/tables/success-matrix", headers=grader).json()
+    cell = next(c for c in matrix["rows"] if c["task"] == "cap_twist" and c["policy"] == "ACT")
+    assert cell["success"]["success"] == {**cell["success"]["success"], "k": 5, "n": 11}
+
+
+def test_repeated_reads_come_from_the_cache(app, client, viewer, paper):
+    cache = app.state.cache
+    client.get(f"{API}/tasks/book_flip/leaderboard", headers=viewer)
+    hits = cache.hits
+    again = client.get(f"{API}/tasks/book_flip/leaderboard", headers=viewer)
+    assert again.status_code == 200 and cache.hits == hits + 1
+
+
+def test_unknown_names(client, viewer, paper):
+    r = client.get(f"{API}/tables/pie-chart", headers=viewer)
+    assert r.status_code == 422
+    r = client.get(f"{API}/tasks/peg_insertion/leaderboard?criterion=perfect", headers=viewer)
+    assert r.status_code == 404 and r.json()["error"]["details"]["known"] == ["success"]
+    r = client.get(f"{API}/tables/task-detail?task=peg_insertion&policies=Nobody",
+                   headers=viewer)
+    assert r.status_code == 422 and "Nobody" in r.json()["error"]["message"]
+    r = client.get(f"{API}/tables/task-detail", headers=viewer)
+    assert r.status_code == 422 and "choose a task" in r.json()["error"]["message"]
+
+
+def test_tables_without_trials_say_so(client, viewer, rubric):
+    r = client.get(f"{API}/tables/success-matrix", headers=viewer)
+    assert r.status_code == 422 and r.json()["error"]["code"] == "no_trials"
+    lb = client.get(f"{API}/tasks/peg_insertion/leaderboard", headers=viewer)
+    assert lb.status_code == 200 and lb.json()["rows"] == []
