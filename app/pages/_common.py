@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from fastapi import Request
 
+from app.errors import NotFound
+from app.models._types import MAX_ID
 from app.services._cache import ResultCache
 
 
@@ -20,3 +22,10 @@ def secret(request: Request) -> str:
 def cache(request: Request) -> ResultCache | None:
     """The app's result cache."""
     return getattr(request.app.state, "cache", None)
+
+
+def checked_id(value: int) -> int:
+    """An id from a URL, or 404 when it cannot be one."""
+    if not 1 <= value <= MAX_ID:
+        raise NotFound(f"no such id {value}")
+    return value

@@ -10,10 +10,10 @@ from pydantic import ValidationError
 from starlette.datastructures import FormData
 
 from app.deps import SessionDep
-from app.errors import AppError, NotFound
+from app.errors import AppError
 from app.models import StageScoreBase, TrialCreate, TrialUpdate
 from app.models._types import MAX_ID
-from app.pages._common import cache, secret
+from app.pages._common import cache, checked_id, secret
 from app.pages._deps import PageGrader
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
@@ -27,7 +27,7 @@ _DETAILS = ("initial_condition", "video_url", "notes", "station")
 def grade_form(request: Request, campaign_id: int, session: SessionDep, user: PageGrader,
                saved: int | None = None):
     """The grading form for the next trial of a campaign."""
-    ctx = pages_support.grading_context(session, campaign_id=_id(campaign_id), viewer=user,
+    ctx = pages_support.grading_context(session, campaign_id=checked_id(campaign_id), viewer=user,
                                         secret=secret(request))
     saved_uuid = _saved_uuid(session, saved, campaign_id, user)
     return _form_page(request, ctx, values={}, client_uuid=str(uuid.uuid4()),
@@ -38,7 +38,7 @@ def grade_form(request: Request, campaign_id: int, session: SessionDep, user: Pa
 async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
                        user: PageGrader):
     """Store a graded trial (retrying with the same form is safe: the client UUID dedupes)."""
-    campaign_id = _id(campaign_id)
+    campaign_id = checked_id(campaign_id)
     form = await request.form()
     ctx = pages_support.grading_context(session, campaign_id=campaign_id, viewer=user,
                                         secret=secret(request))
@@ -68,7 +68,7 @@ async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
 @router.get("/trials/{trial_id}/edit")
 def edit_form(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
     """A stored trial in the grading form, with its history; saving asks for a reason."""
-    trial = trials.get_trial(session, trial_id=_id(trial_id), viewer=user)
+    trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
     ctx = pages_support.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
                                         secret=secret(request))
     return _edit_page(request, session, ctx, trial, values=_trial_values(trial))
@@ -77,7 +77,7 @@ def edit_form(request: Request, trial_id: int, session: SessionDep, user: PageGr
 @router.post("/trials/{trial_id}/edit")
 async def save_edit(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
     """Save an edit of a trial; the reason goes into its history."""
-    trial = trials.get_trial(session, trial_id=_id(trial_id), viewer=user)
+    trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
     ctx = pages_support.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
                                         secret=secret(request))
     form = await request.form()
@@ -212,9 +212,3 @@ def _int(value: Any) -> int | None:
     except (ValueError, TypeError):
         return None
     return number if 1 <= number <= MAX_ID else None
-
-
-def _id(value: int) -> int:
-    if not 1 <= value <= MAX_ID:
-        raise NotFound(f"no such id {value}")
-    return value

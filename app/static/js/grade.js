@@ -99,7 +99,7 @@ function init(form) {
       if (failsKnown) state = "no";
       else if (done) state = "yes";
       el.className = `verdict ${state}`;
-      el.textContent = state === "yes" ? "✓ success" : state === "no" ? "✗ not met" : "–";
+      el.textContent = state === "yes" ? "✓ met" : state === "no" ? "✗ not met" : "–";
     }
   }
 

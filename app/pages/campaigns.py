@@ -1,0 +1,136 @@
+"""Campaigns: list, create (with the power planner beside the form), progress, freeze."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+
+from app.deps import SessionDep
+from app.errors import AppError, InvalidData
+from app.models import CampaignCreate, CampaignUpdate
+from app.pages._common import cache, checked_id, secret
+from app.pages._deps import PageReader, PageResearcher
+from app.pages._render import redirect, render
+from app.pages._route import PageRoute
+from app.services import campaigns as campaign_service
+from app.services import pages_support, trials
+
+router = APIRouter(route_class=PageRoute, include_in_schema=False)
+Rate = Annotated[float, Query(ge=0, le=1)]
+PAGE = 100
+
+
+@router.get("/campaigns")
+def campaign_list(request: Request, session: SessionDep, user: PageReader,
+                  status: str = "open", task: str | None = None):
+    """Campaigns with their progress; open ones first."""
+    chosen = status if status in ("open", "frozen", "all") else "open"
+    rows = pages_support.campaign_rows(session, viewer=user, secret=secret(request),
+                                       status=None if chosen == "all" else chosen, task=task)
+    return render(request, "campaigns/list.html", {"rows": rows, "status": chosen, "task": task})
+
+
+@router.get("/campaigns/planner.json")
+def planner(_: PageReader, p_a: Rate = 0.9, p_b: Rate = 0.5,
+            n: Annotated[int, Query(ge=1, le=100_000)] = 10):
+    """The power planner: power at n trials per arm and the n that 80% power needs."""
+    return JSONResponse(pages_support.power_plan(p_a=p_a, p_b=p_b, n=n).to_dict())
+
+
+@router.get("/campaigns/new")
+def new_campaign(request: Request, session: SessionDep, user: PageResearcher,
+                 task: str | None = None, policy: str | None = None, p_a: Rate = 0.9,
+                 p_b: Rate = 0.5, n: Annotated[int, Query(ge=1, le=100_000)] = 10,
+                 plan: bool = False):
+    """The form; ``plan=1`` also computes the planner's answer without JavaScript."""
+    values = {"task": task or "", "policy": policy or "", "planned_trials": n, "blind": False}
+    return _form(request, session, values=values, p_a=p_a, p_b=p_b, n=n, plan=plan)
+
+
+@router.post("/campaigns/new")
+async def create_campaign(request: Request, session: SessionDep, user: PageResearcher):
+    """Create the campaign; a refused form comes back filled in with the reason."""
+    form = await request.form()
+    values = {
+        "task": str(form.get("task", "")), "policy": str(form.get("policy", "")),
+        "name": str(form.get("name", "")).strip(), "notes": str(form.get("notes", "")).strip(),
+        "planned_trials": str(form.get("planned_trials", "10")), "blind": bool(form.get("blind")),
+        "checkpoint_id": str(form.get("checkpoint_id", "")),
+    }
+    try:
+        data = CampaignCreate(
+            task=values["task"], policy=values["policy"], name=values["name"] or None,
+            planned_trials=_int(values["planned_trials"], "planned trials"),
+            blind=values["blind"], notes=values["notes"],
+            checkpoint_id=_int(values["checkpoint_id"], "checkpoint") or None)
+        row = campaign_service.create_campaign(session, data=data, actor=user)
+    except ValidationError as exc:
+        return _form(request, session, values=values, error=_message(exc), status_code=422)
+    except AppError as exc:
+        session.rollback()
+        return _form(request, session, values=values, error=exc.message,
+                     status_code=exc.status_code)
+    return redirect(request, f"/campaigns/{row.id}", flash=f"Campaign “{row.name}” is open.")
+
+
+@router.get("/campaigns/{campaign_id}")
+def campaign_page(request: Request, campaign_id: int, session: SessionDep, user: PageReader,
+                  offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0):
+    """Progress, the trials so far (HNS and criteria from the server) and freeze / reopen."""
+    row = pages_support.campaign_row(session, campaign_id=checked_id(campaign_id),
+                                     viewer=user, secret=secret(request))
+    items, total = trials.list_trials(session, viewer=user, campaign_id=row.id, offset=offset,
+                                      limit=PAGE)
+    outcomes = pages_support.trial_outcomes(session, task_slug=row.task, items=items,
+                                            cache=cache(request))
+    return render(request, "campaigns/detail.html", {
+        "c": row, "outcomes": outcomes, "total": total, "offset": offset, "page": PAGE,
+        "criteria": list(outcomes[0].criteria) if outcomes else [],
+    })
+
+
+@router.post("/campaigns/{campaign_id}/status")
+async def set_status(request: Request, campaign_id: int, session: SessionDep,
+                     user: PageResearcher):
+    """Freeze (no more trials or edits) or reopen a campaign."""
+    form = await request.form()
+    status = str(form.get("status", ""))
+    if status not in ("open", "frozen"):
+        raise InvalidData("status must be 'open' or 'frozen'")
+    data = CampaignUpdate(status=status, version=_int(str(form.get("version", "")), "version"),
+                          reason=str(form.get("reason", "")).strip())
+    campaign_service.update_campaign(session, campaign_id=checked_id(campaign_id),
+                              data=data, if_match=None, actor=user)
+    verb = "frozen: its numbers are final" if status == "frozen" else "open again"
+    return redirect(request, f"/campaigns/{campaign_id}", flash=f"The campaign is {verb}.")
+
+
+def _form(request: Request, session, *, values: dict, p_a: float = 0.9, p_b: float = 0.5,
+          n: int | None = None, plan: bool = False, error: str | None = None,
+          status_code: int = 200):
+    n = n or _int(str(values.get("planned_trials") or 10), "planned trials", default=10)
+    tasks = pages_support.task_rows(session)
+    return render(request, "campaigns/new.html", {
+        "values": values, "tasks": tasks, "policies": pages_support.policy_choices(session),
+        "error": error, "p_a": p_a, "p_b": p_b, "n": n,
+        "plan": pages_support.power_plan(p_a=p_a, p_b=p_b, n=n) if plan else None,
+    }, status_code=status_code)
+
+
+def _int(value: str, what: str, default: int | None = None) -> int | None:
+    value = (value or "").strip()
+    if not value:
+        return default
+    try:
+        return int(value)
+    except ValueError:
+        raise InvalidData(f"{what} must be a whole number, not '{value[:20]}'") from None
+
+
+def _message(exc: ValidationError) -> str:
+    first = exc.errors()[0]
+    where = ".".join(str(x) for x in first.get("loc", ()))
+    return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}"
