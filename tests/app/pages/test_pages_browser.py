@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import httpx
 import pytest
@@ -81,7 +82,7 @@ def test_latex_export_downloads_the_apis_bytes(page_for, live_server):
         link.click()
     download = info.value
     assert download.suggested_filename == "success-matrix.tex"
-    body = open(download.path(), "rb").read()
+    body = Path(download.path()).read_bytes()
     query = link.get_attribute("href").split("?", 1)[1]
     from_api = api(live_server, f"/tables/success-matrix?format=latex&{query}")
     assert from_api.status_code == 200
