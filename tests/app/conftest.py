@@ -6,10 +6,16 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import httpx
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, text
@@ -187,3 +193,73 @@ def campaign(client, rubric, researcher) -> dict:
 def paper_csv() -> Path:
     """The reconstructed paper trials (tidy CSV) shipped with the scoring library."""
     return PAPER_CSV
+
+
+class LiveServer:
+    """The app in a real uvicorn process on a free port, configured through the environment."""
+
+    def __init__(self, settings: Settings, log_path: Path) -> None:
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            self.port = sock.getsockname()[1]
+        self.url = f"http://127.0.0.1:{self.port}"
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "VITACEVAL_DATA_DIR": str(settings.data_dir),
+               "VITACEVAL_DATABASE_URL": settings.database_url or "",
+               "VITACEVAL_SECRET_KEY": "test-secret-key",
+               "VITACEVAL_MAX_UPLOAD_BYTES": str(64 * 1024 * 1024)}
+        self.log_path = log_path
+        self._log = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
+             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
+            cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+        self._wait_ready()
+
+    def _wait_ready(self, timeout: float = 30) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                break
+            try:
+                if httpx.get(f"{self.url}/api/v1/health", timeout=1).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        self.stop()
+        raise RuntimeError(f"uvicorn did not start:\n{self.log()}")
+
+    def log(self) -> str:
+        """What the server printed."""
+        return self.log_path.read_text(errors="replace")
+
+    def kill(self) -> None:
+        """SIGKILL: no shutdown, no cleanup, like a power cut of the process."""
+        os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(10)
+
+    def stop(self) -> None:
+        """Stop the server (gracefully, then firmly)."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+        self._log.close()
+
+
+@pytest.fixture
+def live_server(settings, tmp_path) -> Iterator[Callable[[], LiveServer]]:
+    """Start uvicorn processes on the test's database; all are stopped afterwards."""
+    started: list[LiveServer] = []
+
+    def start() -> LiveServer:
+        server = LiveServer(settings, tmp_path / f"uvicorn-{len(started)}.log")
+        started.append(server)
+        return server
+
+    yield start
+    for server in started:
+        server.stop()
