@@ -21,6 +21,7 @@ from sqlalchemy.engine import make_url
 
 API = "/api/v1"
 CLIENTS, TRIALS = 16, 50
+REVOKE_TOKEN = ("DELETE", f"{API}/auth/tokens/{{token_id}}")
 
 
 def stored(settings, sql: str):
@@ -149,7 +150,7 @@ def test_fuzzing_the_openapi_finds_no_server_errors(live_server, admin, paper, c
     operations = 0
     for result in schema.get_all_operations():
         operation = result.ok()
-        if (operation.method.upper(), operation.path) == ("DELETE", f"{API}/auth/tokens/{{token_id}}"):
+        if (operation.method.upper(), operation.path) == REVOKE_TOKEN:
             continue  # revoking the fuzzer's own token would turn the rest into 401s
         operations += 1
 
