@@ -40,8 +40,12 @@ def _fail(message: str) -> typer.Exit:
 
 def table(
     name: Annotated[TableName, typer.Argument(help="Which table to build.")],
-    trials: Annotated[Path, typer.Option("--trials", help="Tidy trial CSV: task,policy,trial,stage,score,intervention")],
-    benchmark: Annotated[str, typer.Option(help="Built-in benchmark name or a benchmark TOML file.")] = scoring.DEFAULT_BENCHMARK,
+    trials: Annotated[
+        Path, typer.Option("--trials", help="Tidy trial CSV: task,policy,trial,stage,score,intervention")
+    ],
+    benchmark: Annotated[
+        str, typer.Option(help="Built-in benchmark name or a benchmark TOML file.")
+    ] = scoring.DEFAULT_BENCHMARK,
     task: Annotated[str | None, typer.Option(help="Task slug (task-detail, long-horizon).")] = None,
     tasks: Annotated[str | None, typer.Option(help="Comma-separated task slugs (success-matrix, ablation).")] = None,
     policies: Annotated[str | None, typer.Option(help="Comma-separated policy names to include.")] = None,
@@ -49,9 +53,13 @@ def table(
     criterion: Annotated[str, typer.Option(help="Success criterion name.")] = "success",
     fmt: Annotated[Format, typer.Option("--format", help="Output format.")] = Format.md,
     ci: Annotated[bool, typer.Option("--ci/--no-ci", help="Print intervals in cells.")] = False,
-    digits: Annotated[int | None, typer.Option(min=0, max=6, help="Decimals for HNS (stage means get one fewer).")] = None,
+    digits: Annotated[
+        int | None, typer.Option(min=0, max=6, help="Decimals for HNS (stage means get one fewer).")
+    ] = None,
     truncate: Annotated[bool, typer.Option(help="Truncate instead of rounding.")] = False,
-    highlight: Annotated[Highlight, typer.Option(help="Best cells: bold, paper (bold + green), none.")] = Highlight.bold,
+    highlight: Annotated[
+        Highlight, typer.Option(help="Best cells: bold, paper (bold + green), none.")
+    ] = Highlight.bold,
     caption: Annotated[str | None, typer.Option(help="Caption (default states n per cell and methods).")] = None,
     seed: Annotated[int, typer.Option(help="Bootstrap seed.")] = 0,
 ) -> None:
@@ -60,11 +68,18 @@ def table(
         bm = scoring.load_benchmark(benchmark)
         data = scoring.read_trials_csv(trials, bm)
         built = scoring.build_table(
-            name.value, data, task=task, tasks=_split(tasks), policies=_split(policies),
-            reference=reference, criterion=criterion, seed=seed,
+            name.value,
+            data,
+            task=task,
+            tasks=_split(tasks),
+            policies=_split(policies),
+            reference=reference,
+            criterion=criterion,
+            seed=seed,
         )
-        out = scoring.export(built, fmt.value, ci=ci, digits=digits, truncate=truncate,
-                             highlight=highlight.value, caption=caption)
+        out = scoring.export(
+            built, fmt.value, ci=ci, digits=digits, truncate=truncate, highlight=highlight.value, caption=caption
+        )
     except scoring.ScoringError as exc:
         raise _fail(str(exc)) from None
     sys.stdout.write(out)

@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from functools import lru_cache
+from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -65,7 +65,7 @@ def load_benchmark(name_or_path: str | Path = DEFAULT_BENCHMARK) -> Benchmark:
     return parse_benchmark(path.read_text(encoding="utf-8"), source=str(path))
 
 
-@lru_cache(maxsize=None)
+@cache
 def _builtin(name: str) -> Benchmark:
     text = resources.files("scoring").joinpath(f"data/{name}.toml").read_text("utf-8")
     return parse_benchmark(text, source=f"<builtin {name}>")

@@ -19,6 +19,11 @@ _LATEX_SPECIAL = {
     "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
     "<": r"\textless{}", ">": r"\textgreater{}", "|": r"\textbar{}",
 }
+# Symbols our own headers and captions use, spelled so plain pdflatex needs no extra packages.
+_UNICODE_LATEX = {
+    "α": r"$\alpha$", "Δ": r"$\Delta$", "–": "--", "—": "---", "≥": r"$\geq$", "≤": r"$\leq$",
+    "±": r"$\pm$", "°": r"$^{\circ}$", "×": r"$\times$", "−": "-",
+}
 
 
 @dataclass(frozen=True)
@@ -128,6 +133,8 @@ def _latex(table: Table, opts: ExportOptions) -> str:
         position_float="centering", caption=latex_escape(caption),
         label=opts.label or f"tab:{table.name}",
     )
+    for symbol, command in _UNICODE_LATEX.items():
+        body = body.replace(symbol, command)
     head = f"% {provenance_comment(table)}\n" if opts.comment else ""
     return head + body
 

@@ -19,8 +19,8 @@ from ._rubric import Benchmark, Task
 from ._scores import CellSummary, interval_methods, summarize
 from ._stats import (
     CONFIDENCE,
-    NEWCOMBE,
     N_RESAMPLES,
+    NEWCOMBE,
     bootstrap_diff_ci,
     comparison_method,
     exact_test_pvalue,

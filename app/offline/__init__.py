@@ -1,1 +1,4 @@
-"""Offline evaluation of checkpoints on held-out episodes (torch). The web process never imports this package's torch-using modules."""
+"""Offline evaluation of checkpoints on held-out episodes (torch).
+
+The web process never imports the torch-using modules of this package.
+"""

@@ -46,7 +46,7 @@ def test_valid_file_gives_effective_scores_and_hns(seed_benchmark):
 def test_bad_value_names_line_and_field(seed_benchmark, row, line, field, words):
     rows = [*GOOD[:3], row]
     found = problems(csv_text(rows), seed_benchmark)
-    assert any(l == line and f == field and words in m for l, f, m in found), found
+    assert any(ln == line and f == field and words in m for ln, f, m in found), found
 
 
 def test_missing_stage_and_duplicate(seed_benchmark):
