@@ -25,6 +25,7 @@ from ._scores import CellSummary, Rate, summarize, trial_results
 from ._stats import (
     PowerResult,
     bootstrap_mean_ci,
+    compare_rates,
     exact_test_pvalue,
     holm_adjust,
     newcombe_diff_ci,
@@ -75,6 +76,7 @@ __all__ = [
     "benchmark_from_dict",
     "bootstrap_mean_ci",
     "build_table",
+    "compare_rates",
     "exact_test_pvalue",
     "export",
     "holm_adjust",

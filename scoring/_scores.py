@@ -50,7 +50,7 @@ class CellSummary:
     hns_std: float
     hns_ci_low: float
     hns_ci_high: float
-    hns_values: tuple[float, ...]
+    hns_values: np.ndarray  # per-trial HNS, read-only view
     success: dict[str, Rate]
     interventions: int
     intervention_stages: int
@@ -69,7 +69,7 @@ class CellSummary:
             "stage_stds": [_num(x) for x in self.stage_stds],
             "hns": _num(self.hns), "hns_std": _num(self.hns_std),
             "hns_ci_low": _num(self.hns_ci_low), "hns_ci_high": _num(self.hns_ci_high),
-            "hns_values": [_num(x) for x in self.hns_values],
+            "hns_values": [float(x) for x in self.hns_values],
             "success": {name: r.to_dict() for name, r in self.success.items()},
             "interventions": self.interventions, "intervention_rate": _num(self.intervention_rate),
             "intervention_stages": self.intervention_stages,
@@ -99,13 +99,14 @@ def trial_results(trials: TrialSet) -> pd.DataFrame:
 
 def summarize(
     trials: TrialSet, *, tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
-    intervals: bool = True, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
-    seed: int = 0,
+    intervals: bool = True, bootstrap: bool = True, confidence: float = CONFIDENCE,
+    n_resamples: int = N_RESAMPLES, seed: int = 0,
 ) -> list[CellSummary]:
     """Summaries per (task, policy) for the chosen tasks and policies, in benchmark order.
 
     Stage means and HNS are means over trials of effective scores; HNS intervals are BCa
-    bootstrap (seeded), success intervals Wilson. ``intervals=False`` leaves intervals NaN.
+    bootstrap (seeded), success intervals Wilson. ``intervals=False`` leaves intervals NaN;
+    ``bootstrap=False`` skips only the HNS intervals.
     """
     cells: list[CellSummary] = []
     hns_samples: list[np.ndarray] = []
@@ -117,7 +118,7 @@ def summarize(
         for cell, values in _summarize_block(block, policies, intervals, confidence):
             cells.append(cell)
             hns_samples.append(values)
-    if intervals and cells:
+    if intervals and bootstrap and cells:
         low, high = bootstrap_mean_ci(hns_samples, confidence=confidence, n_resamples=n_resamples,
                                       seed=seed)
         cells = [_with_hns_ci(c, lo, hi) for c, lo, hi in zip(cells, low, high, strict=True)]
@@ -132,47 +133,43 @@ def interval_methods(*, n_resamples: int = N_RESAMPLES, seed: int = 0,
 
 
 def _summarize_block(block: TaskScores, policies, intervals: bool, confidence: float):
-    chosen = [p for p in block.policies if policies is None or p in policies]
-    if not chosen:
+    """Yield (cell, per-trial HNS) for one task; all arithmetic is vectorised over policies."""
+    wanted = None if policies is None else set(policies)
+    if wanted is not None and not wanted.intersection(block.policies):
         return
     b = block.bounds
-    starts = b[:-1]
-    n = np.diff(b)
+    starts, n = b[:-1], np.diff(b)
     eff = block.effective.astype(np.float64)
-    sums = np.add.reduceat(eff, starts, axis=0) if len(eff) else eff
-    sq = np.add.reduceat(eff * eff, starts, axis=0)
+    means = np.add.reduceat(eff, starts, axis=0) / n[:, None]
+    var = np.add.reduceat(eff * eff, starts, axis=0) / n[:, None] - means**2
+    stds = np.sqrt(np.maximum(var, 0) * (n / np.maximum(n - 1, 1))[:, None])
     hns = block.hns
-    hns_sum = np.add.reduceat(hns, starts)
-    hns_sq = np.add.reduceat(hns * hns, starts)
-    crit = {c.name: np.add.reduceat(block.success(c.name).astype(np.int64), starts)
-            for c in block.task.criteria}
-    any_iv = np.add.reduceat(block.intervention.any(axis=1).astype(np.int64), starts)
-    iv_stages = np.add.reduceat(block.intervention.sum(axis=1).astype(np.int64), starts)
-    k_all = np.stack(list(crit.values()))
+    h_mean = np.add.reduceat(hns, starts) / n
+    h_var = np.add.reduceat(hns * hns, starts) / n - h_mean**2
+    h_std = np.sqrt(np.maximum(h_var, 0) * n / np.maximum(n - 1, 1))
+    names = block.task.criterion_names
+    k_all = np.stack([np.add.reduceat(block.success(c).astype(np.int64), starts) for c in names])
     if intervals:
         lo_all, hi_all = wilson_interval(k_all, np.broadcast_to(n, k_all.shape), confidence)
     else:
         lo_all = hi_all = np.full(k_all.shape, np.nan)
-    names = list(crit)
-    for i, policy in enumerate(block.policies):
-        if policy not in chosen:
+    any_iv = np.add.reduceat(block.intervention.any(axis=1).astype(np.int64), starts)
+    iv_stages = np.add.reduceat(block.intervention.sum(axis=1).astype(np.int64), starts)
+    cols = (n.tolist(), means.tolist(), stds.tolist(), h_mean.tolist(), h_std.tolist(),
+            k_all.T.tolist(), lo_all.T.tolist(), hi_all.T.tolist(), any_iv.tolist(),
+            iv_stages.tolist(), starts.tolist(), b[1:].tolist())
+    nan = float("nan")
+    for policy, ni, m, sd, hm, hs, ks, los, his, iv, ivs, lo, hi in zip(block.policies, *cols,
+                                                                         strict=True):
+        if wanted is not None and policy not in wanted:
             continue
-        ni = int(n[i])
-        means = sums[i] / ni
-        stds = np.sqrt(np.maximum(sq[i] / ni - means**2, 0) * ni / max(ni - 1, 1))
-        m = hns_sum[i] / ni
-        sd = float(np.sqrt(max(hns_sq[i] / ni - m * m, 0.0) * ni / max(ni - 1, 1)))
-        values = hns[int(starts[i]):int(b[i + 1])]
-        cell = CellSummary(
-            task=block.task.slug, policy=policy, n=ni, stage_means=tuple(means.tolist()),
-            stage_stds=tuple(stds.tolist()), hns=float(m), hns_std=sd,
-            hns_ci_low=float("nan"), hns_ci_high=float("nan"),
-            hns_values=tuple(values.tolist()),
-            success={name: Rate(int(k_all[j, i]), ni, float(lo_all[j, i]), float(hi_all[j, i]))
-                     for j, name in enumerate(names)},
-            interventions=int(any_iv[i]), intervention_stages=int(iv_stages[i]),
-        )
-        yield cell, values
+        values = hns[lo:hi]
+        yield CellSummary(
+            task=block.task.slug, policy=policy, n=ni, stage_means=tuple(m), stage_stds=tuple(sd),
+            hns=hm, hns_std=hs, hns_ci_low=nan, hns_ci_high=nan, hns_values=values,
+            success={c: Rate(k, ni, a, z) for c, k, a, z in zip(names, ks, los, his, strict=True)},
+            interventions=iv, intervention_stages=ivs,
+        ), values
 
 
 def _with_hns_ci(cell: CellSummary, low: float, high: float) -> CellSummary:

@@ -2,8 +2,9 @@
 
 - one success rate: Wilson score interval;
 - mean HNS: BCa bootstrap with a fixed seed (degenerate samples give a zero-width interval);
-- two success rates: Boschloo's exact test (uniformly more powerful than Fisher's), and the
-  Newcombe hybrid score interval for the difference;
+- two success rates: Boschloo's exact test (uniformly more powerful than Fisher's; the
+  score test above 30 trials per arm), and the Newcombe hybrid score interval for the
+  difference;
 - many comparisons: Holm's step-down adjustment;
 - planning: power of the exact test by full enumeration of outcomes for small n.
 """
@@ -23,10 +24,12 @@ from statsmodels.stats.proportion import (
     confint_proportions_2indep,
     proportion_confint,
     proportion_effectsize,
+    test_proportions_2indep,
 )
 
 CONFIDENCE = 0.95
 N_RESAMPLES = 4999
+_BATCH = 200  # resamples per pass: bounds memory (cells × n × 200 floats) without changing results
 EXACT_MAX_N = 30
 WILSON = "Wilson score interval"
 BCA = "BCa bootstrap ({n} resamples, seed {seed})"
@@ -70,7 +73,8 @@ def bootstrap_mean_ci(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", stats.DegenerateDataWarning)
             res = stats.bootstrap((data,), np.mean, axis=-1, vectorized=True, method="BCa",
-                                  n_resamples=n_resamples, confidence_level=confidence, rng=rng)
+                                  n_resamples=n_resamples, confidence_level=confidence, rng=rng,
+                                  batch=_BATCH)
         low[idx] = res.confidence_interval.low
         high[idx] = res.confidence_interval.high
     return low, high
@@ -98,7 +102,8 @@ def bootstrap_diff_ci(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", stats.DegenerateDataWarning)
             res = stats.bootstrap((a, b), _mean_diff, axis=-1, vectorized=True, method="BCa",
-                                  n_resamples=n_resamples, confidence_level=confidence, rng=rng)
+                                  n_resamples=n_resamples, confidence_level=confidence, rng=rng,
+                                  batch=_BATCH)
         low[idx] = res.confidence_interval.low
         high[idx] = res.confidence_interval.high
     return low, high
@@ -108,33 +113,53 @@ def _mean_diff(a: np.ndarray, b: np.ndarray, axis: int = -1) -> np.ndarray:
     return np.mean(a, axis=axis) - np.mean(b, axis=axis)
 
 
-def exact_test_pvalue(k1: int, n1: int, k2: int, n2: int, *, max_exact_n: int = EXACT_MAX_N) -> float:
-    """Two-sided p-value that two success rates differ: Boschloo exact for n ≤ ``max_exact_n``.
+def compare_rates(k1, n1, k2, n2, *, max_exact_n: int = EXACT_MAX_N) -> np.ndarray:
+    """Two-sided p-values that success rates k1/n1 and k2/n2 differ (vectorised).
 
-    Above that size Fisher's exact test (also exact, slightly conservative) keeps big tables fast;
-    :func:`comparison_method` names what was used.
+    Boschloo's exact test (uniformly more powerful than Fisher's) where both arms have at
+    most ``max_exact_n`` trials — the regime of real-robot evaluations; above that the score
+    test (statsmodels ``test_proportions_2indep``), whose normal approximation holds there.
+    Equal rates give p = 1.
     """
-    return _pvalue(int(k1), int(n1), int(k2), int(n2), max_exact_n)
+    k1, n1, k2, n2 = (np.atleast_1d(np.asarray(x, dtype=np.int64)) for x in (k1, n1, k2, n2))
+    p = np.ones(np.broadcast(k1, n1, k2, n2).shape)
+    k1, n1, k2, n2 = np.broadcast_arrays(k1, n1, k2, n2)
+    differ = (n1 > 0) & (n2 > 0) & (k1 * n2 != k2 * n1)
+    small = differ & (np.maximum(n1, n2) <= max_exact_n)
+    for i in np.flatnonzero(small):
+        p[i] = _pvalue(int(k1[i]), int(n1[i]), int(k2[i]), int(n2[i]), max_exact_n)
+    large = differ & ~small
+    if large.any():
+        with np.errstate(divide="ignore", invalid="ignore"):
+            res = test_proportions_2indep(k1[large], n1[large], k2[large], n2[large],
+                                          method="score", compare="diff")
+        p[large] = np.nan_to_num(np.asarray(res.pvalue, dtype=np.float64), nan=1.0)
+    return p
+
+
+def exact_test_pvalue(k1: int, n1: int, k2: int, n2: int, *, max_exact_n: int = EXACT_MAX_N) -> float:
+    """Two-sided p-value for one pair of success rates; see :func:`compare_rates`."""
+    return float(compare_rates(k1, n1, k2, n2, max_exact_n=max_exact_n)[0])
 
 
 @lru_cache(maxsize=65536)
 def _pvalue(k1: int, n1: int, k2: int, n2: int, max_exact_n: int) -> float:
+    """Boschloo's exact p-value for one 2×2 table (cached; tables recur across cells)."""
     if n1 == 0 or n2 == 0 or k1 * n2 == k2 * n1:
         return 1.0
-    # Canonical orientation so symmetric tables share a cache entry.
-    if (k1, n1) > (k2, n2):
+    if (k1, n1) > (k2, n2):  # canonical orientation so mirrored tables share a cache entry
         k1, n1, k2, n2 = k2, n2, k1, n1
     table = [[k1, k2], [n1 - k1, n2 - k2]]
-    if max(n1, n2) <= max_exact_n:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            return float(min(1.0, stats.boschloo_exact(table, alternative="two-sided").pvalue))
-    return float(stats.fisher_exact(table, alternative="two-sided")[1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(min(1.0, stats.boschloo_exact(table, alternative="two-sided").pvalue))
 
 
 def comparison_method(max_n: int, max_exact_n: int = EXACT_MAX_N) -> str:
     """The name of the two-proportion test used for samples of at most ``max_n`` trials."""
-    return "Boschloo exact test" if max_n <= max_exact_n else "Fisher exact test"
+    if max_n <= max_exact_n:
+        return "Boschloo exact test"
+    return f"Boschloo exact test (n ≤ {max_exact_n}), score test above"
 
 
 def newcombe_diff_ci(k1, n1, k2, n2, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:

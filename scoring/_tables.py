@@ -22,8 +22,8 @@ from ._stats import (
     N_RESAMPLES,
     NEWCOMBE,
     bootstrap_diff_ci,
+    compare_rates,
     comparison_method,
-    exact_test_pvalue,
     holm_adjust,
     newcombe_diff_ci,
 )
@@ -100,22 +100,21 @@ def success_matrix(
     chosen = [t for t in (tasks or trials.tasks) if criterion in bm.task(t).criterion_names]
     if not chosen:
         raise ScoringError(f"no task with trials has a criterion named '{criterion}'")
-    cells = summarize(trials, tasks=chosen, policies=policies, intervals=False,
-                      confidence=confidence)
-    cells = _rates_with_ci(cells, confidence) if intervals else cells
+    cells = summarize(trials, tasks=chosen, policies=policies, intervals=intervals,
+                      bootstrap=False, confidence=confidence)
     cells = _mark_best(cells, criterion)
     policy_order = _ordered_policies(bm, cells)
     by = {(c.task, c.policy): c for c in cells}
-    frame = pd.DataFrame({"policy": policy_order, "role": [_role(bm, p) for p in policy_order]})
+    data: dict[str, list] = {"policy": policy_order, "role": [_role(bm, p) for p in policy_order]}
     for t in chosen:
         col = [by.get((t, p)) for p in policy_order]
-        frame[f"{t}:k"] = [c.success[criterion].k if c else np.nan for c in col]
-        frame[f"{t}:n"] = [c.n if c else np.nan for c in col]
+        data[f"{t}:k"] = [c.success[criterion].k if c else np.nan for c in col]
+        data[f"{t}:n"] = [c.n if c else np.nan for c in col]
         for key in ("rate", "ci_low", "ci_high"):
-            frame[f"{t}:{key}"] = [getattr(c.success[criterion], key) if c else np.nan
-                                   for c in col]
+            data[f"{t}:{key}"] = [getattr(c.success[criterion], key) if c else np.nan for c in col]
         for key in ("best", "p_adj", "tied_with_best"):
-            frame[f"{t}:{key}"] = [c.extra[key] if c else np.nan for c in col]
+            data[f"{t}:{key}"] = [c.extra[key] if c else np.nan for c in col]
+    frame = pd.DataFrame(data)
     rate = _success_column(criterion, header="{task}")
     columns = [(bm.task(t).name, replace(rate, header=bm.task(t).name)) for t in chosen]
     display = [(p, [by.get((t, p)) for t in chosen]) for p in policy_order]
@@ -287,20 +286,6 @@ def _success_column(criterion: str, *, header: str, kind: str = "rate") -> Colum
                   k=lambda c: (c.success[criterion].k, c.success[criterion].n))
 
 
-def _rates_with_ci(cells: list[CellSummary], confidence: float) -> list[CellSummary]:
-    """Wilson intervals are cheap; the success matrix needs no bootstrap of HNS."""
-    from ._stats import wilson_interval
-
-    out = []
-    for c in cells:
-        succ = {}
-        for name, r in c.success.items():
-            lo, hi = wilson_interval(r.k, r.n, confidence)
-            succ[name] = replace(r, ci_low=float(lo), ci_high=float(hi))
-        out.append(replace(c, success=succ, extra=dict(c.extra)))
-    return out
-
-
 def _mark_best(cells: list[CellSummary], criterion: str) -> list[CellSummary]:
     """Flag each task's best rate and the cells not significantly worse (Holm over the table)."""
     cells = [replace(c, extra=dict(c.extra)) for c in cells]
@@ -309,11 +294,11 @@ def _mark_best(cells: list[CellSummary], criterion: str) -> list[CellSummary]:
         b = best.get(c.task)
         if b is None or c.success[criterion].rate > b.success[criterion].rate:
             best[c.task] = c
-    pvals = []
-    for c in cells:
-        b = best[c.task].success[criterion]
-        r = c.success[criterion]
-        pvals.append(np.nan if c is best[c.task] else exact_test_pvalue(r.k, r.n, b.k, b.n))
+    mine = [c.success[criterion] for c in cells]
+    top = [best[c.task].success[criterion] for c in cells]
+    pvals = compare_rates([r.k for r in mine], [r.n for r in mine], [b.k for b in top],
+                          [b.n for b in top])
+    pvals[[c is best[c.task] for c in cells]] = np.nan  # the best is not compared with itself
     adjusted, reject = holm_adjust(pvals, ALPHA)
     for c, p, rej in zip(cells, adjusted, reject, strict=True):
         c.extra["best"] = bool(c.success[criterion].rate == best[c.task].success[criterion].rate)
@@ -331,7 +316,7 @@ def _ablation_deltas(pairs, criterion, intervals, *, confidence, n_resamples, se
     kr = [r.success[criterion].k for _, r in pairs]
     nr = [r.n for _, r in pairs]
     d_lo, d_hi = newcombe_diff_ci(ka, na, kr, nr, confidence)
-    pvals = [exact_test_pvalue(a, b, c, d) for a, b, c, d in zip(ka, na, kr, nr, strict=True)]
+    pvals = compare_rates(ka, na, kr, nr)
     adjusted, _ = holm_adjust(pvals, ALPHA)
     if intervals:
         h_lo, h_hi = bootstrap_diff_ci(
@@ -343,7 +328,7 @@ def _ablation_deltas(pairs, criterion, intervals, *, confidence, n_resamples, se
         extra = dict(a.extra, reference=r.policy,
                      delta_success=a.success[criterion].rate - r.success[criterion].rate,
                      delta_success_ci_low=_f(d_lo[i]), delta_success_ci_high=_f(d_hi[i]),
-                     p_value=pvals[i], p_adj=_f(adjusted[i]), delta_hns=a.hns - r.hns,
+                     p_value=float(pvals[i]), p_adj=_f(adjusted[i]), delta_hns=a.hns - r.hns,
                      delta_hns_ci_low=_f(h_lo[i]), delta_hns_ci_high=_f(h_hi[i]))
         out[(a.task, a.policy)] = replace(a, extra=extra)
     return out

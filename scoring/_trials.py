@@ -197,22 +197,28 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
         )
     df = df.reset_index(drop=True)
     p = _Problems(source, line_offset)
-    task = _text(df["task"])
-    policy = _text(df["policy"])
+    # Names repeat on every row: validate each distinct value once, then map back by code.
+    task_codes, task_names = _factor(df["task"])
+    policy_codes, policy_names = _factor(df["policy"])
     known_tasks = {t.slug: t for t in benchmark.tasks}
     known = ", ".join(known_tasks)
-    p.add_rows(~task.isin(list(known_tasks)).to_numpy(), "task",
-               lambda i: f"unknown task '{task.iloc[i]}' (known: {known})")
-    bad_policy = (policy.str.len() == 0) | policy.str.contains(_CONTROL) | (policy.str.len() > 200)
-    p.add_rows(bad_policy.to_numpy(), "policy", "policy name must be 1–200 printable characters")
+    bad_task = np.array([name not in known_tasks for name in task_names], dtype=bool)
+    p.add_rows(bad_task[task_codes], "task",
+               lambda i: f"unknown task '{task_names[task_codes[i]]}' (known: {known})")
+    bad_name = np.array([not name or len(name) > 200 or bool(_CONTROL.search(name))
+                         for name in policy_names], dtype=bool)
+    p.add_rows(bad_name[policy_codes], "policy", "policy name must be 1–200 printable characters")
+    task = pd.Series(task_names[task_codes], dtype=object)
+    policy = pd.Series(policy_names[policy_codes], dtype=object)
     trial = _integers(df["trial"], p, "trial", low=1, high=10**12, what="a trial number ≥ 1")
     stage = _integers(df["stage"], p, "stage", low=1, high=10**6, what="a stage number ≥ 1")
     score = _integers(df["score"], p, "score", low=0, high=MAX_SCORE, what="an integer score 0–3")
     intervention = _booleans(df["intervention"], p)
-    n_stages = task.map({s: t.n_stages for s, t in known_tasks.items()})
-    over = (stage > n_stages.fillna(10**9).to_numpy()) & (stage > 0)
+    stages_of = np.array([known_tasks[t].n_stages if t in known_tasks else 10**9 for t in task_names])
+    n_stages = stages_of[task_codes]
+    over = (stage > n_stages) & (stage > 0)
     p.add_rows(over, "stage", lambda i: f"stage {stage[i]} does not exist; task "
-               f"'{task.iloc[i]}' has {int(n_stages.iloc[i])} stages")
+               f"'{task.iloc[i]}' has {int(n_stages[i])} stages")
     p.raise_if_any()
 
     tidy = pd.DataFrame({
@@ -222,20 +228,34 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     for col in OPTIONAL_COLUMNS:
         tidy[col] = _text(df[col]) if col in df.columns else ""
     task_order = [t.slug for t in benchmark.tasks]
-    policy_order = _policy_order(benchmark, policy)
-    t_code = pd.Categorical(task, categories=task_order).codes.astype(np.int64)
-    p_code = pd.Categorical(policy, categories=policy_order).codes.astype(np.int64)
+    policy_order = _policy_order(benchmark, policy_names)
+    t_code = _recode(task_codes, task_names, task_order)
+    p_code = _recode(policy_codes, policy_names, policy_order)
     order = np.lexsort((stage, trial, p_code, t_code))
     tidy = tidy.iloc[order].reset_index(drop=True)
     t_code, p_code, trial_s, stage_s = t_code[order], p_code[order], trial[order], stage[order]
-    _check_complete(t_code, p_code, trial_s, stage_s, order, n_stages.to_numpy()[order], p, tidy)
+    _check_complete(t_code, p_code, trial_s, stage_s, order, n_stages[order], p, tidy)
     p.raise_if_any()
     blocks = _blocks(benchmark, tidy, t_code, p_code, policy_order)
     return TrialSet(benchmark, tidy, blocks)
 
 
+def _factor(col: pd.Series) -> tuple[np.ndarray, np.ndarray]:
+    """Integer codes and the distinct stripped strings they index."""
+    codes, uniques = pd.factorize(col, use_na_sentinel=False)
+    return codes, np.array([str(u).strip() for u in uniques], dtype=object)
+
+
+def _recode(codes: np.ndarray, names: np.ndarray, order: list[str]) -> np.ndarray:
+    """Codes into ``names`` turned into positions in ``order``."""
+    position = {name: i for i, name in enumerate(order)}
+    return np.array([position[n] for n in names], dtype=np.int64)[codes]
+
+
 def _text(col: pd.Series) -> pd.Series:
-    return col.astype(str).str.strip()
+    """Column as stripped strings (computed on distinct values only)."""
+    codes, names = _factor(col)
+    return pd.Series(names[codes], index=col.index, dtype=object)
 
 
 def _integers(col: pd.Series, p: _Problems, field: str, *, low: int, high: int, what: str) -> np.ndarray:
@@ -264,11 +284,10 @@ def _booleans(col: pd.Series, p: _Problems) -> np.ndarray:
     return is_true
 
 
-def _policy_order(benchmark: Benchmark, policy: pd.Series) -> list[str]:
+def _policy_order(benchmark: Benchmark, names: np.ndarray) -> list[str]:
+    """Declared policies in benchmark order, then undeclared ones alphabetically."""
     declared = [pol.name for pol in benchmark.policies]
-    seen = set(declared)
-    extra = sorted(set(policy.unique()) - seen)
-    return declared + extra
+    return declared + sorted(set(names.tolist()) - set(declared))
 
 
 def _check_complete(t_code, p_code, trial, stage, order, n_stages, p: _Problems, tidy) -> None:

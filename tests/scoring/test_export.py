@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -26,10 +27,30 @@ EXT = {"csv": "csv", "latex": "tex", "md": "md", "json": "json"}
 
 
 def _check_golden(name: str, text: str) -> None:
+    """Rounded formats must match byte for byte; full-precision ones to 1e-12."""
     path = GOLDEN / name
     if REGENERATE:
         path.write_text(text, encoding="utf-8")
-    assert path.read_text(encoding="utf-8") == text, f"{name} changed (VITACEVAL_REGENERATE_GOLDEN=1)"
+    want = path.read_text(encoding="utf-8")
+    hint = f"{name} changed (rerun with VITACEVAL_REGENERATE_GOLDEN=1 if intended)"
+    if name.endswith(".json"):
+        assert _close(json.loads(text), json.loads(want)), hint
+    elif name.endswith(".csv"):
+        assert text.splitlines()[0] == want.splitlines()[0], hint  # provenance line
+        pd.testing.assert_frame_equal(pd.read_csv(io.StringIO(text), comment="#"),
+                                      pd.read_csv(io.StringIO(want), comment="#"), rtol=1e-12)
+    else:
+        assert text == want, hint
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(map(_close, a, b))
+    if isinstance(a, float) and isinstance(b, float):
+        return a == pytest.approx(b, rel=1e-12, abs=1e-15)
+    return a == b
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +68,7 @@ def test_golden_output(tables, name, fmt):
 def test_csv_frame_columns(tables):
     frame = tables["task-detail"].frame
     assert list(frame.columns[:6]) == ["policy", "role", "n", "stage 1", "stage 2", "hns"]
-    back = pd.read_csv(__import__("io").StringIO(export(tables["task-detail"], "csv", ci=True)),
+    back = pd.read_csv(io.StringIO(export(tables["task-detail"], "csv", ci=True)),
                        comment="#")
     pd.testing.assert_frame_equal(back[["policy", "n", "hns"]], frame[["policy", "n", "hns"]],
                                   check_dtype=False)

@@ -10,6 +10,7 @@ from statsmodels.stats.proportion import confint_proportions_2indep
 
 from scoring import (
     bootstrap_mean_ci,
+    compare_rates,
     exact_test_pvalue,
     holm_adjust,
     newcombe_diff_ci,
@@ -38,9 +39,13 @@ def test_exact_test_is_boschloo_and_beats_fisher_at_n10():
     assert exact_test_pvalue(5, 10, 5, 10) == 1.0
 
 
-def test_large_samples_fall_back_to_fisher():
-    assert exact_test_pvalue(60, 100, 40, 100) == pytest.approx(
-        stats.fisher_exact([[40, 60], [60, 40]])[1])
+def test_large_samples_use_the_score_test_vectorised():
+    from statsmodels.stats.proportion import test_proportions_2indep
+
+    ref = test_proportions_2indep(60, 100, 40, 100, method="score", compare="diff").pvalue
+    assert exact_test_pvalue(60, 100, 40, 100) == pytest.approx(ref)
+    p = compare_rates([60, 50, 9], [100, 100, 10], [40, 50, 4], [100, 100, 10])
+    assert p[1] == 1.0 and p[2] == pytest.approx(0.0228, abs=5e-4)
 
 
 def test_newcombe_and_holm_match_statsmodels():

@@ -1,0 +1,104 @@
+"""Scoring speed on 1,000,000 stage-score rows (40 tasks × 50 policies × 100 trials × 5 stages).
+
+Prints: validation time, aggregation without intervals vs one pandas groupby-mean over the
+same rows (ratio), and the time of all four tables with intervals.
+
+    python bench/scoring_tables.py [--tasks 40 --policies 50 --trials 100 --stages 5 --repeat 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import pandas as pd
+
+import scoring
+
+
+def synthetic_benchmark(n_tasks: int, n_policies: int, n_stages: int) -> scoring.Benchmark:
+    """Tasks t00…, the last one long-horizon; policy P00 is 'ours' with three ablations."""
+    doc = {"benchmark": {"name": "bench", "title": "bench"}, "tasks": [], "policies": []}
+    for t in range(n_tasks):
+        doc["tasks"].append({
+            "slug": f"t{t:02d}", "name": f"Task {t}", "horizon": "long" if t == n_tasks - 1 else "short",
+            "stages": [{"name": f"S{s}", "weight": 1 + s % 2, "levels": ["0", "1", "2", "3"]}
+                       for s in range(n_stages)],
+            "criteria": [{"name": "success", "min_scores": [3] + [2] * (n_stages - 1)},
+                         {"name": "strict", "min_scores": 1, "no_intervention": True}],
+        })
+    for p in range(n_policies):
+        entry = {"name": f"P{p:02d}", "role": "ours" if p == 0 else "baseline"}
+        if 1 <= p <= 3:
+            entry.update(role="ablation", ablation_of="P00")
+        doc["policies"].append(entry)
+    return scoring.benchmark_from_dict(doc)
+
+
+def synthetic_rows(n_tasks, n_policies, n_trials, n_stages, seed=0) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    shape = (n_tasks, n_policies, n_trials, n_stages)
+    skill = rng.uniform(0.3, 0.95, size=(n_tasks, n_policies, 1, 1))
+    score = rng.binomial(3, np.broadcast_to(skill, shape)).astype(np.int8)
+    idx = np.indices(shape).reshape(4, -1)
+    return pd.DataFrame({
+        "task": pd.Categorical.from_codes(idx[0], [f"t{t:02d}" for t in range(n_tasks)]),
+        "policy": pd.Categorical.from_codes(idx[1], [f"P{p:02d}" for p in range(n_policies)]),
+        "trial": idx[2] + 1, "stage": idx[3] + 1, "score": score.reshape(-1),
+        "intervention": rng.random(score.size) < 0.02,
+    })
+
+
+def timed(fn, repeat: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--tasks", type=int, default=40)
+    ap.add_argument("--policies", type=int, default=50)
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--stages", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=5)
+    a = ap.parse_args()
+    bm = synthetic_benchmark(a.tasks, a.policies, a.stages)
+    df = synthetic_rows(a.tasks, a.policies, a.trials, a.stages)
+    print(f"rows: {len(df):,}")
+
+    t_validate, trials = timed(lambda: scoring.TrialSet.from_frame(df, bm), 3)
+    print(f"validate + index (TrialSet.from_frame): {t_validate * 1000:8.1f} ms")
+
+    t_pandas, _ = timed(lambda: df.groupby(["task", "policy", "stage"], observed=True)["score"].mean(), a.repeat)
+    t_agg, cells = timed(lambda: scoring.summarize(trials, intervals=False), a.repeat)
+    print(f"pandas groupby(task, policy, stage).mean(): {t_pandas * 1000:8.1f} ms")
+    print(f"summarize(intervals=False), {len(cells)} cells:    {t_agg * 1000:8.1f} ms"
+          f"   ratio {t_agg / t_pandas:.2f}x")
+
+    long_task = f"t{a.tasks - 1:02d}"
+
+    def all_tables():
+        return [
+            scoring.build_table("success-matrix", trials),
+            scoring.build_table("task-detail", trials, task="t00"),
+            scoring.build_table("long-horizon", trials, task=long_task),
+            scoring.build_table("ablation", trials, reference="P00"),
+        ]
+
+    scoring._stats._pvalue.cache_clear()
+    t0 = time.perf_counter()
+    all_tables()
+    cold = time.perf_counter() - t0
+    t_tables, _ = timed(all_tables, max(1, a.repeat // 2))
+    print(f"all four tables with intervals: {cold * 1000:8.1f} ms cold (empty p-value cache), "
+          f"{t_tables * 1000:8.1f} ms warm")
+
+
+if __name__ == "__main__":
+    main()
