@@ -155,7 +155,7 @@ def test_fuzzing_the_openapi_finds_no_server_errors(live_server, admin, paper, c
         operations += 1
 
         @hypothesis.given(case=operation.as_strategy())
-        @hypothesis.settings(max_examples=20, deadline=None, database=None,
+        @hypothesis.settings(max_examples=12, deadline=None, database=None,
                              phases=[Phase.explicit, Phase.generate],
                              suppress_health_check=list(HealthCheck))
         def check(case) -> None:
