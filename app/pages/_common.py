@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 from fastapi import Request
 
 from app.errors import NotFound
@@ -22,6 +25,21 @@ def secret(request: Request) -> str:
 def cache(request: Request) -> ResultCache | None:
     """The app's result cache."""
     return getattr(request.app.state, "cache", None)
+
+
+def cached(request: Request, key: tuple, build: Callable[[], Any]) -> Any:
+    """``build()``, remembered in the app's result cache under ``key``.
+
+    Keys carry the benchmark's data version, so a write makes old entries unreachable.
+    """
+    store = cache(request)
+    hit = store.get(key) if store is not None else None
+    if hit is not None:
+        return hit
+    value = build()
+    if store is not None:
+        store.put(key, value)
+    return value
 
 
 def checked_id(value: int) -> int:

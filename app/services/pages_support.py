@@ -275,6 +275,14 @@ def trial_outcomes(session: Session, *, task_slug: str, items: list[TrialPublic]
 # --- task page -----------------------------------------------------------------------------
 
 
+def data_version(session: Session, *, task: str) -> tuple[int, int]:
+    """(benchmark id, data version) of a task: part of every cache key for its numbers."""
+    row = get_task_row(session, slug=task)
+    version = session.exec(select(Benchmark.data_version)
+                           .where(Benchmark.id == row.benchmark_id)).one()
+    return row.benchmark_id, int(version)
+
+
 def leaderboard_data(session: Session, *, task: str, criterion: str | None,
                      cache: ResultCache | None) -> dict[str, Any]:
     """The API's leaderboard of a task (the same service, the same bytes), as a dict."""
