@@ -22,8 +22,11 @@ def task_page(request: Request, slug: str, session: SessionDep, user: PageReader
     task = tasks.get_task(session, slug=slug)
     names = [c.name for c in task.criteria]
     chosen = criterion if criterion in names else names[0]
-    key = ("pages:task-view", *pages_support.data_version(session, task=slug), slug, chosen)
-    view = cached(request, key, lambda: _view(request, session, task, chosen))
+    if pages_support.results_hidden(session, task=slug, viewer=user):
+        view = {"rows": [], "meta": {}, "figures": {}, "hidden": True}
+    else:
+        key = ("pages:task-view", *pages_support.data_version(session, task=slug), slug, chosen)
+        view = cached(request, key, lambda: _view(request, session, task, chosen))
     return render(request, "tasks/task.html", {
         "task": task, **view, "criterion": chosen,
         "table_name": "long-horizon" if task.horizon == "long" else "task-detail",

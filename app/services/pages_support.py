@@ -22,6 +22,7 @@ from app.models import (
     Campaign,
     Checkpoint,
     Policy,
+    Role,
     Stage,
     Task,
     TaskPublic,
@@ -191,6 +192,18 @@ def _trial_counts(session: Session, campaign_ids: list[int]) -> dict[int, int]:
                         .where(Trial.campaign_id.in_(campaign_ids), Trial.deleted_at.is_(None))
                         .group_by(Trial.campaign_id)).all()
     return {cid: int(n) for cid, n in rows}
+
+
+def results_hidden(session: Session, *, task: str, viewer: User | None) -> bool:
+    """Whether a grader must not see a task's results now: a blind campaign of it is open.
+
+    A leaderboard that moves as a grader scores "Policy K" would tell them who K is.
+    """
+    if viewer is None or Role(viewer.role) != Role.grader:
+        return False
+    return session.exec(select(Campaign.id).join(Task, Task.id == Campaign.task_id).where(
+        Task.slug == task, Campaign.blind.is_(True), Campaign.status == "open",
+        Campaign.deleted_at.is_(None)).limit(1)).first() is not None
 
 
 def next_campaign(session: Session, *, task: str, viewer: User | None,

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from sqlmodel import select
 
-from app.models import CampaignCreate, HistoryEntry, Trial
+from app.models import CampaignCreate, CampaignUpdate, HistoryEntry, Trial
 from app.services import campaigns, users
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -262,3 +262,18 @@ def test_plotly_is_served_locally(client):
     r = client.get("/static/vendor/plotly.min.js", headers={"Accept-Encoding": "gzip"})
     assert r.status_code == 200 and "immutable" in r.headers["cache-control"]
     assert b"plotly" in r.content[:2000].lower()
+
+
+def test_graders_do_not_see_results_of_a_task_with_an_open_blind_campaign(client, sign_in, db,
+                                                                          paper):
+    owner = users.create_user(db, username="owner", role="admin", password="owner-pass-1")
+    camp = campaigns.create_campaign(db, actor=owner, data=CampaignCreate(
+        task="book_flip", policy="HATO", blind=True))
+    sign_in("grace")
+    page = client.get("/tasks/book_flip").text
+    assert "Results are hidden while a blind campaign runs" in page
+    assert 'data-policy="HATO"' not in page
+    assert 'data-policy="HATO"' in client.get("/tasks/cap_twist").text
+    campaigns.update_campaign(db, campaign_id=camp.id, if_match=None, actor=owner,
+                              data=CampaignUpdate(status="frozen", version=1))
+    assert 'data-policy="HATO"' in client.get("/tasks/book_flip").text
