@@ -7,13 +7,13 @@ which every write bumps (see ``_base.lock_benchmark``), so a repeated request co
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import text
 from sqlmodel import Session, select
 
 import scoring
@@ -28,17 +28,19 @@ MEDIA_TYPES = {"json": "application/json", "csv": "text/csv; charset=utf-8",
                "latex": "application/x-latex; charset=utf-8",
                "md": "text/markdown; charset=utf-8"}
 
-_SCORES_SQL = """
-SELECT c.task_id, c.policy_id, tr.campaign_id, tr."index", s.stage, s.score, s.intervention{text}
-FROM stage_score s
-JOIN trial tr ON tr.id = s.trial_id
+_FILTER = """
+FROM trial tr
 JOIN campaign c ON c.id = tr.campaign_id
 JOIN task t ON t.id = c.task_id
 JOIN policy p ON p.id = c.policy_id
-WHERE t.benchmark_id = :benchmark_id AND tr.deleted_at IS NULL AND c.deleted_at IS NULL
+WHERE t.benchmark_id = {benchmark_id} AND tr.deleted_at IS NULL AND c.deleted_at IS NULL
   AND t.deleted_at IS NULL AND p.deleted_at IS NULL{where}
 """
-_COLUMNS = ["task_id", "policy_id", "campaign_id", "index", "stage", "score", "intervention"]
+_TRIALS_SQL = 'SELECT tr.id, c.task_id, c.policy_id, tr.campaign_id, tr."index"' + _FILTER
+_SCORES_SQL = ("SELECT s.trial_id, s.stage, s.score, s.intervention" + _FILTER.replace(
+    "FROM trial tr", "FROM stage_score s JOIN trial tr ON tr.id = s.trial_id"))
+_TEXT_SQL = "SELECT s.trial_id, s.stage, tr.grader, s.rationale" + _FILTER.replace(
+    "FROM trial tr", "FROM stage_score s JOIN trial tr ON tr.id = s.trial_id")
 
 
 @dataclass(frozen=True)
@@ -53,41 +55,65 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
                 policy_ids: Sequence[int] | None = None, with_text: bool = False) -> pd.DataFrame:
     """The tidy trial frame (task, policy, trial, stage, score, intervention[, grader, notes]).
 
-    ``trial`` numbers each (task, policy)'s trials across its campaigns: campaign by campaign
-    (oldest first), a campaign's indices shifted past the previous campaign's largest one.
+    Two lean SELECTs of integers through the driver's cursor (no ORM rows): trials, then
+    their scores. ``trial`` numbers each (task, policy)'s trials across its campaigns:
+    campaign by campaign (oldest first), a campaign's indices shifted past the previous
+    campaign's largest one.
     """
-    where, params = "", {"benchmark_id": benchmark_id}
+    where = ""
     if task_ids is not None:
         where += f" AND c.task_id IN ({_ints(task_ids)})"
     if policy_ids is not None:
         where += f" AND c.policy_id IN ({_ints(policy_ids)})"
-    sql = _SCORES_SQL.format(text=", tr.grader, s.rationale" if with_text else "", where=where)
-    rows = session.execute(text(sql), params).all()
-    columns = _COLUMNS + (["grader", "notes"] if with_text else [])
-    df = pd.DataFrame.from_records(rows, columns=columns, coerce_float=False)
+    fill = {"benchmark_id": int(benchmark_id), "where": where}
+    trials = _int_matrix(session, _TRIALS_SQL.format(**fill), 5)
+    scores = _int_matrix(session, _SCORES_SQL.format(**fill), 4)
+    order = np.argsort(trials[:, 0], kind="stable")
+    trials = trials[order]
+    row = np.searchsorted(trials[:, 0], scores[:, 0])
     tasks = dict(session.execute(select(Task.id, Task.slug)).all())
     policies = dict(session.execute(select(Policy.id, Policy.name)).all())
+    numbers = _trial_numbers(trials)
     out = pd.DataFrame({
-        "task": df["task_id"].map(tasks).astype(object),
-        "policy": df["policy_id"].map(policies).astype(object),
-        "trial": _trial_numbers(df),
-        "stage": df["stage"].astype(np.int64),
-        "score": df["score"].astype(np.int64),
-        "intervention": df["intervention"].astype(bool),
+        "task": pd.Series(trials[row, 1]).map(tasks).astype(object),
+        "policy": pd.Series(trials[row, 2]).map(policies).astype(object),
+        "trial": numbers[row],
+        "stage": scores[:, 1],
+        "score": scores[:, 2],
+        "intervention": scores[:, 3].astype(bool),
     })
     if with_text:
-        out["grader"] = df["grader"].astype(object)
-        out["notes"] = df["notes"].astype(object)
+        text_rows = session.connection().exec_driver_sql(_TEXT_SQL.format(**fill)).all()
+        notes = pd.DataFrame(text_rows, columns=["trial_id", "stage", "grader", "notes"])
+        keyed = pd.DataFrame({"trial_id": scores[:, 0], "stage": scores[:, 1]})
+        joined = keyed.merge(notes, on=["trial_id", "stage"], how="left")
+        out["grader"] = joined["grader"].fillna("").astype(object).to_numpy()
+        out["notes"] = joined["notes"].fillna("").astype(object).to_numpy()
     return out
+
+
+def _int_matrix(session: Session, sql: str, width: int) -> np.ndarray:
+    """Rows of integers (booleans included) as an (n, width) int64 array."""
+    cursor = session.connection().connection.driver_connection.cursor()
+    try:
+        cursor.execute(sql)
+        rows = cursor.fetchall()
+    finally:
+        cursor.close()
+    flat = np.fromiter(itertools.chain.from_iterable(rows), dtype=np.int64,
+                       count=len(rows) * width)
+    return flat.reshape(len(rows), width)
 
 
 def _ints(values: Sequence[int]) -> str:
     return ",".join(str(int(v)) for v in values) or "NULL"
 
 
-def _trial_numbers(df: pd.DataFrame) -> np.ndarray:
-    if df.empty:
+def _trial_numbers(trials: np.ndarray) -> np.ndarray:
+    """Per trial row (id, task, policy, campaign, index): its number within (task, policy)."""
+    if len(trials) == 0:
         return np.zeros(0, dtype=np.int64)
+    df = pd.DataFrame(trials[:, 1:], columns=["task_id", "policy_id", "campaign_id", "index"])
     camp = (df.groupby("campaign_id", sort=True)
             .agg(task_id=("task_id", "first"), policy_id=("policy_id", "first"),
                  top=("index", "max")))

@@ -1,0 +1,230 @@
+"""Service speed on SQLite: the issue's figures, measured through the HTTP API in-process.
+
+For each size (default 10k, 100k and 1M trials of the paper benchmark: 8 policies × 5 tasks,
+a third of the trials on the 11-stage Make Hamburger, so 100k trials ≈ 500k stage scores):
+
+- bulk import (POST /imports/trials, tidy CSV) in trials/s (1M rows are generated in SQL);
+- the Make Hamburger leaderboard: p50 of repeated requests (cached, data unchanged), the cold
+  request after a write, and a hand-written SQL GROUP BY computing n, mean HNS and success
+  per policy on the same database in the same run (ratio printed);
+- a table export (success matrix as LaTeX): p50 and cold;
+- a single trial POST p50 (each one a write that bumps the data version).
+
+    PYTHONPATH=. python bench/service_bench.py [--sizes 10000,100000,1000000] [--repeat 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+import uuid
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import text
+from sqlmodel import Session
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+from fastapi.testclient import TestClient  # noqa: E402
+
+from app.main import create_app  # noqa: E402
+from app.migrate import upgrade  # noqa: E402
+from app.models import Role  # noqa: E402
+from app.services import seed, users  # noqa: E402
+from app.settings import Settings  # noqa: E402
+
+API = "/api/v1"
+TASK = "make_hamburger"
+SHARE = {"make_hamburger": 1 / 3, "peg_insertion": 1 / 6, "cap_twist": 1 / 6,
+         "vase_wipe": 1 / 6, "book_flip": 1 / 6}
+STAGES = {"make_hamburger": 11, "peg_insertion": 2, "cap_twist": 2, "vase_wipe": 2,
+          "book_flip": 2}
+
+GROUP_BY_SQL = """
+WITH per_trial AS (
+  SELECT c.policy_id, tr.id,
+         SUM(s.score * st.weight) / (3.0 * SUM(st.weight)) AS hns,
+         MIN(s.score) >= 1 AS success
+  FROM stage_score s
+  JOIN trial tr ON tr.id = s.trial_id
+  JOIN campaign c ON c.id = tr.campaign_id
+  JOIN stage st ON st.task_id = c.task_id AND st.position = s.stage
+  WHERE c.task_id = :task_id AND tr.deleted_at IS NULL AND c.deleted_at IS NULL
+  GROUP BY c.policy_id, tr.id
+)
+SELECT p.name, COUNT(*) AS n, AVG(hns) AS hns, SUM(success) AS k
+FROM per_trial JOIN policy p ON p.id = per_trial.policy_id
+GROUP BY p.name
+"""
+
+
+def p50(samples: list[float]) -> float:
+    return statistics.median(samples) * 1000
+
+
+def timed(fn, repeat: int) -> list[float]:
+    out = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def trial_csv(n_trials: int, policies: list[str], seed: int = 0) -> str:
+    """Tidy CSV of ``n_trials`` trials spread over tasks (SHARE) and policies."""
+    rng = np.random.default_rng(seed)
+    frames = []
+    for task, share in SHARE.items():
+        per_policy = max(1, round(n_trials * share / len(policies)))
+        k = STAGES[task]
+        n = per_policy * len(policies)
+        frames.append(pd.DataFrame({
+            "task": task, "policy": np.repeat(policies, per_policy * k),
+            "trial": np.tile(np.repeat(np.arange(1, per_policy + 1), k), len(policies)),
+            "stage": np.tile(np.arange(1, k + 1), n),
+            "score": rng.integers(0, 4, n * k),
+            "intervention": np.where(rng.random(n * k) < 0.05, "true", "false"),
+        }))
+    return pd.concat(frames).to_csv(index=False)
+
+
+def generate_in_sql(engine, n_trials: int, policies: list[str]) -> None:
+    """Insert ``n_trials`` trials and their scores with SQL alone (for the 1M point)."""
+    with engine.begin() as conn:
+        for task, share in SHARE.items():
+            task_id = conn.execute(text("SELECT id FROM task WHERE slug = :s"), {"s": task}).scalar()
+            per_policy = max(1, round(n_trials * share / len(policies)))
+            for name in policies:
+                pid = conn.execute(text("SELECT id FROM policy WHERE name = :n"),
+                                   {"n": name}).scalar()
+                cid = conn.execute(text(
+                    "INSERT INTO campaign (name, planned_trials, blind, status, notes, task_id, "
+                    "policy_id, version, created_at, updated_at) VALUES ('bench', :n, 0, 'open',"
+                    " '', :t, :p, 1, CURRENT_TIMESTAMP, CURRENT_TIMESTAMP) RETURNING id"),
+                    {"n": per_policy, "t": task_id, "p": pid}).scalar()
+                conn.execute(text(
+                    "WITH RECURSIVE seq(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM seq "
+                    "WHERE i < :n) INSERT INTO trial (grader, initial_condition, station, "
+                    "video_url, notes, campaign_id, \"index\", version, created_at, updated_at) "
+                    "SELECT 'bench', '', '', '', '', :c, i, 1, CURRENT_TIMESTAMP, "
+                    "CURRENT_TIMESTAMP FROM seq"), {"n": per_policy, "c": cid})
+                conn.execute(text(
+                    "WITH RECURSIVE st(k) AS (SELECT 1 UNION ALL SELECT k + 1 FROM st "
+                    "WHERE k < :k) INSERT INTO stage_score (score, intervention, rationale, "
+                    "trial_id, stage) SELECT abs(random()) % 4, abs(random()) % 20 = 0, '', "
+                    "tr.id, st.k FROM trial tr, st WHERE tr.campaign_id = :c"),
+                    {"k": STAGES[task], "c": cid})
+
+
+def run_size(n_trials: int, repeat: int, folder: Path) -> dict:
+    settings = Settings(data_dir=folder, secret_key="bench", max_upload_bytes=512 * 1024 * 1024)
+    upgrade(settings)
+    app = create_app(settings)
+    with Session(app.state.engine) as db:
+        bench = seed.seed_paper(db, with_trials=False)[0]
+        admin = users.create_user(db, username="bench", role=Role.admin)
+        token = users.create_token(db, user=admin).token
+        policies = [p for p, in db.exec(text(
+            "SELECT name FROM policy WHERE benchmark_id = :b ORDER BY id"),
+            params={"b": bench.id}).all()]
+        task_id = db.exec(text("SELECT id FROM task WHERE slug = :s"), params={"s": TASK}).one()[0]
+    headers = {"Authorization": f"Bearer {token}"}
+    out: dict = {"trials": n_trials}
+    with TestClient(app) as client:
+        if n_trials <= 200_000:
+            body = trial_csv(n_trials, policies)
+            t = time.perf_counter()
+            r = client.post(f"{API}/imports/trials", content=body,
+                            headers={**headers, "Content-Type": "text/csv"})
+            elapsed = time.perf_counter() - t
+            assert r.status_code == 201, r.text[:500]
+            out["import_trials_per_s"] = r.json()["trials"] / elapsed
+        else:
+            t = time.perf_counter()
+            generate_in_sql(app.state.engine, n_trials, policies)
+            out["generated_in_sql_s"] = time.perf_counter() - t
+        with app.state.engine.connect() as conn:
+            out["trials"] = conn.execute(text("SELECT count(*) FROM trial")).scalar()
+            out["scores"] = conn.execute(text("SELECT count(*) FROM stage_score")).scalar()
+            out["task_trials"] = conn.execute(text(
+                "SELECT count(*) FROM trial JOIN campaign c ON c.id = trial.campaign_id "
+                "WHERE c.task_id = :t"), {"t": task_id}).scalar()
+
+        url = f"{API}/tasks/{TASK}/leaderboard"
+        t = time.perf_counter()
+        r = client.get(url, headers=headers)
+        out["leaderboard_cold_ms"] = (time.perf_counter() - t) * 1000
+        assert r.status_code == 200, r.text[:300]
+        rows = {row["policy"]: row for row in r.json()["rows"]}
+        out["leaderboard_p50_ms"] = p50(timed(lambda: client.get(url, headers=headers),
+                                              repeat))
+
+        def group_by():
+            with app.state.engine.connect() as conn:
+                return conn.execute(text(GROUP_BY_SQL), {"task_id": task_id}).all()
+
+        sql_rows = group_by()
+        for name, n, hns, k in sql_rows:  # the two agree where they compute the same thing
+            assert rows[name]["n"] == n and abs(rows[name]["hns"] - hns) < 1e-9
+            assert rows[name]["success"]["success"]["k"] == k
+        out["group_by_p50_ms"] = p50(timed(group_by, max(3, repeat // 5)))
+
+        table = f"{API}/tables/success-matrix?format=latex"
+        t = time.perf_counter()
+        assert client.get(table, headers=headers).status_code == 200
+        out["table_cold_ms"] = (time.perf_counter() - t) * 1000
+        out["table_p50_ms"] = p50(timed(lambda: client.get(table, headers=headers), repeat))
+
+        camp = client.post(f"{API}/campaigns", headers=headers,
+                           json={"task": "peg_insertion", "policy": "ACT"}).json()
+
+        def post():
+            r = client.post(f"{API}/trials", headers=headers, json={
+                "campaign_id": camp["id"], "client_uuid": str(uuid.uuid4()),
+                "scores": [{"score": 3}, {"score": 2}]})
+            assert r.status_code == 201
+
+        out["post_p50_ms"] = p50(timed(post, max(repeat, 50)))
+    app.state.engine.dispose()
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="10000,100000,1000000")
+    parser.add_argument("--repeat", type=int, default=30)
+    args = parser.parse_args()
+    results = []
+    with tempfile.TemporaryDirectory(prefix="vitaceval-bench-") as tmp:
+        for size in (int(s) for s in args.sizes.split(",")):
+            results.append(run_size(size, args.repeat, Path(tmp) / str(size)))
+            r = results[-1]
+            print(f"\n== {r['trials']:,} trials, {r['scores']:,} stage scores "
+                  f"({r['task_trials']:,} on {TASK}) — SQLite ==")
+            if "import_trials_per_s" in r:
+                print(f"bulk import (POST /imports/trials, CSV): {r['import_trials_per_s']:,.0f} "
+                      "trials/s")
+            else:
+                print(f"generated with SQL in {r['generated_in_sql_s']:.1f} s")
+            print(f"leaderboard p50 (cached):      {r['leaderboard_p50_ms']:8.2f} ms")
+            print(f"leaderboard after a write:     {r['leaderboard_cold_ms']:8.1f} ms "
+                  "(lean SELECT + scoring.leaderboard with BCa intervals)")
+            print(f"SQL GROUP BY (n, HNS, k):      {r['group_by_p50_ms']:8.1f} ms   ratio "
+                  f"leaderboard/GROUP BY: cached {r['leaderboard_p50_ms'] / r['group_by_p50_ms']:.3f}"
+                  f", after a write {r['leaderboard_cold_ms'] / r['group_by_p50_ms']:.1f}")
+            print(f"table export p50 (cached):     {r['table_p50_ms']:8.2f} ms   "
+                  f"(success matrix, LaTeX; after a write {r['table_cold_ms']:.1f} ms)")
+            print(f"single trial POST p50:         {r['post_p50_ms']:8.2f} ms")
+    print("\nleaderboard growth (after a write / cached):")
+    for r in results:
+        print(f"  {r['trials']:>9,} trials: {r['leaderboard_cold_ms']:9.1f} ms / "
+              f"{r['leaderboard_p50_ms']:.2f} ms")
+
+
+if __name__ == "__main__":
+    main()
