@@ -1,1 +1,5 @@
-"""Offline evaluation of checkpoints on held-out episodes (torch). The web process never imports this package's torch-using modules."""
+"""Offline evaluation of checkpoints on held-out episodes (torch).
+
+The web process never imports this package's torch-using modules; it runs them in a worker
+subprocess (``python -m app.offline.run_job``).
+"""
