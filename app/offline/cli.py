@@ -1,12 +1,188 @@
-"""Commands of the offline-evaluation area: ``train``, ``evaluate``, ``dataset``, ``worker``.
+"""Commands of the offline-evaluation area: ``train``, ``evaluate`` and ``dataset synth``.
 
 Imports of torch happen inside the command functions, so ``vitaceval --help`` stays light.
+Every command prints ``error: <one line>`` on stderr and exits 1 when it refuses its input.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
+
 import typer
+
+
+class PolicyName(StrEnum):
+    """Policies ``train`` can build."""
+
+    vitacformer = "vitacformer"
+    act = "act"
+    act_tactile = "act-tactile"
+
+
+class DatasetFormat(StrEnum):
+    """Layouts ``dataset synth`` can write."""
+
+    lerobot = "lerobot"
+    act_hdf5 = "act-hdf5"
+
+
+def parse_episodes(text: str | None) -> list[int] | None:
+    """``"0,3,5-7"`` -> ``[0, 3, 5, 6, 7]``; None stays None."""
+    if text is None:
+        return None
+    episodes: list[int] = []
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        low, sep, high = part.partition("-")
+        if not (low.isdigit() and (not sep or high.isdigit())):
+            raise typer.BadParameter(f"{part!r} is not an episode number or range like 5-7")
+        episodes.extend(range(int(low), int(high) + 1) if sep else [int(low)])
+    if not episodes:
+        raise typer.BadParameter("no episodes given")
+    return episodes
+
+
+def _fail(error: Exception) -> typer.Exit:
+    """Print one line on stderr; the caller raises the returned exit (code 1)."""
+    message = " ".join(str(error).split()) or type(error).__name__
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code=1)
+
+
+def _write_json(path: str, data: Any) -> None:
+    """Write JSON to a file whole (temporary file, then rename), or to stdout for ``-``."""
+    text = json.dumps(data, indent=2, allow_nan=False, default=str) + "\n"
+    if path == "-":
+        sys.stdout.write(text)
+        return
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    temporary = target.with_name(f".{target.name}.tmp")
+    temporary.write_text(text)
+    os.replace(temporary, target)
+
+
+def train(
+    policy: Annotated[PolicyName, typer.Option(help="Policy to train.")],
+    dataset: Annotated[Path, typer.Option(help="LeRobot v3 or ACT episode_N.hdf5 directory.")],
+    steps: Annotated[int, typer.Option(min=1, help="Optimisation steps.")],
+    out: Annotated[Path, typer.Option(help="Directory for the checkpoint.")],
+    episodes: Annotated[
+        str | None, typer.Option(help="Training episodes, e.g. 0-7,9 (default: all but a split).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed for the split, initialisation and batches.")] = 0,
+    batch_size: Annotated[int, typer.Option(min=1)] = 32,
+    chunk_size: Annotated[int, typer.Option(min=1, help="Actions per predicted chunk.")] = 10,
+    lr: Annotated[float, typer.Option(help="AdamW learning rate.")] = 1e-3,
+    teacher_forcing_fraction: Annotated[
+        float, typer.Option(help="Share of steps fed ground-truth future touch.")
+    ] = 0.75,
+) -> None:
+    """Train a reference policy and write a registry-ready checkpoint."""
+    chosen = parse_episodes(episodes)
+    from app.offline.errors import OfflineError
+    from app.offline.train import TrainOptions, train_policy
+
+    options = TrainOptions(
+        policy=policy.value,
+        steps=steps,
+        seed=seed,
+        episodes=chosen,
+        batch_size=batch_size,
+        chunk_size=chunk_size,
+        lr=lr,
+        teacher_forcing_fraction=teacher_forcing_fraction,
+    )
+    shown = {"last": -1}
+
+    def progress(fraction: float) -> None:
+        if int(fraction * 10) > shown["last"]:
+            shown["last"] = int(fraction * 10)
+            typer.echo(f"training {policy.value}: {fraction:.0%}")
+
+    try:
+        result = train_policy(dataset, out, options, progress)
+    except (OfflineError, ValueError) as error:
+        raise _fail(error) from None
+    prov = result.provenance
+    typer.echo(
+        f"wrote {out} (step {prov['step']}, curriculum switch at step "
+        f"{prov['curriculum']['switch_step']}, trained on episodes {prov['training_episodes']}, "
+        f"held out {prov['held_out_episodes']})"
+    )
+
+
+def evaluate(
+    checkpoint: Annotated[Path, typer.Option(help="Checkpoint directory or file.")],
+    dataset: Annotated[Path, typer.Option(help="Dataset directory.")],
+    json_out: Annotated[
+        str, typer.Option("--json", help="Where to write the report (- = stdout).")
+    ],
+    episodes: Annotated[
+        str | None, typer.Option(help="Episodes, e.g. 8,9 (default: those not trained on).")
+    ] = None,
+    allow_training_episodes: Annotated[
+        bool, typer.Option(help="Allow episodes the checkpoint was trained on.")
+    ] = False,
+    batch_size: Annotated[int, typer.Option(min=1, help="Windows per forward pass.")] = 256,
+) -> None:
+    """Evaluate a checkpoint offline on held-out episodes, next to a trivial predictor."""
+    chosen = parse_episodes(episodes)
+    from app.offline.errors import OfflineError
+    from app.offline.evaluate import run_evaluation
+
+    try:
+        report = run_evaluation(
+            checkpoint, dataset, chosen, allow_training_episodes, batch_size=batch_size
+        )
+    except OfflineError as error:
+        raise _fail(error) from None
+    _write_json(json_out, report)
+    typer.echo(summary_line(report), err=json_out == "-")
+
+
+def summary_line(report: dict[str, Any]) -> str:
+    """One line: model vs trivial on action and touch, latency against the budget."""
+    model, trivial, latency = report["metrics"], report["trivial"], report["latency_ms"]
+    parts = [f"action L1 {model['action_l1']:.3f} (trivial {trivial['action_l1']:.3f})"]
+    if model["tactile_l1"] is not None:
+        parts.append(
+            f"tactile L1 {model['tactile_l1']:.3f} ± {model['tactile_l1_std']:.3f} "
+            f"(trivial {trivial['tactile_l1']:.3f})"
+        )
+    parts.append(
+        f"latency p50 {latency['p50']:.1f} ms, p95 {latency['p95']:.1f} ms "
+        f"(budget {latency['budget_ms']:.0f} ms)"
+    )
+    parts.append(f"{len(report['episodes'])} episodes")
+    return " · ".join(parts)
+
+
+def synth(
+    out: Annotated[Path, typer.Option(help="Directory to write.")],
+    fmt: Annotated[DatasetFormat, typer.Option("--format", help="Layout.")] = DatasetFormat.lerobot,
+    episodes: Annotated[int, typer.Option(min=1, help="Number of episodes.")] = 12,
+    seed: Annotated[int, typer.Option(help="Seed of the random scenes.")] = 0,
+    frames: Annotated[int, typer.Option(min=8, help="Frames per episode.")] = 64,
+) -> None:
+    """Write a small synthetic visuo-tactile dataset (touch depends on contact)."""
+    from app.offline.synth import synthesize
+
+    try:
+        synthesize(out, fmt=fmt.value, episodes=episodes, seed=seed, frames=frames)
+    except (OSError, ValueError) as error:
+        raise _fail(error) from None
+    typer.echo(f"wrote {episodes} episodes ({fmt.value}) to {out}")
 
 
 def register(cli: typer.Typer) -> None:
     """Add this area's commands to the root command line."""
+    cli.command("train")(train)
+    cli.command("evaluate")(evaluate)
+    datasets = typer.Typer(help="Datasets for offline evaluation.", no_args_is_help=True)
+    datasets.command("synth")(synth)
+    cli.add_typer(datasets, name="dataset")

@@ -28,17 +28,21 @@ POLICIES = ("vitacformer", "act", "act-tactile")
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Architecture hyper-parameters (sizes that are not the robot's I/O)."""
+    """Architecture hyper-parameters (sizes that are not the robot's I/O).
 
-    hidden_dim: int = 64
+    The defaults are a small model that trains on a CPU in under a minute; the paper's
+    sizes are hidden 512, 8 heads, latent 32, with a ResNet-18 per camera.
+    """
+
+    hidden_dim: int = 32
     n_heads: int = 4
-    ff_dim: int = 128
-    enc_layers: int = 2
+    ff_dim: int = 64
+    enc_layers: int = 1
     dec_layers: int = 1
     cvae_layers: int = 1
     latent_dim: int = 16
     dropout: float = 0.0
-    backbone_channels: tuple[int, ...] = (8, 16, 32, 32)
+    backbone_channels: tuple[int, ...] = (8, 8, 16, 16)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -223,7 +227,9 @@ class ViTacFormer(_Policy):
             torch.cat([other, touch, vision], 1), other.shape[1], touch.shape[1]
         )
         queries = self.tactile_query_embed.weight.expand(memory.shape[0], -1, -1)
-        future = self.tactile_head(self.tactile_decoder(queries, memory))
+        # The head predicts the change from the last observed frame (as the official model's
+        # tactile features carry deltas): holding the current touch is then the easy default.
+        future = batch["tactile"][:, -1:] + self.tactile_head(self.tactile_decoder(queries, memory))
         fed = batch["future_tactile"] if teacher_forcing else future.detach()
         future_tokens = self.future_tactile_proj(fed) + self.future_tactile_pos_embed.weight
         touch = torch.cat([touch, future_tokens], dim=1)

@@ -4,7 +4,8 @@ A two-finger gripper on a 2-D arm reaches an object, squeezes it, lifts it and l
 Per episode the object's position, width (where the finger pads meet it) and the grip
 force the expert aims for (shown by the object's redness) are random. Touch is zero until
 the pads reach the object; after that the normal force is stiffness x (commanded closure -
-closure at contact), so it depends on the action, and the shear follows the lift. The
+closure at contact), so it depends on the action; one shear follows the object's slanted
+sides (a fraction of the normal force), the other its weight and the lift's acceleration. The
 expert is closed-loop on touch: it keeps closing until the measured force reaches its target.
 
 State and action: ``[arm.x, arm.y, hand.left, hand.right]``; touch per finger: normal force
@@ -47,6 +48,7 @@ class _Scene:
     contact: float
     target_force: float
     weight: float
+    slope: float
     start_x: float
     t_reach: int
     t_release: int
@@ -65,6 +67,7 @@ def _draw_scene(rng: np.random.Generator, frames: int) -> _Scene:
         contact=float(rng.uniform(0.35, 0.6)),
         target_force=float(rng.uniform(2.0, 5.0)),
         weight=float(rng.uniform(0.5, 1.5)),
+        slope=float(rng.uniform(-0.4, 0.4)),
         start_x=float(rng.uniform(0.05, 0.2)),
         t_reach=int(rng.integers(14, 20)),
         t_release=frames - int(rng.integers(8, 12)),
@@ -95,7 +98,7 @@ def simulate_episode(
     closure_cmd = 0.0
     states, actions, tactiles, images = [], [], [], {cam: [] for cam in CAMERAS}
     for t in range(frames):
-        touch = physics.touch + rng.normal(0.0, 0.03, size=6)
+        touch = physics.touch + rng.normal(0.0, 0.01, size=6)
         states.append(physics.q.copy())
         tactiles.append(touch)
         for cam in CAMERAS:
@@ -140,7 +143,7 @@ class _Physics:
         holding = float(normal.min() > 0.5 and self.q[1] > 0.205)
         self.touch = np.zeros(6)
         self.touch[[0, 3]] = normal
-        self.touch[[1, 4]] = 3.0 * (action[0] - old[0]) * (normal > 0.1)
+        self.touch[[1, 4]] = scene.slope * normal * np.array([1.0, -1.0])
         self.touch[[2, 5]] = holding * (scene.weight + 20.0 * (velocity_y - self.velocity_y))
         self.velocity_y = velocity_y
 
