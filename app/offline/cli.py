@@ -100,7 +100,7 @@ def train(
     shown = {"last": -1}
 
     def progress(fraction: float) -> None:
-        if int(fraction * 10) > shown["last"]:
+        if int(fraction * 10) > max(shown["last"], 0):
             shown["last"] = int(fraction * 10)
             typer.echo(f"training {policy.value}: {fraction:.0%}")
 
@@ -109,10 +109,11 @@ def train(
     except (OfflineError, ValueError) as error:
         raise _fail(error) from None
     prov = result.provenance
+    switch = prov["curriculum"]["switch_step"]
+    curriculum = f", curriculum switch at step {switch}" if switch is not None else ""
+    trained, held = prov["training_episodes"], prov["held_out_episodes"]
     typer.echo(
-        f"wrote {out} (step {prov['step']}, curriculum switch at step "
-        f"{prov['curriculum']['switch_step']}, trained on episodes {prov['training_episodes']}, "
-        f"held out {prov['held_out_episodes']})"
+        f"wrote {out} (step {prov['step']}{curriculum}, trained on {trained}, held out {held})"
     )
 
 
@@ -158,7 +159,8 @@ def summary_line(report: dict[str, Any]) -> str:
         f"latency p50 {latency['p50']:.1f} ms, p95 {latency['p95']:.1f} ms "
         f"(budget {latency['budget_ms']:.0f} ms)"
     )
-    parts.append(f"{len(report['episodes'])} episodes")
+    count = len(report["episodes"])
+    parts.append(f"{count} episode{'s' if count != 1 else ''}")
     return " · ".join(parts)
 
 

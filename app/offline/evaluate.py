@@ -32,6 +32,7 @@ from app.offline.windows import FrameTable, window_batch
 Progress = Callable[[float], None]
 BUDGET_MS = 100.0  # the 10 Hz control loop
 INPUTS = ("state", "images", "tactile")
+WARMUP = 3
 
 
 def run_evaluation(
@@ -42,7 +43,7 @@ def run_evaluation(
     progress: Progress | None = None,
     *,
     batch_size: int = 256,
-    latency_samples: int = 20,
+    latency_samples: int = 32,
     trace_points: int = 100,
     device: str = "auto",
 ) -> dict[str, Any]:
@@ -260,7 +261,7 @@ def measure_latency(
     model: torch.nn.Module, table: FrameTable, spec: IOSpec, device: torch.device, samples: int
 ) -> dict[str, Any]:
     """Milliseconds per action chunk, one window at a time (gather, transfer, forward)."""
-    picks = np.linspace(0, len(table) - 1, max(samples, 1) + 2).astype(int)
+    picks = np.linspace(0, len(table) - 1, max(samples, 1) + WARMUP).astype(int)
     times = []
     with torch.inference_mode():
         for i, frame in enumerate(picks):
@@ -268,7 +269,7 @@ def measure_latency(
             batch = window_batch(table, torch.tensor([int(frame)]), spec)
             output = model({k: batch[k].to(device) for k in INPUTS if k in batch})
             output.actions.cpu()
-            if i >= 2:  # the first two warm up caches and allocators
+            if i >= WARMUP:  # the first passes warm up caches and allocators
                 times.append((time.perf_counter() - began) * 1000.0)
     return percentile_summary(times, BUDGET_MS)
 

@@ -30,8 +30,9 @@ POLICIES = ("vitacformer", "act", "act-tactile")
 class ModelConfig:
     """Architecture hyper-parameters (sizes that are not the robot's I/O).
 
-    The defaults are a small model that trains on a CPU in under a minute; the paper's
-    sizes are hidden 512, 8 heads, latent 32, with a ResNet-18 per camera.
+    The defaults are a small model that trains on a CPU in under a minute. For scale: ACT's
+    published defaults are hidden 512 with 8 heads, and ViTacFormer uses a latent of 32 and
+    ResNet-18 image features.
     """
 
     hidden_dim: int = 32

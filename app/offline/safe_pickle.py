@@ -25,7 +25,8 @@ _NUMPY_GLOBALS = {
     ("numpy._core.numeric", "_frombuffer"),
 }
 _BUILTIN_GLOBALS = {("builtins", n) for n in ("set", "frozenset", "complex", "slice", "bytearray")}
-_ALLOWED = _NUMPY_GLOBALS | _BUILTIN_GLOBALS
+# Protocol 2 writes bytes as _codecs.encode(text, "latin1"): a pure function.
+_ALLOWED = _NUMPY_GLOBALS | _BUILTIN_GLOBALS | {("_codecs", "encode")}
 
 
 class _RestrictedUnpickler(pickle.Unpickler):
@@ -48,7 +49,7 @@ def safe_load_pickle(path: str | Path) -> Any:
     data = Path(path).read_bytes()
     try:
         return _RestrictedUnpickler(io.BytesIO(data)).load()
-    except UnsafeCheckpointError:
-        raise
+    except UnsafeCheckpointError as error:
+        raise UnsafeCheckpointError(f"{Path(path).name}: {error}") from None
     except (EOFError, pickle.UnpicklingError, ValueError, TypeError) as error:
         raise TruncatedCheckpointError(f"{path} is not a complete pickle: {error}") from error

@@ -1,0 +1,69 @@
+"""Shared fixtures for offline evaluation: a synthetic dataset and checkpoints trained on it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from app.offline.models import ModelConfig
+from app.offline.normalization import FeatureStats, Normalization
+from app.offline.spec import CameraSpec, IOSpec
+from app.offline.synth import synthesize
+from app.offline.train import TrainOptions, train_policy
+
+TINY = ModelConfig(hidden_dim=16, ff_dim=32, latent_dim=4, backbone_channels=(4, 8))
+
+
+def tiny_spec(**changes: object) -> IOSpec:
+    """A small I/O spec, unlike the synthetic data's, so nothing hides behind coincidences."""
+    values: dict[str, object] = dict(
+        state_dim=3, state_history=2, action_dim=5, chunk_size=4,
+        cameras=(CameraSpec("left", 16, 24), CameraSpec("right", 16, 24)),
+        tactile_dim=6, tactile_history=2, tactile_future=3,
+        joint_groups={"arm": [0, 1, 2], "hand": [3, 4]},
+    )  # fmt: skip
+    values.update(changes)
+    return IOSpec(**values)  # type: ignore[arg-type]
+
+
+def stats_for(spec: IOSpec) -> Normalization:
+    """Made-up statistics of the right sizes."""
+    rng = np.random.default_rng(0)
+    dims = {"state": spec.state_dim, "action": spec.action_dim, "tactile": spec.tactile_dim}
+    return Normalization({
+        name: FeatureStats(rng.normal(size=d).astype(np.float32),
+                           rng.uniform(0.5, 2.0, size=d).astype(np.float32))
+        for name, d in dims.items() if d
+    })  # fmt: skip
+
+
+def random_batch(spec: IOSpec, size: int = 3, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Normalised model inputs of the right shapes."""
+    g = torch.Generator().manual_seed(seed)
+    camera = spec.cameras[0]
+    batch = {
+        "state": torch.randn(size, spec.state_history, spec.state_dim, generator=g),
+        "images": torch.rand(size, len(spec.cameras), 3, camera.height, camera.width, generator=g),
+    }
+    if spec.uses_touch:
+        batch["tactile"] = torch.randn(size, spec.tactile_history, spec.tactile_dim, generator=g)
+    if spec.tactile_future:
+        batch["future_tactile"] = torch.randn(size, spec.tactile_future, spec.tactile_dim, generator=g)
+    return batch
+
+
+@pytest.fixture(scope="session")
+def dataset_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Ten synthetic episodes in LeRobot v3 layout (do not modify: copy first)."""
+    return synthesize(tmp_path_factory.mktemp("data") / "lerobot", episodes=10, seed=0)
+
+
+@pytest.fixture(scope="session")
+def quick_checkpoint(dataset_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A ViTacFormer trained for a few steps: a valid checkpoint, not a good one."""
+    out = tmp_path_factory.mktemp("ckpt") / "quick"
+    train_policy(dataset_dir, out, TrainOptions(policy="vitacformer", steps=4, model=TINY))
+    return out
