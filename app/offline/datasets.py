@@ -9,8 +9,8 @@ ACT: ``/observations/qpos``, ``/observations/images/<camera>``, ``/action`` and 
 ``/observations/tactile`` (one array, or a group of arrays concatenated in name order).
 
 A record's ``content_hash`` covers every file of the dataset. An episode's ``content_hash``
-covers its state, action and touch values only, so it is the same in either layout and
-whichever cameras were read.
+covers its state and action values only, so it is the same in either layout and whichever
+cameras or touch columns were read.
 """
 
 from __future__ import annotations
@@ -72,10 +72,8 @@ class Episode:
         return len(self.state)
 
     def content_hash(self) -> str:
-        """Hash of state, action and touch (not the images): the same in any layout."""
+        """Hash of the state and action values: the same in any layout, whatever else was read."""
         arrays = {"state": self.state, "action": self.action}
-        if self.tactile is not None:
-            arrays["tactile"] = self.tactile
         return sha256_arrays({k: np.asarray(v, np.float32) for k, v in arrays.items()})
 
 

@@ -39,7 +39,11 @@ class Payload:
 
 def _policy(name: str, seed: int = 0) -> tuple[torch.nn.Module, object]:
     """A freshly initialised tiny policy and its spec."""
-    spec = tiny_spec() if name != "act" else tiny_spec(tactile_dim=0, tactile_history=0, tactile_future=0)
+    spec = (
+        tiny_spec()
+        if name != "act"
+        else tiny_spec(tactile_dim=0, tactile_history=0, tactile_future=0)
+    )
     if name == "act-tactile":
         spec = tiny_spec(tactile_future=0)
     torch.manual_seed(seed)
@@ -58,11 +62,15 @@ def _stats_pickle(path: Path, spec: object, flat: bool = False) -> Path:
     norm = stats_for(spec)
     keys = {"state": "qpos", "action": "action", "tactile": "tactile"}
     if flat:
-        data = {f"{keys[n]}_{k}": getattr(s, k) for n, s in norm.stats.items() for k in ("mean", "std")}
+        data = {
+            f"{keys[n]}_{k}": getattr(s, k) for n, s in norm.stats.items() for k in ("mean", "std")
+        }
         data["example_qpos"] = np.zeros((2, 3))
     else:
-        data = {keys[n]: {"mean": s.mean, "std": s.std, "min": s.mean - 1, "max": s.mean + 1}
-                for n, s in norm.stats.items()}  # fmt: skip
+        data = {
+            keys[n]: {"mean": s.mean, "std": s.std, "min": s.mean - 1, "max": s.mean + 1}
+            for n, s in norm.stats.items()
+        }
     path.write_bytes(pickle.dumps(data, protocol=4))
     return path
 
@@ -71,15 +79,27 @@ def _stats_pickle(path: Path, spec: object, flat: bool = False) -> Path:
 def test_native_round_trip_restores_weights_spec_and_metadata(tmp_path: Path, policy: str) -> None:
     model, spec = _policy(policy)
     provenance = {"step": 7, "training_episodes": [0, 2]}
-    save_checkpoint(tmp_path / "ck", policy=policy, model=model, spec=spec, model_config=TINY,
-                    normalization=stats_for(spec), provenance=provenance)  # fmt: skip
+    save_checkpoint(
+        tmp_path / "ck",
+        policy=policy,
+        model=model,
+        spec=spec,
+        model_config=TINY,
+        normalization=stats_for(spec),
+        provenance=provenance,
+    )
     loaded = load_checkpoint(tmp_path / "ck")
     assert loaded.policy == policy and loaded.source_format == "native"
     assert loaded.spec == spec and loaded.model_config == TINY and loaded.assumed == []
     assert loaded.provenance == provenance
-    np.testing.assert_array_equal(loaded.normalization.stats["action"].std, stats_for(spec).stats["action"].std)
+    np.testing.assert_array_equal(
+        loaded.normalization.stats["action"].std, stats_for(spec).stats["action"].std
+    )
     assert _same_outputs(model, loaded.model, spec)
-    assert loaded.sha256 == hashlib.sha256((tmp_path / "ck/model.safetensors").read_bytes()).hexdigest()
+    assert (
+        loaded.sha256
+        == hashlib.sha256((tmp_path / "ck/model.safetensors").read_bytes()).hexdigest()
+    )
     assert load_checkpoint(tmp_path / "ck" / "model.safetensors").sha256 == loaded.sha256
 
 
@@ -94,14 +114,23 @@ def test_official_format_version_3_dict_is_recognised(tmp_path: Path) -> None:
         "scheduler": {"last_epoch": 99},
         "epoch": 99,
         "global_step": 12345,
-        "policy_config": {"policy_class": "ViTacFormer", "hidden_dim": 16, "num_queries": 4,
-                          "nheads": 4, "camera_names": ["left", "right"], "use_tactile": True},
+        "policy_config": {
+            "policy_class": "ViTacFormer",
+            "hidden_dim": 32,
+            "num_queries": 4,
+            "nheads": 4,
+            "camera_names": ["left", "right"],
+            "use_tactile": True,
+        },
         "future_tactile_curriculum": {"mode": "hard_switch", "teacher_forcing_epochs": 75},
         "normalization": {
             "dataset_stats": {"file": "dataset_stats.pkl", "sha256": sha256_file(stats)},
-            "normalize": {"file": "normalize.pkl", "sha256": sha256_file(tmp_path / "normalize.pkl")},
+            "normalize": {
+                "file": "normalize.pkl",
+                "sha256": sha256_file(tmp_path / "normalize.pkl"),
+            },
         },
-    }  # fmt: skip
+    }
     torch.save(checkpoint, tmp_path / "policy_last.ckpt")
     loaded = load_checkpoint(tmp_path / "policy_last.ckpt")
     assert (loaded.source_format, loaded.policy) == ("vitacformer-v3", "vitacformer")
@@ -115,11 +144,17 @@ def test_official_format_version_3_dict_is_recognised(tmp_path: Path) -> None:
     assert load_checkpoint(tmp_path).source_format == "vitacformer-v3"
 
 
-def test_v3_dict_with_stats_that_do_not_match_their_recorded_hash_is_refused(tmp_path: Path) -> None:
+def test_v3_dict_with_stats_that_do_not_match_their_recorded_hash_is_refused(
+    tmp_path: Path,
+) -> None:
     model, spec = _policy("vitacformer")
     _stats_pickle(tmp_path / "dataset_stats.pkl", spec)
-    checkpoint = {"format_version": 3, "model": model.state_dict(), "policy_config": {},
-                  "normalization": {"dataset_stats": {"file": "dataset_stats.pkl", "sha256": "0" * 64}}}
+    checkpoint = {
+        "format_version": 3,
+        "model": model.state_dict(),
+        "policy_config": {},
+        "normalization": {"dataset_stats": {"file": "dataset_stats.pkl", "sha256": "0" * 64}},
+    }
     torch.save(checkpoint, tmp_path / "policy.ckpt")
     with pytest.raises(CheckpointMismatchError, match="dataset_stats.pkl has sha256"):
         load_checkpoint(tmp_path / "policy.ckpt")
@@ -127,14 +162,19 @@ def test_v3_dict_with_stats_that_do_not_match_their_recorded_hash_is_refused(tmp
 
 @pytest.mark.parametrize(
     ("policy", "source", "prefix", "flat"),
-    [("vitacformer", "vitacformer-legacy", "model.", False), ("act", "act-raw", "model.", True),
-     ("act-tactile", "act-raw", "", True)],
-)  # fmt: skip
+    [
+        ("vitacformer", "vitacformer-legacy", "model.", False),
+        ("act", "act-raw", "model.", True),
+        ("act-tactile", "act-raw", "", True),
+    ],
+)
 def test_raw_state_dicts_are_recognised_from_their_tensors(
     tmp_path: Path, policy: str, source: str, prefix: str, flat: bool
 ) -> None:
     model, spec = _policy(policy)
-    torch.save({prefix + k: v for k, v in model.state_dict().items()}, tmp_path / "policy_best.ckpt")
+    torch.save(
+        {prefix + k: v for k, v in model.state_dict().items()}, tmp_path / "policy_best.ckpt"
+    )
     _stats_pickle(tmp_path / "dataset_stats.pkl", spec, flat=flat)
     loaded = load_checkpoint(tmp_path / "policy_best.ckpt")
     assert (loaded.policy, loaded.source_format) == (policy, source)
@@ -153,7 +193,9 @@ def test_the_payload_would_run_if_unpickled(tmp_path: Path) -> None:
 
 def test_payload_in_a_torch_checkpoint_is_refused_and_never_runs(tmp_path: Path) -> None:
     model, _ = _policy("act")
-    torch.save({"model": model.state_dict(), "normalizer": Payload(tmp_path / MARKER)}, tmp_path / "x.pt")
+    torch.save(
+        {"model": model.state_dict(), "normalizer": Payload(tmp_path / MARKER)}, tmp_path / "x.pt"
+    )
     with pytest.raises(UnsafeCheckpointError, match="convert it"):
         load_checkpoint(tmp_path / "x.pt")
     assert not (tmp_path / MARKER).exists()
@@ -161,7 +203,11 @@ def test_payload_in_a_torch_checkpoint_is_refused_and_never_runs(tmp_path: Path)
 
 def test_plain_pickle_workspace_is_refused_and_never_runs(tmp_path: Path) -> None:
     """A Diffusion Policy .ckpt is a (dill) pickle of a whole workspace."""
-    workspace = {"cfg": {"name": "train_diffusion"}, "state_dicts": {}, "x": Payload(tmp_path / MARKER)}
+    workspace = {
+        "cfg": {"name": "train_diffusion"},
+        "state_dicts": {},
+        "x": Payload(tmp_path / MARKER),
+    }
     (tmp_path / "latest.ckpt").write_bytes(pickle.dumps(workspace))
     with pytest.raises(UnsafeCheckpointError, match="would run pickled code"):
         load_checkpoint(tmp_path / "latest.ckpt")
@@ -178,8 +224,12 @@ def test_dill_workspace_is_named_as_such(tmp_path: Path) -> None:
 def test_payload_in_dataset_stats_is_refused_and_never_runs(tmp_path: Path) -> None:
     model, _ = _policy("act")
     torch.save(model.state_dict(), tmp_path / "policy_best.ckpt")
-    (tmp_path / "dataset_stats.pkl").write_bytes(pickle.dumps({"action": Payload(tmp_path / MARKER)}))
-    with pytest.raises(UnsafeCheckpointError, match="dataset_stats.pkl: refused to unpickle io.open"):
+    (tmp_path / "dataset_stats.pkl").write_bytes(
+        pickle.dumps({"action": Payload(tmp_path / MARKER)})
+    )
+    with pytest.raises(
+        UnsafeCheckpointError, match="dataset_stats.pkl: refused to unpickle io.open"
+    ):
         load_checkpoint(tmp_path / "policy_best.ckpt")
     assert not (tmp_path / MARKER).exists()
 
@@ -193,8 +243,12 @@ def test_normalize_pkl_is_never_loaded(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("protocol", [2, 4, 5])
 def test_restricted_unpickler_reads_numpy_stats(tmp_path: Path, protocol: int) -> None:
-    data = {"qpos": {"mean": np.arange(3.0), "std": np.ones(3, np.float32)}, "n": np.float64(2.5),
-            "action": {"mean": np.zeros(5), "std": np.full(5, 2.0)}, "names": ("a", "b")}
+    data = {
+        "qpos": {"mean": np.arange(3.0), "std": np.ones(3, np.float32)},
+        "n": np.float64(2.5),
+        "action": {"mean": np.zeros(5), "std": np.full(5, 2.0)},
+        "names": ("a", "b"),
+    }
     (tmp_path / "s.pkl").write_bytes(pickle.dumps(data, protocol=protocol))
     loaded = safe_load_pickle(tmp_path / "s.pkl")
     np.testing.assert_array_equal(loaded["qpos"]["mean"], np.arange(3.0))
@@ -205,8 +259,15 @@ def test_restricted_unpickler_reads_numpy_stats(tmp_path: Path, protocol: int) -
 
 def test_truncated_safetensors_is_reported(tmp_path: Path) -> None:
     model, spec = _policy("act")
-    save_checkpoint(tmp_path, policy="act", model=model, spec=spec, model_config=TINY,
-                    normalization=stats_for(spec), provenance={})  # fmt: skip
+    save_checkpoint(
+        tmp_path,
+        policy="act",
+        model=model,
+        spec=spec,
+        model_config=TINY,
+        normalization=stats_for(spec),
+        provenance={},
+    )
     weights = tmp_path / "model.safetensors"
     weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
     with pytest.raises(TruncatedCheckpointError, match="truncated"):
@@ -234,8 +295,15 @@ def test_truncated_stats_pickle_is_reported(tmp_path: Path) -> None:
 
 def _native(tmp_path: Path, policy: str = "vitacformer") -> Path:
     model, spec = _policy(policy)
-    return save_checkpoint(tmp_path / "ck", policy=policy, model=model, spec=spec, model_config=TINY,
-                           normalization=stats_for(spec), provenance={})  # fmt: skip
+    return save_checkpoint(
+        tmp_path / "ck",
+        policy=policy,
+        model=model,
+        spec=spec,
+        model_config=TINY,
+        normalization=stats_for(spec),
+        provenance={},
+    )
 
 
 def _edit_config(directory: Path, section: str, key: str, value: object) -> None:
@@ -246,9 +314,13 @@ def _edit_config(directory: Path, section: str, key: str, value: object) -> None
 
 @pytest.mark.parametrize(
     ("section", "key", "value", "evidence"),
-    [("io", "action_dim", 7, "action_head.weight"), ("io", "chunk_size", 100, "query_embed.weight"),
-     ("model", "hidden_dim", 64, "query_embed.weight"), ("io", "tactile_future", 18, "tactile_query_embed")],
-)  # fmt: skip
+    [
+        ("io", "action_dim", 7, "action_head.weight"),
+        ("io", "chunk_size", 100, "query_embed.weight"),
+        ("model", "hidden_dim", 64, "query_embed.weight"),
+        ("io", "tactile_future", 18, "tactile_query_embed"),
+    ],
+)
 def test_config_that_contradicts_the_weights_is_a_mismatch(
     tmp_path: Path, section: str, key: str, value: object, evidence: str
 ) -> None:
@@ -283,7 +355,9 @@ def test_unknown_layouts_are_reported(tmp_path: Path) -> None:
     with pytest.raises(UnknownLayoutError, match="do not match the reference"):
         load_checkpoint(tmp_path / "foreign.pt")
     model, _ = _policy("act")
-    torch.save({"format_version": 2, "model": model.state_dict(), "policy_config": {}}, tmp_path / "v2.pt")
+    torch.save(
+        {"format_version": 2, "model": model.state_dict(), "policy_config": {}}, tmp_path / "v2.pt"
+    )
     with pytest.raises(UnknownLayoutError, match="format_version 2"):
         load_checkpoint(tmp_path / "v2.pt")
     (tmp_path / "notes.txt").write_text("hello")
