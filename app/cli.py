@@ -20,6 +20,7 @@ def _register() -> None:
     register_scoring(cli)
     offline_cli.register(cli)
     __import__("app.service_cli", fromlist=["register"]).register(cli)
+    __import__("app.jobs.cli", fromlist=["register"]).register(cli)
 
 
 def main() -> None:

@@ -62,7 +62,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for exc_class in (AppError, RequestValidationError, StarletteHTTPException,
                       scoring.ScoringError, IntegrityError, OperationalError, Exception):
         app.add_exception_handler(exc_class, handle_error)
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes,
+                       streamed={"/api/v1/checkpoints/files": settings.max_checkpoint_bytes})
     app.include_router(api_router, prefix="/api/v1")
     app.include_router(pages_router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -7,7 +7,7 @@ import secrets
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import Field, SecretStr
+from pydantic import AliasChoices, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 SQLITE_FILE = "vitaceval.sqlite"
@@ -29,6 +29,17 @@ class Settings(BaseSettings):
     sqlite_busy_timeout_ms: int = 15_000
     cache_entries: int = 256
     debug_sql: bool = False
+    # Offline evaluation: checkpoint store, shared storage, and the job backend.
+    max_checkpoint_bytes: int = Field(default=4 * 1024**3, ge=1024)
+    storage_roots: list[Path] = Field(
+        default_factory=list,
+        description="Folders whose checkpoints and datasets may be registered by path.")
+    job_backend: str = Field(default="local", pattern="^(local|ray)$")
+    ray_address: str | None = Field(
+        default=None, validation_alias=AliasChoices("VITACEVAL_RAY_ADDRESS", "RAY_ADDRESS"))
+    job_timeout_s: int = Field(default=3600, ge=5)
+    job_stale_after_s: int = Field(default=60, ge=5,
+                                   description="A running job whose worker is silent this long is requeued.")
 
     @property
     def database_uri(self) -> str:
@@ -39,6 +50,15 @@ class Settings(BaseSettings):
                 url = "postgresql+psycopg://" + url.split("://", 1)[1]
             return url
         return f"sqlite:///{(self.data_dir / SQLITE_FILE).resolve()}"
+
+    @property
+    def checkpoint_store(self) -> Path:
+        """The content-addressed checkpoint store inside the data directory."""
+        return self.data_dir / "checkpoints"
+
+    def allowed_roots(self) -> list[Path]:
+        """Folders registered paths must lie under: the data directory and ``storage_roots``."""
+        return [self.data_dir.resolve(), *(Path(r).resolve() for r in self.storage_roots)]
 
     @property
     def is_sqlite(self) -> bool:

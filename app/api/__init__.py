@@ -7,6 +7,7 @@ from app.api import (
     auth,
     benchmarks,
     campaigns,
+    evaluations,
     imports,
     policies,
     tables,
@@ -18,6 +19,8 @@ from app.deps import SessionDep, require_json
 
 api_router = APIRouter()
 _json = [Depends(require_json)]
+# Before the checkpoints router, whose /checkpoints/{id} would otherwise catch /checkpoints/files.
+api_router.include_router(evaluations.router)
 for module_router in (auth.router, users.router, benchmarks.router, tasks.router,
                       policies.router, policies.checkpoints, campaigns.router, trials.router,
                       tables.router):

@@ -2,6 +2,18 @@
 
 from app.models.benchmark import Benchmark, BenchmarkCreate, BenchmarkPublic, BenchmarkUpdate
 from app.models.campaign import Campaign, CampaignCreate, CampaignPublic, CampaignUpdate
+from app.models.evaluation import (
+    AliasUpdate,
+    CheckpointArtifact,
+    CheckpointFilePublic,
+    CheckpointRegister,
+    Dataset,
+    DatasetPublic,
+    DatasetRegister,
+    EvaluationCreate,
+    Job,
+    JobPublic,
+)
 from app.models.history import HistoryEntry, HistoryPublic, ImportBatch
 from app.models.policy import (
     Checkpoint,
@@ -49,6 +61,8 @@ from app.models.user import (
 )
 
 __all__ = [
+    "AliasUpdate", "CheckpointArtifact", "CheckpointFilePublic", "CheckpointRegister", "Dataset",
+    "DatasetPublic", "DatasetRegister", "EvaluationCreate", "Job", "JobPublic",
     "ApiToken", "ApiTokenCreate", "ApiTokenCreated", "ApiTokenPublic", "Benchmark",
     "BenchmarkCreate", "BenchmarkPublic", "BenchmarkUpdate", "Campaign", "CampaignCreate",
     "CampaignPublic", "CampaignUpdate", "Checkpoint", "CheckpointCreate", "CheckpointPublic",

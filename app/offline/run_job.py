@@ -1,7 +1,8 @@
 """``python -m app.offline.run_job SPEC.json RESULT.json``: one offline job in its own process.
 
 SPEC: ``{"kind": "evaluate", "checkpoint": PATH, "dataset": PATH, "episodes": [int] | null,
-"allow_training_episodes": bool}``. While it runs, stdout carries one JSON object per line,
+"allow_training_episodes": bool}``, or ``{"kind": "inspect", "checkpoint": PATH}`` (load the
+checkpoint, check it against its own metadata, and report format, I/O spec and provenance). While it runs, stdout carries one JSON object per line,
 ``{"progress": 0.4}``. RESULT receives the report, or ``{"error": "...", "error_type": ...}``;
 it is written whole (temporary file, then rename), so a reader never sees half of it.
 Exit status: 0 done, 1 refused (bad spec, checkpoint or data), 2 crashed.
@@ -18,7 +19,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-KINDS = ("evaluate",)
+KINDS = ("evaluate", "inspect")
 
 
 class SpecError(ValueError):
@@ -35,7 +36,7 @@ def read_spec(path: str | Path) -> dict[str, Any]:
         raise SpecError("job spec must be a JSON object")
     if spec.get("kind") not in KINDS:
         raise SpecError(f"unknown job kind {spec.get('kind')!r}; known: {', '.join(KINDS)}")
-    for key in ("checkpoint", "dataset"):
+    for key in ("checkpoint", "dataset") if spec["kind"] == "evaluate" else ("checkpoint",):
         if not isinstance(spec.get(key), str):
             raise SpecError(f"job spec needs {key!r} (a path)")
     episodes = spec.get("episodes")
@@ -69,6 +70,10 @@ def _progress_printer() -> Any:
 
 def run(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one job spec; returns its result."""
+    if spec["kind"] == "inspect":
+        from app.offline.checkpoints import load_checkpoint
+
+        return load_checkpoint(spec["checkpoint"]).metadata()
     from app.offline.evaluate import run_evaluation
 
     return run_evaluation(

@@ -1,0 +1,186 @@
+"""Where a job's process runs: ``local`` (a subprocess here) or ``ray`` (a Ray task)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+# Called about once a second with the latest progress (or None); returns False to cancel.
+Heartbeat = Callable[[float | None], bool]
+_TAIL = 2000
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a job ended: a result, or an error a person can act on, or a cancellation."""
+
+    result: dict[str, Any] | None = None
+    error: str = ""
+    cancelled: bool = False
+
+
+class LocalBackend:
+    """Each job in its own ``python -m app.offline.run_job`` subprocess on this machine."""
+
+    name = "local"
+
+    def run(self, spec: dict[str, Any], *, timeout_s: float, heartbeat: Heartbeat,
+            wants_gpu: bool = False) -> Outcome:
+        """Run one job spec to its end, enforcing the timeout and honouring cancellation."""
+        with tempfile.TemporaryDirectory(prefix="vitaceval-job-") as tmp:
+            spec_path, result_path = Path(tmp) / "spec.json", Path(tmp) / "result.json"
+            spec_path.write_text(json.dumps(spec))
+            err_path = Path(tmp) / "stderr.txt"
+            with open(err_path, "wb") as err:
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "app.offline.run_job", str(spec_path), str(result_path)],
+                    stdout=subprocess.PIPE, stderr=err, start_new_session=True,
+                    cwd=_project_root(), env=_child_env())
+                stopped = _supervise(proc, timeout_s, heartbeat)
+            if stopped:
+                return stopped
+            return _outcome(proc.returncode, result_path, err_path)
+
+
+def _supervise(proc: subprocess.Popen, timeout_s: float, heartbeat: Heartbeat) -> Outcome | None:
+    """Relay progress lines to the heartbeat until the process ends; stop it if asked."""
+    lines: queue.Queue[bytes] = queue.Queue()
+    reader = threading.Thread(target=_pump, args=(proc.stdout, lines), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + timeout_s
+    progress: float | None = None
+    while proc.poll() is None:
+        try:
+            progress = _progress(lines.get(timeout=1.0), progress)
+            while not lines.empty():
+                progress = _progress(lines.get_nowait(), progress)
+        except queue.Empty:
+            pass
+        if time.monotonic() > deadline:
+            _kill(proc)
+            return Outcome(error=f"timed out after {timeout_s:.0f} s (the job's timeout_s); "
+                                 "the evaluation process was stopped")
+        if not heartbeat(progress):
+            _kill(proc)
+            return Outcome(cancelled=True, error="cancelled")
+    reader.join(timeout=5)
+    return None
+
+
+def _pump(stream, out: queue.Queue) -> None:
+    for line in iter(stream.readline, b""):
+        out.put(line)
+    stream.close()
+
+
+def _progress(line: bytes, current: float | None) -> float | None:
+    try:
+        value = json.loads(line).get("progress")
+    except (ValueError, AttributeError):
+        return current
+    return float(value) if isinstance(value, int | float) else current
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    """Stop the job's whole process group (it may have started children)."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+
+
+def _outcome(returncode: int, result_path: Path, err_path: Path) -> Outcome:
+    result = None
+    if result_path.is_file():
+        try:
+            result = json.loads(result_path.read_text())
+        except ValueError:
+            result = None
+    if returncode == 0 and isinstance(result, dict) and "error" not in result:
+        return Outcome(result=result)
+    if isinstance(result, dict) and result.get("error"):
+        return Outcome(error=str(result["error"]))
+    tail = err_path.read_bytes()[-_TAIL:].decode(errors="replace").strip()
+    how = (f"was killed by signal {-returncode}" if returncode < 0
+           else f"exited with status {returncode}")
+    return Outcome(error=f"the evaluation process {how} without a result"
+                         + (f"; last output: {tail}" if tail else ""))
+
+
+def _project_root() -> str:
+    return str(Path(__file__).resolve().parents[2])
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    root = _project_root()
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+class RayBackend:
+    """Each job as a Ray task on a cluster (``RAY_ADDRESS``); asks for a GPU when wanted.
+
+    Checkpoint and dataset paths must be visible to the cluster's nodes (shared storage),
+    and vitaceval must be installed there. Progress arrives when the task ends.
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None) -> None:
+        import ray
+
+        self._ray = ray
+        if not ray.is_initialized():
+            ray.init(address=address or "auto", include_dashboard=False, log_to_driver=False,
+                     ignore_reinit_error=True)
+        self._task = ray.remote(max_retries=0)(_run_in_ray)
+
+    def run(self, spec: dict[str, Any], *, timeout_s: float, heartbeat: Heartbeat,
+            wants_gpu: bool = False) -> Outcome:
+        """Submit the job to Ray and wait for it, honouring timeout and cancellation."""
+        ray = self._ray
+        ref = self._task.options(num_cpus=1, num_gpus=1 if wants_gpu else 0).remote(spec,
+                                                                                    timeout_s)
+        deadline = time.monotonic() + timeout_s + 30
+        while True:
+            ready, _ = ray.wait([ref], timeout=1.0)
+            if ready:
+                break
+            if time.monotonic() > deadline:
+                ray.cancel(ref, force=True)
+                return Outcome(error=f"timed out after {timeout_s:.0f} s on the Ray cluster")
+            if not heartbeat(None):
+                ray.cancel(ref, force=True)
+                return Outcome(cancelled=True, error="cancelled")
+        try:
+            returned = ray.get(ref)
+        except Exception as exc:  # noqa: BLE001 - a dead Ray worker is a failed job, not a crash
+            return Outcome(error=f"the Ray task failed: {type(exc).__name__}: {exc}"[:_TAIL])
+        return Outcome(**returned)
+
+
+def _run_in_ray(spec: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+    """Inside a Ray worker: run the job like the local backend does, return the outcome."""
+    outcome = LocalBackend().run(spec, timeout_s=timeout_s, heartbeat=lambda _p: True)
+    return {"result": outcome.result, "error": outcome.error, "cancelled": outcome.cancelled}
+
+
+def make_backend(name: str, *, ray_address: str | None = None) -> LocalBackend | RayBackend:
+    """The backend called ``name``."""
+    if name == "local":
+        return LocalBackend()
+    if name == "ray":
+        return RayBackend(ray_address)
+    raise ValueError(f"unknown job backend {name!r}; use 'local' or 'ray'")

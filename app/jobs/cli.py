@@ -1,0 +1,47 @@
+"""``vitaceval worker``: run queued offline jobs (evaluations, checkpoint inspections)."""
+
+from __future__ import annotations
+
+import logging
+import signal
+from typing import Annotated
+
+import typer
+
+
+def worker(
+    backend: Annotated[str | None, typer.Option(
+        help="local (subprocesses here) or ray (RAY_ADDRESS); default VITACEVAL_JOB_BACKEND.")] = None,
+    once: Annotated[bool, typer.Option("--once", help="Run the queued jobs, then exit.")] = False,
+    poll: Annotated[float, typer.Option(min=0.1, help="Seconds between looks at the queue.")] = 1.0,
+) -> None:
+    """Run queued offline jobs until stopped (Ctrl-C or SIGTERM finishes the current one's record)."""
+    from app.jobs.worker import Worker
+    from app.migrate import upgrade
+    from app.settings import get_settings
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    settings = get_settings()
+    if backend not in (None, "local", "ray"):
+        typer.echo("error: --backend must be local or ray", err=True)
+        raise typer.Exit(code=2)
+    upgrade(settings)
+    w = Worker(settings, backend=backend)
+    recovered = w.recover()
+    if recovered:
+        typer.echo(f"requeued {recovered} job(s) left running by a stopped worker")
+    if once:
+        while w.run_once():
+            pass
+        return
+    signal.signal(signal.SIGTERM, lambda *_: w.stop())
+    typer.echo(f"worker {w.name} waiting for jobs")
+    try:
+        w.run_forever(poll_s=poll)
+    except KeyboardInterrupt:
+        w.stop()
+
+
+def register(cli: typer.Typer) -> None:
+    """Add the worker command to the root command line."""
+    cli.command("worker")(worker)
