@@ -2,9 +2,10 @@
 
 SPEC: ``{"kind": "evaluate", "checkpoint": PATH, "dataset": PATH, "episodes": [int] | null,
 "allow_training_episodes": bool}``, or ``{"kind": "inspect", "checkpoint": PATH}`` (load the
-checkpoint, check it against its own metadata, and report format, I/O spec and provenance). While it runs, stdout carries one JSON object per line,
-``{"progress": 0.4}``. RESULT receives the report, or ``{"error": "...", "error_type": ...}``;
-it is written whole (temporary file, then rename), so a reader never sees half of it.
+checkpoint, check it against its own metadata, and report format, I/O spec and provenance).
+While it runs, stdout carries one JSON object per line, ``{"progress": 0.4}``. RESULT
+receives the report, or ``{"error": "...", "error_type": ...}``; it is written whole
+(temporary file, then rename), so a reader never sees half of it.
 Exit status: 0 done, 1 refused (bad spec, checkpoint or data), 2 crashed.
 
 No web or database imports here: the web service runs this as a subprocess.
