@@ -45,17 +45,27 @@ def serve(
     demo: Annotated[bool, typer.Option(
         "--demo", help="Create the database, load the paper's benchmark and trials, and create "
                        "the user admin with a fresh password.")] = False,
+    worker: Annotated[bool, typer.Option(
+        "--worker/--no-worker", help="Also run a job worker for offline evaluations "
+                                     "(a separate process; see `vitaceval worker`).")] = True,
 ) -> None:
     """Run the web service (migrating the database first)."""
     import uvicorn
 
+    from app.jobs.worker import spawn_worker_process
     from app.main import create_app
 
     settings = get_settings()
     _upgrade(settings)
     if demo:
         _demo(settings, host, port)
-    uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
+    process = spawn_worker_process(settings) if worker else None
+    try:
+        uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
+    finally:
+        if process is not None:
+            process.terminate()
+            process.wait(timeout=30)
 
 
 def db_upgrade() -> None:
