@@ -31,6 +31,7 @@ OPTIONAL_COLUMNS = ("grader", "notes")
 _TRUE = {"true", "1", "yes", "y", "t"}
 _FALSE = {"false", "0", "no", "n", "f", ""}
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+_CONTROL_IN_TEXT = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 _MAX_PROBLEMS = 200
 
 
@@ -227,6 +228,8 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     })
     for col in OPTIONAL_COLUMNS:
         tidy[col] = _text(df[col]) if col in df.columns else ""
+    _check_free_text(tidy, p)
+    p.raise_if_any()
     task_order = [t.slug for t in benchmark.tasks]
     policy_order = _policy_order(benchmark, policy_names)
     t_code = _recode(task_codes, task_names, task_order)
@@ -238,6 +241,15 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     p.raise_if_any()
     blocks = _blocks(benchmark, tidy, t_code, p_code, policy_order)
     return TrialSet(benchmark, tidy, blocks)
+
+
+def _check_free_text(tidy: pd.DataFrame, p: _Problems) -> None:
+    """Grader names are single lines; notes may hold tabs and newlines; neither other controls."""
+    for col, pattern, limit in (("grader", _CONTROL, 200), ("notes", _CONTROL_IN_TEXT, 2000)):
+        codes, names = pd.factorize(tidy[col], use_na_sentinel=False)
+        bad = np.array([bool(pattern.search(n)) or len(n) > limit for n in names], dtype=bool)
+        p.add_rows(bad[codes], col, f"{col} must be at most {limit} characters without control "
+                   "characters (NUL, escape codes…)")
 
 
 def _factor(col: pd.Series) -> tuple[np.ndarray, np.ndarray]:

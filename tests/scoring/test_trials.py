@@ -99,3 +99,12 @@ def test_unreadable_files(seed_benchmark, tmp_path):
     bad.write_bytes(b"task,policy\n\xff\xfe\x00bad")
     with pytest.raises(TrialDataError, match="not a readable CSV"):
         read_trials_csv(bad, seed_benchmark)
+
+
+def test_grader_and_notes_refuse_control_characters(seed_benchmark):
+    header = "task,policy,trial,stage,score,intervention,grader,notes"
+    rows = ["peg_insertion,ACT,1,1,3,false,ana,fine", "peg_insertion,ACT,1,2,2,false,a\x00na,ok"]
+    found = problems(csv_text(rows, header), seed_benchmark)
+    assert [(ln, f) for ln, f, _ in found] == [(3, "grader")]
+    ok = ['peg_insertion,ACT,1,1,3,false,ana,"two\nlines\tand a tab"', "peg_insertion,ACT,1,2,2,false,ana,"]
+    assert read_trials_csv(csv_text(ok, header), seed_benchmark).to_frame()["notes"][0] == "two\nlines\tand a tab"
