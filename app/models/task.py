@@ -88,6 +88,8 @@ class Task(TaskBase, table=True):
     benchmark_id: int = Field(foreign_key="benchmark.id", index=True)
     supersedes_id: int | None = Field(default=None, foreign_key="task.id")
     version: int = 1
+    # Bumped by every write that can change this task's numbers (its leaderboard's cache key).
+    data_version: int = 0
     created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
     updated_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
     deleted_at: datetime | None = Field(default=None, sa_type=UTCDateTime)

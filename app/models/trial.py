@@ -6,6 +6,7 @@ from typing import Annotated
 
 import sqlalchemy as sa
 from pydantic import Field as PField
+from pydantic import model_validator
 from sqlmodel import CheckConstraint, Field, SQLModel, UniqueConstraint
 
 from app.models._types import MAX_ID, FreeText, Name, ShortText, UTCDateTime, utcnow
@@ -77,6 +78,12 @@ class TrialCreate(SQLModel):
     notes: FreeText = ""
     scores: list[StageScoreBase] = Field(min_length=1, max_length=50,
                                          description="One entry per stage, in stage order.")
+
+    @model_validator(mode="after")
+    def _times(self) -> "TrialCreate":
+        if self.started_at and self.ended_at and self.ended_at < self.started_at:
+            raise ValueError("ended_at is before started_at")
+        return self
 
 
 class TrialUpdate(SQLModel):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from datetime import datetime
 from typing import Any, TypeVar
 
@@ -11,7 +12,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlmodel import Session, SQLModel, select
 
 from app.errors import Conflict, PreconditionRequired, StaleVersion
-from app.models import Benchmark, HistoryEntry, User
+from app.models import Benchmark, HistoryEntry, Task, User
 from app.models._types import utcnow
 
 T = TypeVar("T", bound=SQLModel)
@@ -36,18 +37,26 @@ def _constraint(exc: IntegrityError) -> str:
     return name or str(exc.orig).splitlines()[0]
 
 
-def lock_benchmark(session: Session, benchmark_id: int) -> None:
-    """Start a write to a benchmark's data: take its row lock and bump its data version.
+def lock_benchmark(session: Session, benchmark_id: int, *,
+                   task_ids: Sequence[int] | None) -> None:
+    """Start a write to a benchmark's data: take its row lock and bump its data versions.
 
     Every write that can change a computed number calls this first, so writers to one
-    benchmark are serialised (SQLite's write lock, PostgreSQL's row lock) and every cached
-    result keyed by the old data version is dropped.
+    benchmark are serialised (SQLite's write lock, PostgreSQL's row lock) and cached results
+    keyed by an old version are never served again. The benchmark's version keys results
+    over several tasks; each task's version keys that task's leaderboard. ``task_ids`` are
+    the tasks the write touches; None means all of them (a policy changed, say).
     """
     session.execute(
         update(Benchmark)
         .where(Benchmark.id == benchmark_id)
         .values(data_version=Benchmark.data_version + 1)
     )
+    touched = update(Task).values(data_version=Task.data_version + 1)
+    if task_ids is None:
+        session.execute(touched.where(Task.benchmark_id == benchmark_id))
+    elif task_ids:
+        session.execute(touched.where(Task.id.in_(list(task_ids))))
 
 
 def check_version(obj: Any, expected: int | None, *, what: str) -> None:

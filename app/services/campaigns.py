@@ -99,7 +99,7 @@ def delete_campaign(session: Session, *, campaign_id: int, actor: User | None,
                     reason: str = "") -> None:
     """Soft-delete a campaign: its trials leave every table; nothing is lost."""
     row = get_campaign(session, campaign_id=campaign_id)
-    lock_benchmark(session, session.get(Task, row.task_id).benchmark_id)
+    lock_benchmark(session, session.get(Task, row.task_id).benchmark_id, task_ids=[row.task_id])
     row.deleted_at = utcnow()
     record(session, entity="campaign", entity_id=row.id, action="delete", changes={},
            actor=actor, reason=reason)

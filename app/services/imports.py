@@ -69,10 +69,11 @@ def import_trials(
         )
     for name in new_policies:
         _check_policy_name(name)
-    lock_benchmark(session, bench.id)
-    policy_ids = _ensure_policies(session, bench.id, new_policies)
     task_ids = dict(session.execute(select(Task.slug, Task.id).where(
         Task.benchmark_id == bench.id, Task.deleted_at.is_(None))).all())
+    lock_benchmark(session, bench.id,
+                   task_ids=[task_ids[t] for t in frame["task"].unique() if t in task_ids])
+    policy_ids = _ensure_policies(session, bench.id, new_policies)
     batch = ImportBatch(benchmark_id=bench.id, source=source[:200], sha256=digest,
                         created_by_id=actor.id if actor else None,
                         actor=actor.username if actor else "cli")

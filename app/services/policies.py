@@ -26,7 +26,7 @@ from app.services.benchmarks import get_benchmark
 def create_policy(session: Session, *, data: PolicyCreate, actor: User | None) -> PolicyPublic:
     """A new policy of a benchmark."""
     bench = get_benchmark(session, name=data.benchmark)
-    lock_benchmark(session, bench.id)
+    lock_benchmark(session, bench.id, task_ids=[])
     _ensure_free_name(session, bench.id, data.name)
     ablation_of_id = _ablation_target(session, bench.id, data.role, data.ablation_of)
     row = Policy(benchmark_id=bench.id, name=data.name, family=data.family or "", role=data.role,
@@ -80,7 +80,7 @@ def update_policy(
 ) -> PolicyPublic:
     """Edit a policy (every table that shows it recomputes)."""
     row = get_policy_row(session, policy_id=policy_id)
-    lock_benchmark(session, row.benchmark_id)
+    lock_benchmark(session, row.benchmark_id, task_ids=None)
     session.refresh(row)
     check_version(row, data.version if data.version is not None else if_match, what="policy")
     fields = data.model_dump(exclude_unset=True, exclude={"version", "reason", "ablation_of"},
@@ -112,7 +112,7 @@ def delete_policy(session: Session, *, policy_id: int, actor: User | None,
     if dependants:
         raise Conflict(f"policy '{row.name}' is ablated by {', '.join(dependants)}; "
                        "delete or re-point those first")
-    lock_benchmark(session, row.benchmark_id)
+    lock_benchmark(session, row.benchmark_id, task_ids=None)
     row.deleted_at = utcnow()
     record(session, entity="policy", entity_id=row.id, action="delete", changes={},
            actor=actor, reason=reason)

@@ -28,19 +28,16 @@ MEDIA_TYPES = {"json": "application/json", "csv": "text/csv; charset=utf-8",
                "latex": "application/x-latex; charset=utf-8",
                "md": "text/markdown; charset=utf-8"}
 
-_FILTER = """
-FROM trial tr
+_SCORES_SQL = """
+SELECT c.task_id, c.policy_id, tr.campaign_id, tr."index", s.stage, s.score, s.intervention{text}
+FROM stage_score s
+JOIN trial tr ON tr.id = s.trial_id
 JOIN campaign c ON c.id = tr.campaign_id
 JOIN task t ON t.id = c.task_id
 JOIN policy p ON p.id = c.policy_id
 WHERE t.benchmark_id = {benchmark_id} AND tr.deleted_at IS NULL AND c.deleted_at IS NULL
   AND t.deleted_at IS NULL AND p.deleted_at IS NULL{where}
 """
-_TRIALS_SQL = 'SELECT tr.id, c.task_id, c.policy_id, tr.campaign_id, tr."index"' + _FILTER
-_SCORES_SQL = ("SELECT s.trial_id, s.stage, s.score, s.intervention" + _FILTER.replace(
-    "FROM trial tr", "FROM stage_score s JOIN trial tr ON tr.id = s.trial_id"))
-_TEXT_SQL = "SELECT s.trial_id, s.stage, tr.grader, s.rationale" + _FILTER.replace(
-    "FROM trial tr", "FROM stage_score s JOIN trial tr ON tr.id = s.trial_id")
 
 
 @dataclass(frozen=True)
@@ -55,8 +52,8 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
                 policy_ids: Sequence[int] | None = None, with_text: bool = False) -> pd.DataFrame:
     """The tidy trial frame (task, policy, trial, stage, score, intervention[, grader, notes]).
 
-    Two lean SELECTs of integers through the driver's cursor (no ORM rows): trials, then
-    their scores. ``trial`` numbers each (task, policy)'s trials across its campaigns:
+    One SELECT (one snapshot, whatever is written meanwhile) of integers through the driver's
+    cursor, no ORM rows. ``trial`` numbers each (task, policy)'s trials across its campaigns:
     campaign by campaign (oldest first), a campaign's indices shifted past the previous
     campaign's largest one.
     """
@@ -65,30 +62,26 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
         where += f" AND c.task_id IN ({_ints(task_ids)})"
     if policy_ids is not None:
         where += f" AND c.policy_id IN ({_ints(policy_ids)})"
-    fill = {"benchmark_id": int(benchmark_id), "where": where}
-    trials = _int_matrix(session, _TRIALS_SQL.format(**fill), 5)
-    scores = _int_matrix(session, _SCORES_SQL.format(**fill), 4)
-    order = np.argsort(trials[:, 0], kind="stable")
-    trials = trials[order]
-    row = np.searchsorted(trials[:, 0], scores[:, 0])
+    sql = _SCORES_SQL.format(benchmark_id=int(benchmark_id), where=where,
+                             text=", tr.grader, s.rationale" if with_text else "")
+    if with_text:
+        rows = session.connection().exec_driver_sql(sql).all()
+        ints = np.array([r[:7] for r in rows], dtype=np.int64).reshape(len(rows), 7)
+    else:
+        ints = _int_matrix(session, sql, 7)
     tasks = dict(session.execute(select(Task.id, Task.slug)).all())
     policies = dict(session.execute(select(Policy.id, Policy.name)).all())
-    numbers = _trial_numbers(trials)
     out = pd.DataFrame({
-        "task": pd.Series(trials[row, 1]).map(tasks).astype(object),
-        "policy": pd.Series(trials[row, 2]).map(policies).astype(object),
-        "trial": numbers[row],
-        "stage": scores[:, 1],
-        "score": scores[:, 2],
-        "intervention": scores[:, 3].astype(bool),
+        "task": pd.Series(ints[:, 0]).map(tasks).astype(object),
+        "policy": pd.Series(ints[:, 1]).map(policies).astype(object),
+        "trial": _trial_numbers(ints[:, :4]),
+        "stage": ints[:, 4],
+        "score": ints[:, 5],
+        "intervention": ints[:, 6].astype(bool),
     })
     if with_text:
-        text_rows = session.connection().exec_driver_sql(_TEXT_SQL.format(**fill)).all()
-        notes = pd.DataFrame(text_rows, columns=["trial_id", "stage", "grader", "notes"])
-        keyed = pd.DataFrame({"trial_id": scores[:, 0], "stage": scores[:, 1]})
-        joined = keyed.merge(notes, on=["trial_id", "stage"], how="left")
-        out["grader"] = joined["grader"].fillna("").astype(object).to_numpy()
-        out["notes"] = joined["notes"].fillna("").astype(object).to_numpy()
+        out["grader"] = pd.Series([r[7] for r in rows], dtype=object)
+        out["notes"] = pd.Series([r[8] for r in rows], dtype=object)
     return out
 
 
@@ -109,11 +102,11 @@ def _ints(values: Sequence[int]) -> str:
     return ",".join(str(int(v)) for v in values) or "NULL"
 
 
-def _trial_numbers(trials: np.ndarray) -> np.ndarray:
-    """Per trial row (id, task, policy, campaign, index): its number within (task, policy)."""
-    if len(trials) == 0:
+def _trial_numbers(keys: np.ndarray) -> np.ndarray:
+    """Per row (task, policy, campaign, index): the trial's number within (task, policy)."""
+    if len(keys) == 0:
         return np.zeros(0, dtype=np.int64)
-    df = pd.DataFrame(trials[:, 1:], columns=["task_id", "policy_id", "campaign_id", "index"])
+    df = pd.DataFrame(keys, columns=["task_id", "policy_id", "campaign_id", "index"])
     camp = (df.groupby("campaign_id", sort=True)
             .agg(task_id=("task_id", "first"), policy_id=("policy_id", "first"),
                  top=("index", "max")))
@@ -141,12 +134,13 @@ def leaderboard(
 ) -> Rendered:
     """One task's leaderboard as JSON: rows (policy, role, n, HNS and CI, success, ties), meta."""
     row = get_task_row(session, slug=task)
-    version = _version(session, row.benchmark_id)
-    key = ("leaderboard", row.benchmark_id, version, task, criterion, seed)
+    version = _task_version(session, row.id)
+    key = ("leaderboard", row.id, version, criterion, seed)
 
     def compute() -> tuple[Rendered, bool]:
-        trials, v, stable = load_trials(session, benchmark_id=row.benchmark_id,
-                                        task_ids=[row.id], cache=cache)
+        trials, _, _ = load_trials(session, benchmark_id=row.benchmark_id, task_ids=[row.id],
+                                   cache=cache)
+        v = _task_version(session, row.id)
         if trials is None or task not in trials.blocks:
             body = {"task": task, "criterion": criterion, "rows": [],
                     "meta": {"tasks": [task], "n_trials": 0}}
@@ -154,7 +148,7 @@ def leaderboard(
             table = scoring.leaderboard(trials, task=task, criterion=criterion, seed=seed)
             body = {"task": task, "criterion": table.meta.get("criterion"), "rows": table.rows,
                     "meta": table.meta}
-        return Rendered(_json(body), MEDIA_TYPES["json"]), stable and v == version
+        return Rendered(_json(body), MEDIA_TYPES["json"]), v == version
 
     return _cached(cache, key, compute)
 
@@ -205,6 +199,10 @@ def _check_policies(trials: scoring.TrialSet, policies: Sequence[str] | None) ->
     if unknown:
         raise InvalidData(f"unknown policy '{unknown[0]}'", code="unknown_policy",
                           details={"known": sorted(known)})
+
+
+def _task_version(session: Session, task_id: int) -> int:
+    return session.execute(select(Task.data_version).where(Task.id == task_id)).scalar_one()
 
 
 def _version(session: Session, benchmark_id: int) -> int:

@@ -53,7 +53,7 @@ def create_task(session: Session, *, data: TaskCreate, actor: User | None) -> Ta
     supersedes_id = None
     if data.supersedes:
         supersedes_id = get_task_row(session, slug=data.supersedes).id
-    lock_benchmark(session, bench.id)
+    lock_benchmark(session, bench.id, task_ids=[])
     row = add_task_rows(session, benchmark_id=bench.id, task=parsed, supersedes_id=supersedes_id)
     commit(session)
     return get_task(session, slug=row.slug)
@@ -91,7 +91,7 @@ def update_task(
 ) -> TaskPublic:
     """Edit a task's texts, stage weights and level texts, criteria or penalties."""
     task_id, benchmark_id = _ids(session, slug)
-    lock_benchmark(session, benchmark_id)
+    lock_benchmark(session, benchmark_id, task_ids=[task_id])
     task = session.get(Task, task_id, populate_existing=True)
     check_version(task, data.version if data.version is not None else if_match, what="task")
     bench = session.get(Benchmark, benchmark_id)
@@ -122,7 +122,7 @@ def update_task(
 def delete_task(session: Session, *, slug: str, actor: User | None, reason: str = "") -> None:
     """Soft-delete a task: it and its trials disappear from lists and tables, nothing is lost."""
     task_id, benchmark_id = _ids(session, slug)
-    lock_benchmark(session, benchmark_id)
+    lock_benchmark(session, benchmark_id, task_ids=[task_id])
     task = session.get(Task, task_id)
     task.deleted_at = utcnow()
     record(session, entity="task", entity_id=task.id, action="delete", changes={}, actor=actor,

@@ -50,17 +50,20 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
     uuid = str(data.client_uuid) if data.client_uuid else None
     if uuid and (existing := _by_uuid(session, uuid)) is not None:
         return get_trial(session, trial_id=existing, viewer=actor), False
-    benchmark_id = _benchmark_of_campaign(session, data.campaign_id)
-    lock_benchmark(session, benchmark_id)
+    benchmark_id, task_id = _benchmark_of_campaign(session, data.campaign_id)
+    lock_benchmark(session, benchmark_id, task_ids=[task_id])
     # Under the lock: a concurrent retry with the same UUID has committed or not started.
     if uuid and (existing := _by_uuid(session, uuid)) is not None:
-        commit(session)
+        session.rollback()  # nothing to write: release the lock, keep the data version
         return get_trial(session, trial_id=existing, viewer=actor), False
-    ctx = _context(session, data.campaign_id)
+    ctx, n_stages = _context_for_write(session, data.campaign_id)
     _ensure_open(ctx.campaign)
-    _check_scores(session, ctx.task, len(data.scores))
-    index = data.index or _next_index(session, ctx.campaign.id)
-    _ensure_free_index(session, ctx.campaign.id, index)
+    _check_scores(session, ctx.task, len(data.scores), n_stages=n_stages)
+    if data.index is None:
+        index = _next_index(session, ctx.campaign.id)
+    else:
+        index = data.index
+        _ensure_free_index(session, ctx.campaign.id, index)
     now = utcnow()
     trial = Trial(
         campaign_id=ctx.campaign.id, index=index, client_uuid=uuid,
@@ -123,7 +126,8 @@ def update_trial(
 ) -> TrialPublic:
     """Edit a trial's fields and scores; a stale version gets 409, never a silent overwrite."""
     campaign_id = _campaign_of_trial(session, trial_id)
-    lock_benchmark(session, _benchmark_of_campaign(session, campaign_id, include_deleted=True))
+    benchmark_id, task_id = _benchmark_of_campaign(session, campaign_id, include_deleted=True)
+    lock_benchmark(session, benchmark_id, task_ids=[task_id])
     trial = session.get(Trial, trial_id, populate_existing=True)
     check_version(trial, data.version if data.version is not None else if_match, what="trial")
     ctx = _context(session, trial.campaign_id)
@@ -152,7 +156,8 @@ def delete_trial(session: Session, *, trial_id: int, if_match: int | None, actor
                  reason: str = "") -> None:
     """Soft-delete a trial: it leaves every table but stays in the database and its history."""
     campaign_id = _campaign_of_trial(session, trial_id)
-    lock_benchmark(session, _benchmark_of_campaign(session, campaign_id, include_deleted=True))
+    benchmark_id, task_id = _benchmark_of_campaign(session, campaign_id, include_deleted=True)
+    lock_benchmark(session, benchmark_id, task_ids=[task_id])
     trial = session.get(Trial, trial_id, populate_existing=True)
     if if_match is not None:
         check_version(trial, if_match, what="trial")
@@ -214,15 +219,16 @@ def _by_uuid(session: Session, uuid: str) -> int | None:
 
 
 def _benchmark_of_campaign(session: Session, campaign_id: int,
-                           include_deleted: bool = False) -> int:
-    stmt = (select(Task.benchmark_id).join(Campaign, Campaign.task_id == Task.id)
+                           include_deleted: bool = False) -> tuple[int, int]:
+    """(benchmark id, task id) of a campaign."""
+    stmt = (select(Task.benchmark_id, Task.id).join(Campaign, Campaign.task_id == Task.id)
             .where(Campaign.id == campaign_id))
     if not include_deleted:
         stmt = stmt.where(Campaign.deleted_at.is_(None))
-    benchmark_id = session.exec(stmt).first()
-    if benchmark_id is None:
+    row = session.exec(stmt).first()
+    if row is None:
         raise NotFound(f"no campaign with id {campaign_id}")
-    return benchmark_id
+    return row[0], row[1]
 
 
 def _campaign_of_trial(session: Session, trial_id: int) -> int:
@@ -241,15 +247,33 @@ def _context(session: Session, campaign_id: int, include_deleted: bool = False) 
                     session.get(Policy, campaign.policy_id))
 
 
+def _context_for_write(session: Session, campaign_id: int) -> tuple[_Context, int]:
+    """Campaign, task, policy and the task's stage count, freshly read in one statement."""
+    n_stages = (select(func.count(Stage.id)).where(Stage.task_id == Task.id,
+                                                   Stage.deleted_at.is_(None))
+                .correlate(Task).scalar_subquery())
+    row = session.execute(
+        select(Campaign, Task, Policy, n_stages)
+        .join(Task, Task.id == Campaign.task_id).join(Policy, Policy.id == Campaign.policy_id)
+        .where(Campaign.id == campaign_id, Campaign.deleted_at.is_(None))
+        .execution_options(populate_existing=True)
+    ).first()
+    if row is None:
+        raise NotFound(f"no campaign with id {campaign_id}")
+    return _Context(row[0], row[1], row[2]), int(row[3])
+
+
 def _ensure_open(campaign: Campaign) -> None:
     if campaign.status == "frozen":
         raise Conflict(f"campaign {campaign.id} is frozen; a researcher can reopen it "
                        "(PATCH status 'open') before trials change", code="campaign_frozen")
 
 
-def _check_scores(session: Session, task: Task, n_scores: int) -> None:
-    n_stages = session.exec(select(func.count(Stage.id)).where(
-        Stage.task_id == task.id, Stage.deleted_at.is_(None))).one()
+def _check_scores(session: Session, task: Task, n_scores: int,
+                  n_stages: int | None = None) -> None:
+    if n_stages is None:
+        n_stages = session.exec(select(func.count(Stage.id)).where(
+            Stage.task_id == task.id, Stage.deleted_at.is_(None))).one()
     if n_scores != n_stages:
         raise InvalidData(
             f"task '{task.slug}' has {n_stages} stages; send exactly one score per stage "
