@@ -1,4 +1,4 @@
-"""Service speed on SQLite: the issue's figures, measured through the HTTP API in-process.
+"""Service speed on SQLite: the issue's figures, measured over HTTP against a real uvicorn.
 
 For each size (default 10k, 100k and 1M trials of the paper benchmark: 8 policies × 5 tasks,
 a third of the trials on the 11-stage Make Hamburger, so 100k trials ≈ 500k stage scores):
@@ -16,26 +16,32 @@ a third of the trials on the 11-stage Make Hamburger, so 100k trials ≈ 500k st
 from __future__ import annotations
 
 import argparse
+import os
+import socket
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 import uuid
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pandas as pd
 from sqlalchemy import text
 from sqlmodel import Session
 
-warnings.filterwarnings("ignore", category=DeprecationWarning)
-from fastapi.testclient import TestClient  # noqa: E402
+from app.db import create_db_engine
+from app.migrate import upgrade
+from app.models import Role
+from app.services import seed, users
+from app.settings import Settings
 
-from app.main import create_app  # noqa: E402
-from app.migrate import upgrade  # noqa: E402
-from app.models import Role  # noqa: E402
-from app.services import seed, users  # noqa: E402
-from app.settings import Settings  # noqa: E402
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+ROOT = Path(__file__).resolve().parent.parent
 
 API = "/api/v1"
 TASK = "make_hamburger"
@@ -121,11 +127,37 @@ def generate_in_sql(engine, n_trials: int, policies: list[str]) -> None:
                     {"k": STAGES[task], "c": cid})
 
 
+@contextmanager
+def uvicorn_server(folder: Path):
+    """The app in its own uvicorn process (one worker) on the benchmark's database."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "VITACEVAL_DATA_DIR": str(folder),
+           "VITACEVAL_SECRET_KEY": "bench", "VITACEVAL_MAX_UPLOAD_BYTES": str(512 * 2**20)}
+    env.pop("VITACEVAL_DATABASE_URL", None)
+    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
+                             "--port", str(port), "--log-level", "warning", "--no-access-log"],
+                            cwd=ROOT, env=env)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(300):
+            try:
+                if httpx.get(f"{url}{API}/health").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        yield url
+    finally:
+        proc.terminate()
+        proc.wait(30)
+
+
 def run_size(n_trials: int, repeat: int, folder: Path) -> dict:
-    settings = Settings(data_dir=folder, secret_key="bench", max_upload_bytes=512 * 1024 * 1024)
+    settings = Settings(data_dir=folder, secret_key="bench")
     upgrade(settings)
-    app = create_app(settings)
-    with Session(app.state.engine) as db:
+    engine = create_db_engine(settings)
+    with Session(engine) as db:
         bench = seed.seed_paper(db, with_trials=False)[0]
         admin = users.create_user(db, username="bench", role=Role.admin)
         token = users.create_token(db, user=admin).token
@@ -135,7 +167,11 @@ def run_size(n_trials: int, repeat: int, folder: Path) -> dict:
         task_id = db.exec(text("SELECT id FROM task WHERE slug = :s"), params={"s": TASK}).one()[0]
     headers = {"Authorization": f"Bearer {token}"}
     out: dict = {"trials": n_trials}
-    with TestClient(app) as client:
+    if n_trials > 200_000:
+        t = time.perf_counter()
+        generate_in_sql(engine, n_trials, policies)
+        out["generated_in_sql_s"] = time.perf_counter() - t
+    with uvicorn_server(folder) as url_base, httpx.Client(base_url=url_base, timeout=3600) as client:
         if n_trials <= 200_000:
             body = trial_csv(n_trials, policies)
             t = time.perf_counter()
@@ -144,11 +180,7 @@ def run_size(n_trials: int, repeat: int, folder: Path) -> dict:
             elapsed = time.perf_counter() - t
             assert r.status_code == 201, r.text[:500]
             out["import_trials_per_s"] = r.json()["trials"] / elapsed
-        else:
-            t = time.perf_counter()
-            generate_in_sql(app.state.engine, n_trials, policies)
-            out["generated_in_sql_s"] = time.perf_counter() - t
-        with app.state.engine.connect() as conn:
+        with engine.connect() as conn:
             out["trials"] = conn.execute(text("SELECT count(*) FROM trial")).scalar()
             out["scores"] = conn.execute(text("SELECT count(*) FROM stage_score")).scalar()
             out["task_trials"] = conn.execute(text(
@@ -165,7 +197,7 @@ def run_size(n_trials: int, repeat: int, folder: Path) -> dict:
                                               repeat))
 
         def group_by():
-            with app.state.engine.connect() as conn:
+            with engine.connect() as conn:
                 return conn.execute(text(GROUP_BY_SQL), {"task_id": task_id}).all()
 
         sql_rows = group_by()
@@ -190,7 +222,8 @@ def run_size(n_trials: int, repeat: int, folder: Path) -> dict:
             assert r.status_code == 201
 
         out["post_p50_ms"] = p50(timed(post, max(repeat, 50)))
-    app.state.engine.dispose()
+        out["health_p50_ms"] = p50(timed(lambda: client.get(f"{API}/health"), repeat))
+    engine.dispose()
     return out
 
 
@@ -219,7 +252,8 @@ def main() -> None:
                   f", after a write {r['leaderboard_cold_ms'] / r['group_by_p50_ms']:.1f}")
             print(f"table export p50 (cached):     {r['table_p50_ms']:8.2f} ms   "
                   f"(success matrix, LaTeX; after a write {r['table_cold_ms']:.1f} ms)")
-            print(f"single trial POST p50:         {r['post_p50_ms']:8.2f} ms")
+            print(f"single trial POST p50:         {r['post_p50_ms']:8.2f} ms   "
+                  f"(GET /health p50 {r['health_p50_ms']:.2f} ms: the HTTP floor)")
     print("\nleaderboard growth (after a write / cached):")
     for r in results:
         print(f"  {r['trials']:>9,} trials: {r['leaderboard_cold_ms']:9.1f} ms / "

@@ -24,7 +24,7 @@ class HistoryEntry(SQLModel, table=True):
     actor_id: int | None = Field(default=None, foreign_key="user_account.id")
     actor: str = Field(default="", max_length=64)
     reason: str = Field(default="", sa_type=sa.Text)
-    at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
+    changed_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
 
 
 class HistoryPublic(SQLModel):
@@ -35,7 +35,7 @@ class HistoryPublic(SQLModel):
     changes: dict[str, Any]
     actor: str
     reason: str
-    at: datetime
+    changed_at: datetime
 
 
 class ImportBatch(SQLModel, table=True):

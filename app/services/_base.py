@@ -103,7 +103,7 @@ def record(
     session.add(HistoryEntry(
         entity=entity, entity_id=entity_id, trial_id=trial_id, action=action, changes=changes,
         actor_id=actor.id if actor else None, actor=actor.username if actor else "cli",
-        reason=reason, at=utcnow(),
+        reason=reason, changed_at=utcnow(),
     ))
 
 

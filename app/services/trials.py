@@ -181,7 +181,7 @@ def trial_history(session: Session, *, trial_id: int) -> list[HistoryPublic]:
         origin = {"import_id": batch.id, "source": batch.source}
     first = HistoryPublic(
         id=None, entity="trial", entity_id=trial.id, action="create", changes=origin,
-        actor=creator.username if creator else "cli", reason="", at=trial.created_at,
+        actor=creator.username if creator else "cli", reason="", changed_at=trial.created_at,
     )
     rows = session.exec(select(HistoryEntry).where(HistoryEntry.trial_id == trial_id)
                         .order_by(HistoryEntry.id)).all()

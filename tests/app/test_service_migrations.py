@@ -59,7 +59,7 @@ def test_history_is_append_only_in_the_database(settings):
     try:
         with engine.begin() as conn:
             conn.execute(sa.text(
-                "INSERT INTO history (entity, entity_id, action, changes, actor, reason, at) "
+                "INSERT INTO history (entity, entity_id, action, changes, actor, reason, changed_at) "
                 "VALUES ('trial', 1, 'update', '{}', 'x', '', CURRENT_TIMESTAMP)"))
         for statement in ("UPDATE history SET reason = 'rewritten'", "DELETE FROM history"):
             with pytest.raises(sa.exc.DatabaseError, match="append-only"), engine.begin() as conn:

@@ -99,3 +99,20 @@ def test_tables_without_trials_say_so(client, viewer, rubric):
     assert r.status_code == 422 and r.json()["error"]["code"] == "no_trials"
     lb = client.get(f"{API}/tasks/peg_insertion/leaderboard", headers=viewer)
     assert lb.status_code == 200 and lb.json()["rows"] == []
+
+
+def test_a_write_recomputes_only_its_own_tasks_leaderboard(app, client, grader, researcher,
+                                                           paper):
+    cache = app.state.cache
+    cap = client.get(f"{API}/tasks/cap_twist/leaderboard", headers=grader).json()
+    client.get(f"{API}/tasks/peg_insertion/leaderboard", headers=grader)
+    camp = client.post(f"{API}/campaigns", headers=researcher,
+                       json={"task": "peg_insertion", "policy": "DP"}).json()
+    assert client.post(f"{API}/trials", headers=grader, json={
+        "campaign_id": camp["id"], "scores": [{"score": 3}, {"score": 3}]}).status_code == 201
+    hits, misses = cache.hits, cache.misses
+    assert client.get(f"{API}/tasks/cap_twist/leaderboard", headers=grader).json() == cap
+    assert (cache.hits, cache.misses) == (hits + 1, misses)
+    peg = client.get(f"{API}/tasks/peg_insertion/leaderboard", headers=grader).json()
+    assert cache.misses > misses
+    assert next(r for r in peg["rows"] if r["policy"] == "DP")["n"] == 11
