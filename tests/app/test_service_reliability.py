@@ -87,15 +87,16 @@ def _big_csv(n_trials: int) -> str:
     }).to_csv(index=False)
 
 
-def _writing(settings, baseline: int) -> bool:
+def _writing(settings, baseline: int, conn) -> bool:
     """Whether the import's transaction is writing rows right now."""
     url = make_url(settings.database_uri)
     if url.get_backend_name() == "sqlite":
         wal = Path(url.database + "-wal")
         return wal.exists() and wal.stat().st_size > baseline + 256 * 1024
-    return bool(stored(settings, (
+    return bool(conn.execute(text(
         "SELECT count(*) FROM pg_stat_activity WHERE datname = current_database() "
-        "AND state = 'active' AND query ILIKE 'INSERT INTO%' AND pid <> pg_backend_pid()")))
+        "AND state = 'active' AND query ILIKE 'INSERT INTO%' AND pid <> pg_backend_pid()"
+    )).scalar())
 
 
 @pytest.mark.slow
@@ -117,12 +118,16 @@ def test_sigkill_during_a_bulk_import_leaves_all_or_nothing(live_server, setting
         except httpx.HTTPError as exc:
             outcome["error"] = exc
 
+    watcher = create_engine(settings.database_uri, isolation_level="AUTOCOMMIT")
     thread = threading.Thread(target=upload)
-    thread.start()
-    deadline = time.monotonic() + 60
-    while not _writing(settings, baseline) and thread.is_alive() and time.monotonic() < deadline:
-        time.sleep(0.005)
-    server.kill()
+    with watcher.connect() as conn:
+        thread.start()
+        deadline = time.monotonic() + 60
+        while (not _writing(settings, baseline, conn) and thread.is_alive()
+               and time.monotonic() < deadline):
+            time.sleep(0.005)
+        server.kill()
+    watcher.dispose()
     thread.join(30)
     assert "status" not in outcome, f"the import finished ({outcome}) before the kill"
 
