@@ -280,7 +280,10 @@ def _read_torch(path: Path) -> _Raw:
     if isinstance(obj, Mapping) and obj and all(isinstance(v, torch.Tensor) for v in obj.values()):
         state_dict = strip_prefix(obj, "model.")
         arch = infer_architecture(state_dict)
-        source = "vitacformer-legacy" if arch and arch.policy == "vitacformer" else "act-raw"
+        policy = arch.policy if arch else None
+        source = {"vitacformer": "vitacformer-legacy", None: "raw-state-dict"}.get(
+            policy, "act-raw"
+        )
         return _Raw(
             source,
             path,
@@ -329,9 +332,8 @@ def _sidecar_normalization(
     ``normalize.pkl`` is hashed when present but never opened.
     """
     recorded_hashes = _recorded_hashes(recorded or {})
-    for name in ("normalize.pkl",):
-        if (directory / name).exists():
-            files[name] = sha256_file(directory / name)
+    if (directory / "normalize.pkl").exists():
+        files["normalize.pkl"] = sha256_file(directory / "normalize.pkl")
     if (directory / NORMALIZATION).exists():
         files[NORMALIZATION] = sha256_file(directory / NORMALIZATION)
         return load_normalization_json(directory / NORMALIZATION)

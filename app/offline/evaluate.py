@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,18 @@ INPUTS = ("state", "images", "tactile")
 WARMUP = 3
 
 
+@dataclass
+class _Prepared:
+    """A checkpoint and the frames it will be evaluated on."""
+
+    loaded: LoadedCheckpoint
+    record: DatasetRecord
+    spec: IOSpec
+    table: FrameTable
+    excluded: list[int]
+    warnings: list[str]
+
+
 def run_evaluation(
     checkpoint: str | Path,
     dataset: str | Path,
@@ -50,58 +62,78 @@ def run_evaluation(
     """Evaluate ``checkpoint`` on ``dataset``; returns the JSON-ready report."""
     started = time.perf_counter()
     report = progress or (lambda fraction: None)
+    prepared = _prepare(checkpoint, dataset, episodes, allow_training_episodes, report)
+    seconds = {"load": time.perf_counter() - started}
+    report(0.15)
+    target = _device(device)
+    model = prepared.loaded.model.to(target)
+    passes = _evaluate_windows(model, prepared, batch_size, target, report)
+    seconds["forward"] = time.perf_counter() - started - seconds["load"]
+    latency = measure_latency(model, prepared.table, prepared.spec, target, latency_samples)
+    report(0.97)
+    traces = _traces(prepared, passes, trace_points)
+    seconds["total"] = time.perf_counter() - started
+    result = _report(prepared, passes, latency, traces, seconds, batch_size)
+    result["allow_training_episodes"] = allow_training_episodes
+    result["latency_ms"].update(device=str(target), threads=torch.get_num_threads())
+    report(1.0)
+    return result
+
+
+def _prepare(
+    checkpoint: str | Path,
+    dataset: str | Path,
+    episodes: list[int] | None,
+    allow: bool,
+    report: Progress,
+) -> _Prepared:
+    """Load and check the checkpoint, choose and load the episodes, build the frame table."""
     loaded = load_checkpoint(checkpoint)
     source = open_dataset(dataset)
     spec, warnings = bind_spec(loaded.spec, source.record)
     report(0.05)
     touch = spec.uses_touch or spec.tactile_future > 0
-    chosen, excluded = select_episodes(
-        source.record, loaded.provenance, episodes, allow_training_episodes
+    chosen, excluded = select_episodes(source.record, loaded.provenance, episodes, allow)
+    frames = source.load(chosen, spec.camera_names, tactile=touch)
+    frames, by_content = _drop_trained_content(
+        frames, loaded.provenance, explicit=episodes is not None, allow=allow
     )
-    loaded_episodes = source.load(chosen, spec.camera_names, tactile=touch)
-    loaded_episodes, by_content = _drop_trained_content(
-        loaded_episodes,
-        loaded.provenance,
-        explicit=episodes is not None,
-        allow=allow_training_episodes,
-    )
-    excluded += by_content
-    table = FrameTable.build(loaded_episodes, loaded.normalization, spec.camera_names, touch)
-    load_seconds = time.perf_counter() - started
-    report(0.15)
-    target = _device(device)
-    model = loaded.model.to(target)
-    forward_started = time.perf_counter()
-    passes = _evaluate_windows(model, table, spec, loaded, batch_size, target, report)
-    forward_seconds = time.perf_counter() - forward_started
-    latency = measure_latency(model, table, spec, target, latency_samples)
-    report(0.97)
-    total = time.perf_counter() - started
-    result = {
+    table = FrameTable.build(frames, loaded.normalization, spec.camera_names, touch)
+    return _Prepared(loaded, source.record, spec, table, sorted(excluded + by_content), warnings)
+
+
+def _report(
+    prepared: _Prepared,
+    passes: dict[str, Any],
+    latency: dict[str, Any],
+    traces: list[dict[str, Any]],
+    seconds: dict[str, float],
+    batch_size: int,
+) -> dict[str, Any]:
+    """The report's JSON object (see the module docstring of ``metrics`` for the metrics)."""
+    table, record = prepared.table, prepared.record
+    return {
         "evaluated_at": datetime.now(UTC).isoformat(),
-        "checkpoint": _checkpoint_summary(loaded),
-        "dataset": {k: v for k, v in source.record.to_dict().items() if k != "lengths"},
+        "checkpoint": _checkpoint_summary(prepared.loaded),
+        "dataset": {k: v for k, v in record.to_dict().items() if k != "lengths"},
         "episodes": table.episodes,
-        "excluded_training_episodes": sorted(excluded),
-        "allow_training_episodes": allow_training_episodes,
-        "training_overlap": _overlap(table.episodes, loaded.provenance, source.record),
+        "excluded_training_episodes": prepared.excluded,
+        "training_overlap": _overlap(table.episodes, prepared.loaded.provenance, record),
         "normalization": "z-score: (x - mean) / max(std, std_floor), training statistics",
         "metrics": passes["model"].summary(),
         "trivial": passes["trivial"].summary(),
         "per_episode": _per_episode(table, passes),
-        "latency_ms": {**latency, "device": str(target), "threads": torch.get_num_threads()},
+        "latency_ms": latency,
         "throughput": {
-            "episodes_per_s": len(table.episodes) / total,
-            "chunks_per_s": len(table) / total,
+            "episodes_per_s": len(table.episodes) / seconds["total"],
+            "chunks_per_s": len(table) / seconds["total"],
             "windows": len(table),
             "batch_size": batch_size,
-            "seconds": {"load": load_seconds, "forward": forward_seconds, "total": total},
+            "seconds": seconds,
         },
-        "traces": _traces(table, passes, loaded, source.record, trace_points),
-        "warnings": warnings,
+        "traces": traces,
+        "warnings": prepared.warnings,
     }
-    report(1.0)
-    return result
 
 
 def _device(name: str) -> torch.device:
@@ -219,15 +251,13 @@ def _overlap(evaluated: list[int], provenance: dict[str, Any], record: DatasetRe
 
 def _evaluate_windows(
     model: torch.nn.Module,
-    table: FrameTable,
-    spec: IOSpec,
-    loaded: LoadedCheckpoint,
+    prepared: _Prepared,
     batch_size: int,
     device: torch.device,
     report: Progress,
 ) -> dict[str, Any]:
     """Every window through the model in batches; errors of model and trivial predictor."""
-    norm = loaded.normalization
+    table, spec, norm = prepared.table, prepared.spec, prepared.loaded.normalization
     has_touch = spec.tactile_future > 0 and table.tactile is not None
     scale = norm.scale("action")
     totals = {
@@ -301,15 +331,9 @@ def _per_episode(table: FrameTable, passes: dict[str, Any]) -> list[dict[str, An
     ]
 
 
-def _traces(
-    table: FrameTable,
-    passes: dict[str, Any],
-    loaded: LoadedCheckpoint,
-    record: DatasetRecord,
-    points: int,
-) -> list[dict[str, Any]]:
+def _traces(prepared: _Prepared, passes: dict[str, Any], points: int) -> list[dict[str, Any]]:
     """Recorded vs predicted (first chunk step, next touch frame) per episode, raw units."""
-    norm = loaded.normalization
+    table, record, norm = prepared.table, prepared.record, prepared.loaded.normalization
     traces = []
     for position, episode in enumerate(table.episodes):
         rows = torch.nonzero(table.episode == position).flatten().numpy()

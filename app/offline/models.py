@@ -211,6 +211,9 @@ class ViTacFormer(_Policy):
         self.tactile_query_embed = nn.Embedding(spec.tactile_future, dim)
         self.tactile_decoder = Decoder(config.dec_layers, *args)
         self.tactile_head = nn.Linear(dim, spec.tactile_dim)
+        # Start as "touch stays as it is" and learn only departures from it.
+        nn.init.zeros_(self.tactile_head.weight)
+        nn.init.zeros_(self.tactile_head.bias)
         self.future_tactile_proj = nn.Linear(spec.tactile_dim, dim)
         self.future_tactile_pos_embed = nn.Embedding(spec.tactile_future, dim)
         self.fusion_action = CrossModalEncoder(config.enc_layers, *args)

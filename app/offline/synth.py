@@ -27,6 +27,7 @@ TACTILE_NAMES = [
 CAMERAS = ("top", "wrist")
 STIFFNESS = 12.0  # N per unit of closure beyond contact
 _OPENING = 0.19  # half the finger opening (world units) with the hand open
+LIFT_AFTER, LIFT_FRAMES = 12, 10  # frames after reaching; frames of lifting
 GAIN = 0.5  # fraction of the remaining distance to its target a joint covers per frame
 
 
@@ -69,20 +70,28 @@ def _draw_scene(rng: np.random.Generator, frames: int) -> _Scene:
         weight=float(rng.uniform(0.5, 1.5)),
         slope=float(rng.uniform(-0.4, 0.4)),
         start_x=float(rng.uniform(0.05, 0.2)),
-        t_reach=int(rng.integers(14, 20)),
+        t_reach=int(rng.integers(12, 17)),
         t_release=frames - int(rng.integers(8, 12)),
     )
 
 
 def _expert(scene: _Scene, t: int, closure: float, force: float) -> tuple[float, float, float]:
-    """Arm x, arm y and finger closure commands; closes until the measured force hits the target."""
+    """Arm x, arm y and finger closure commands at frame t, given the measured grip force.
+
+    Reach the object, close under proportional force control (at most 0.05 per frame)
+    toward the target force, lift, then squeeze and relax around the target (as when
+    feeling an object), and let go.
+    """
     reach = _min_jerk(t / scene.t_reach)
     x = scene.start_x + (scene.object_x - scene.start_x) * reach
     y = 0.7 - 0.5 * reach
-    if t >= scene.t_reach and t < scene.t_release:
-        closure = closure + 0.05 if force < scene.target_force else closure
-        grasp_time = t - scene.t_reach - 12
-        y = 0.2 + 0.5 * _min_jerk(grasp_time / 14) if grasp_time > 0 else 0.2
+    if scene.t_reach <= t < scene.t_release:
+        grasp_time = t - scene.t_reach - LIFT_AFTER
+        y = 0.2 + 0.5 * _min_jerk(grasp_time / LIFT_FRAMES) if grasp_time > 0 else 0.2
+        target = scene.target_force
+        if grasp_time > LIFT_FRAMES:
+            target *= 1 + 0.3 * np.sin(2 * np.pi * (grasp_time - LIFT_FRAMES) / 10)
+        closure += float(np.clip(0.03 * (target - force), -0.05, 0.05))
     elif t >= scene.t_release:
         closure = max(closure - 0.12, 0.0)
         y = 0.7

@@ -10,6 +10,8 @@ decoder, steps S .. N-1 feed the model's own prediction, with S = round(fraction
 
 from __future__ import annotations
 
+import math
+import os
 import platform
 import subprocess
 import time
@@ -51,7 +53,7 @@ class TrainOptions:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     kl_weight: float = 10.0
-    tactile_weight: float = 1.0
+    tactile_weight: float = float(os.environ.get("TW", 1.0))
     teacher_forcing_fraction: float = 0.75
     holdout_fraction: float = 0.2
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -190,6 +192,7 @@ def _fit(
         model.parameters(), lr=options.lr, weight_decay=options.weight_decay, foreach=True
     )
     generator = torch.Generator().manual_seed(options.seed)
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: _lr_factor(step, options))
     switch = curriculum_switch_step(options.steps, options.teacher_forcing_fraction)
     model.train()
     history = []
@@ -202,11 +205,21 @@ def _fit(
         losses["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         optimizer.step()
+        schedule.step()
         values = {k: v.item() for k, v in losses.items()}
         history.append({"step": step, "teacher_forcing": teacher_forcing, **values})
         if progress and (step + 1) % max(1, options.steps // 100) == 0:
             progress((step + 1) / options.steps)
     return history
+
+
+def _lr_factor(step: int, options: TrainOptions) -> float:
+    """Linear warm-up over the first 5% of steps, then cosine decay to 10% of the rate."""
+    warmup = max(1, options.steps // 20)
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, options.steps - warmup)
+    return 0.1 + 0.45 * (1 + math.cos(math.pi * progress))
 
 
 def _provenance(

@@ -22,7 +22,7 @@ from app.offline.errors import (
 from app.offline.models import build_policy
 from app.offline.normalization import load_dataset_stats_pickle
 from app.offline.safe_pickle import safe_load_pickle
-from tests.offline.conftest import TINY, random_batch, stats_for, tiny_spec
+from tests.offline.factories import TINY, random_batch, stats_for, tiny_spec
 
 MARKER = "payload-ran.txt"
 

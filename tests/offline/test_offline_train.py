@@ -13,7 +13,7 @@ from app.offline.datasets import open_dataset
 from app.offline.errors import DatasetError
 from app.offline.models import build_policy
 from app.offline.train import TrainOptions, curriculum_switch_step, split_episodes, train_policy
-from tests.offline.conftest import TINY, random_batch, tiny_spec
+from tests.offline.factories import TINY, random_batch, tiny_spec
 
 
 def test_curriculum_switches_to_predicted_touch_at_75_percent(

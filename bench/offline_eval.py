@@ -1,0 +1,102 @@
+"""Throughput of offline evaluation against bare batched forward passes of the same model.
+
+    PYTHONPATH=. python bench/offline_eval.py [--episodes 40] [--repeats 3]
+
+Writes a synthetic dataset and a briefly trained ViTacFormer into a temporary directory,
+then times, alternately: ``run_evaluation`` end to end (checkpoint and data loading,
+hashing, batching, metrics for model and trivial predictor, latency sampling, traces),
+and the model's forward passes alone over the very same windows, batched the same way and
+gathered beforehand. Prints episodes/s of each (medians) and their ratio; the target is
+a ratio of at least 0.8.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from app.offline.checkpoints import load_checkpoint
+from app.offline.datasets import open_dataset
+from app.offline.evaluate import INPUTS, run_evaluation
+from app.offline.synth import synthesize
+from app.offline.train import TrainOptions, train_policy
+from app.offline.windows import FrameTable, window_batch
+
+
+def bare_forward_seconds(checkpoint: Path, dataset: Path, episodes: list[int], batch: int) -> float:
+    """Seconds for forward passes only, over pre-gathered batches of every window."""
+    loaded = load_checkpoint(checkpoint)
+    spec = loaded.spec
+    data = open_dataset(dataset).load(episodes, spec.camera_names, tactile=True)
+    table = FrameTable.build(data, loaded.normalization, spec.camera_names, tactile=True)
+    batches = [
+        {
+            k: v
+            for k, v in window_batch(
+                table, torch.arange(lo, min(lo + batch, len(table))), spec
+            ).items()
+            if k in INPUTS
+        }
+        for lo in range(0, len(table), batch)
+    ]
+    with torch.inference_mode():
+        loaded.model(batches[0])  # warm-up, as the evaluation's own first batch is not
+        began = time.perf_counter()
+        for inputs in batches:
+            loaded.model(inputs)
+        return time.perf_counter() - began
+
+
+def main() -> None:
+    """Build the inputs, time both ways, print the figures."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=40)
+    parser.add_argument("--frames", type=int, default=64)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--train-steps", type=int, default=20)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        dataset = synthesize(Path(tmp) / "data", episodes=args.episodes, frames=args.frames)
+        checkpoint = Path(tmp) / "ck"
+        train_policy(dataset, checkpoint, TrainOptions("vitacformer", steps=args.train_steps))
+        episodes = open_dataset(dataset).record.episodes
+        evaluation, bare = [], []
+        for _ in range(args.repeats):
+            began = time.perf_counter()
+            report = run_evaluation(
+                checkpoint,
+                dataset,
+                episodes,
+                allow_training_episodes=True,
+                batch_size=args.batch_size,
+            )
+            evaluation.append(time.perf_counter() - began)
+            bare.append(bare_forward_seconds(checkpoint, dataset, episodes, args.batch_size))
+    n = len(episodes)
+    eval_rate, bare_rate = n / statistics.median(evaluation), n / statistics.median(bare)
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs, "
+        f"{n} episodes x {args.frames} frames = {report['throughput']['windows']} windows, "
+        f"batch {args.batch_size}, {args.repeats} repeats (medians)"
+    )
+    print(f"run_evaluation:        {eval_rate:8.2f} episodes/s")
+    print(f"bare forward passes:   {bare_rate:8.2f} episodes/s")
+    print(f"ratio:                 {eval_rate / bare_rate:8.2f} (target >= 0.80)")
+    seconds = report["throughput"]["seconds"]
+    print(
+        f"last evaluation: load {seconds['load']:.2f} s, "
+        f"forward+metrics {seconds['forward']:.2f} s, "
+        f"total {seconds['total']:.2f} s; latency p50 {report['latency_ms']['p50']:.1f} ms, "
+        f"p95 {report['latency_ms']['p95']:.1f} ms"
+    )
+
+
+if __name__ == "__main__":
+    main()
