@@ -11,7 +11,6 @@ decoder, steps S .. N-1 feed the model's own prediction, with S = round(fraction
 from __future__ import annotations
 
 import math
-import os
 import platform
 import subprocess
 import time
@@ -53,7 +52,7 @@ class TrainOptions:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     kl_weight: float = 10.0
-    tactile_weight: float = float(os.environ.get("TW", 1.0))
+    tactile_weight: float = 1.0
     teacher_forcing_fraction: float = 0.75
     holdout_fraction: float = 0.2
     model: ModelConfig = field(default_factory=ModelConfig)
