@@ -10,6 +10,7 @@ decoder, steps S .. N-1 feed the model's own prediction, with S = round(fraction
 
 from __future__ import annotations
 
+import math
 import platform
 import subprocess
 import time
@@ -190,6 +191,7 @@ def _fit(
         model.parameters(), lr=options.lr, weight_decay=options.weight_decay, foreach=True
     )
     generator = torch.Generator().manual_seed(options.seed)
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: _lr_factor(step, options))
     switch = curriculum_switch_step(options.steps, options.teacher_forcing_fraction)
     model.train()
     history = []
@@ -202,11 +204,21 @@ def _fit(
         losses["loss"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         optimizer.step()
+        schedule.step()
         values = {k: v.item() for k, v in losses.items()}
         history.append({"step": step, "teacher_forcing": teacher_forcing, **values})
         if progress and (step + 1) % max(1, options.steps // 100) == 0:
             progress((step + 1) / options.steps)
     return history
+
+
+def _lr_factor(step: int, options: TrainOptions) -> float:
+    """Linear warm-up over the first 5% of steps, then cosine decay to 10% of the rate."""
+    warmup = max(1, options.steps // 20)
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, options.steps - warmup)
+    return 0.1 + 0.45 * (1 + math.cos(math.pi * progress))
 
 
 def _provenance(
