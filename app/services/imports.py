@@ -23,7 +23,7 @@ from sqlmodel import Session
 import scoring
 from app.errors import Conflict, InvalidData
 from app.models import Benchmark, Campaign, ImportBatch, Policy, StageScore, Task, Trial, User
-from app.models._types import check_name, utcnow
+from app.models._types import SLUG_RE, check_name, utcnow
 from app.services._base import commit, lock_benchmark
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
@@ -132,7 +132,7 @@ def _target_benchmark(session: Session, csv_text: str | None, rows: list[dict] |
                            .limit(2)).scalars().all()
     if len(live) <= 1:
         return default_benchmark(session, name=None)
-    tasks = _task_names(csv_text, rows)
+    tasks = {t for t in _task_names(csv_text, rows) if SLUG_RE.match(t)}  # others cannot match
     ids = set(session.execute(select(Task.benchmark_id).where(
         Task.slug.in_(tasks), Task.deleted_at.is_(None))).scalars()) if tasks else set()
     if len(ids) != 1:

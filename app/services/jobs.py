@@ -98,7 +98,7 @@ def claim_next(session: Session, *, worker: str, backend: str | None = None) -> 
             .values(status="running", worker=worker, started_at=now, heartbeat_at=now,
                     attempts=Job.attempts + 1, progress=0.0)
         ).rowcount
-        session.commit()
+        commit(session)
         if won:
             return session.get(Job, job_id, populate_existing=True)
     return None
@@ -111,7 +111,7 @@ def heartbeat(session: Session, *, job_id: int, worker: str, progress: float | N
         values["progress"] = max(0.0, min(1.0, float(progress)))
     session.execute(update(Job).where(Job.id == job_id, Job.worker == worker,
                                       Job.status == "running").values(**values))
-    session.commit()
+    commit(session)
     job = session.get(Job, job_id, populate_existing=True)
     return job is not None and job.status == "running" and not job.cancel_requested
 

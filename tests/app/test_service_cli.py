@@ -12,6 +12,8 @@ from pathlib import Path
 import httpx
 import pytest
 import typer
+from alembic.config import Config
+from alembic.script import ScriptDirectory
 from typer.testing import CliRunner
 
 import scoring
@@ -40,7 +42,8 @@ def cli(settings, monkeypatch):
 
 def test_seed_users_tokens_import_export(cli, client, tmp_path, paper_csv):
     r = cli("db", "upgrade")
-    assert r.exit_code == 0 and "is at revision 0001" in r.output
+    head = ScriptDirectory.from_config(Config(str(ROOT / "alembic.ini"))).get_current_head()
+    assert r.exit_code == 0 and f"is at revision {head}" in r.output
     r = cli("seed", "paper")
     assert r.exit_code == 0 and "benchmark 'vitacformer' is loaded" in r.output
     r = cli("user", "add", "gina", "--role", "grader", "--password-stdin",
