@@ -169,6 +169,45 @@ def ablation_chart(frame: pd.DataFrame, task_names: dict[str, str], *,
     return fig
 
 
+def trace_frame(trace: dict[str, Any], kind: str) -> pd.DataFrame:
+    """One episode's ``kind`` ("action" or "tactile") traces from an evaluation report, long:
+    frame, channel, recorded, predicted (raw units, as the report stores them)."""
+    part = trace.get(kind) or {}
+    recorded, predicted = part.get("recorded") or [], part.get("predicted") or []
+    width = len(recorded[0]) if recorded else 0
+    names = list(part.get("names") or []) or [f"{kind} {i}" for i in range(width)]
+    frames = list(trace.get("frame") or range(len(recorded)))
+    records = [{"frame": f, "channel": names[c], "recorded": rec[c], "predicted": pred[c]}
+               for f, rec, pred in zip(frames, recorded, predicted, strict=False)
+               for c in range(width)]
+    return pd.DataFrame(records, columns=["frame", "channel", "recorded", "predicted"])
+
+
+def trace_chart(frame: pd.DataFrame, *, title: str, y_title: str) -> go.Figure:
+    """Recorded (solid) against predicted (dashed) per channel, one colour per channel.
+
+    ``frame``: ``frame``, ``channel``, ``recorded``, ``predicted`` (see :func:`trace_frame`).
+    """
+    channels = list(dict.fromkeys(frame["channel"]))
+    fig = go.Figure()
+    for i, name in enumerate(channels):
+        group = frame[frame["channel"] == name]
+        color = PALETTE[i % len(PALETTE)]
+        for column, dash in (("recorded", "solid"), ("predicted", "dash")):
+            fig.add_trace(go.Scatter(
+                x=group["frame"], y=group[column], mode="lines", name=f"{name} ({column})",
+                legendgroup=name, line={"color": color, "width": 2, "dash": dash},
+                hovertemplate=(f"<b>{_esc(name)}</b> {column}<br>frame %{{x}}: "
+                               "%{y:.4f}<extra></extra>"),
+            ))
+    _layout(fig, title=title, height=360, legend=True, yaxis={"title": y_title},
+            margin={"b": 40})
+    fig.update_layout(legend={"orientation": "v", "x": 1.02, "y": 1, "xanchor": "left",
+                              "font": {"size": 11}}, margin={"r": 170})
+    fig.update_xaxes(title="frame", zeroline=False)
+    return fig
+
+
 def to_json(fig: go.Figure) -> str:
     """The figure as JSON that is safe inside a ``<script type="application/json">``."""
     return fig.to_json().replace("<", "\\u003c")

@@ -63,7 +63,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                       scoring.ScoringError, IntegrityError, OperationalError, Exception):
         app.add_exception_handler(exc_class, handle_error)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes,
-                       streamed={"/api/v1/checkpoints/files": settings.max_checkpoint_bytes})
+                       streamed={"/api/v1/checkpoints/files": settings.max_checkpoint_bytes,
+                                 # the page's form: the file plus a little form overhead
+                                 "/checkpoints/upload": settings.max_checkpoint_bytes + 2**20})
     app.include_router(api_router, prefix="/api/v1")
     app.include_router(pages_router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

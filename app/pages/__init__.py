@@ -7,10 +7,21 @@ Routers stay thin: each page calls services (``app.services``) and renders a tem
 
 from fastapi import APIRouter
 
-from app.pages import admin, assets, auth, campaigns, grading, home, tables, tasks
+from app.pages import (
+    admin,
+    assets,
+    auth,
+    campaigns,
+    checkpoints,
+    grading,
+    home,
+    tables,
+    tasks,
+)
 
 pages_router = APIRouter()
-for _module in (assets, auth, home, campaigns, grading, tasks, tables, admin):
+for _module in (assets, auth, home, campaigns, checkpoints, grading, tasks, tables,
+                admin):
     pages_router.include_router(_module.router)
 
 __all__ = ["pages_router"]

@@ -47,6 +47,18 @@ def interval(low: Any, high: Any, digits: int = 2, percent: bool = False) -> str
     return f"[{fmt(low, digits)}, {fmt(high, digits)}]"
 
 
+def filesize(value: Any) -> str:
+    """A byte count for people: "812 B", "3.4 MB", "1.20 GB"."""
+    if value is None:
+        return "–"
+    size = float(value)
+    for unit in ("B", "kB", "MB", "GB"):
+        if size < 1000 or unit == "GB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1000
+    return f"{size:.1f} TB"
+
+
 @lru_cache(maxsize=64)
 def _asset_version(name: str) -> str:
     path = STATIC_DIR / name
@@ -76,7 +88,7 @@ def role_at_least(user: Any, role: str) -> bool:
     return user is not None and Role(user.role).rank >= Role(role).rank
 
 
-templates.env.filters.update(fmt=fmt, pct=pct, interval=interval)
+templates.env.filters.update(fmt=fmt, pct=pct, interval=interval, filesize=filesize)
 templates.env.globals.update(static=static_url, query=query, role_at_least=role_at_least,
                              plotly_url=plotly_url)
 templates.env.trim_blocks = True

@@ -52,7 +52,8 @@ class Rendered:
 
 
 def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
-                policy_ids: Sequence[int] | None = None, with_text: bool = False) -> pd.DataFrame:
+                policy_ids: Sequence[int] | None = None, campaign_ids: Sequence[int] | None = None,
+                with_text: bool = False) -> pd.DataFrame:
     """The tidy trial frame (task, policy, trial, stage, score, intervention[, grader, notes]).
 
     Two lean SELECTs of integers through the driver's cursor (no ORM rows): trials, then
@@ -65,6 +66,8 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
         where += f" AND c.task_id IN ({_ints(task_ids)})"
     if policy_ids is not None:
         where += f" AND c.policy_id IN ({_ints(policy_ids)})"
+    if campaign_ids is not None:
+        where += f" AND c.id IN ({_ints(campaign_ids)})"
     fill = {"benchmark_id": int(benchmark_id), "where": where}
     trials = _int_matrix(session, _TRIALS_SQL.format(**fill), 5)
     scores = _int_matrix(session, _SCORES_SQL.format(**fill), 4)

@@ -202,3 +202,34 @@ def shot() -> Callable:
         return path
 
     return save
+
+
+# --- offline evaluation: a synthetic dataset and a tiny trained checkpoint ------------------
+
+
+@pytest.fixture(scope="session")
+def offline_root(tmp_path_factory) -> Path:
+    """A folder for the session's synthetic dataset and checkpoint."""
+    return tmp_path_factory.mktemp("offline-pages")
+
+
+@pytest.fixture(scope="session")
+def synth_dataset(offline_root) -> Path:
+    """A small synthetic visuo-tactile LeRobot dataset (6 episodes of 40 frames)."""
+    from app.offline.synth import synthesize
+
+    return Path(synthesize(offline_root / "data", episodes=6, seed=3, frames=40, height=24,
+                           width=32))
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(offline_root, synth_dataset) -> Path:
+    """A tiny ViTacFormer trained for a few steps on part of the dataset (once per session)."""
+    from app.offline.models import ModelConfig
+    from app.offline.train import TrainOptions, train_policy
+
+    tiny = ModelConfig(hidden_dim=32, n_heads=4, ff_dim=32, latent_dim=4,
+                       backbone_channels=(4, 8, 8, 8))
+    out = train_policy(synth_dataset, offline_root / "ckpt", TrainOptions(
+        policy="vitacformer", steps=12, batch_size=8, model=tiny, chunk_size=4))
+    return Path(out.out_dir)
