@@ -184,7 +184,8 @@ def trace_frame(trace: dict[str, Any], kind: str) -> pd.DataFrame:
 
 
 def trace_chart(frame: pd.DataFrame, *, title: str, y_title: str) -> go.Figure:
-    """Recorded (solid) against predicted (dashed) per channel, one colour per channel.
+    """Recorded (solid) against predicted (dashed) per channel, one colour and one legend
+    entry per channel (clicking it hides both lines).
 
     ``frame``: ``frame``, ``channel``, ``recorded``, ``predicted`` (see :func:`trace_frame`).
     """
@@ -195,15 +196,18 @@ def trace_chart(frame: pd.DataFrame, *, title: str, y_title: str) -> go.Figure:
         color = PALETTE[i % len(PALETTE)]
         for column, dash in (("recorded", "solid"), ("predicted", "dash")):
             fig.add_trace(go.Scatter(
-                x=group["frame"], y=group[column], mode="lines", name=f"{name} ({column})",
-                legendgroup=name, line={"color": color, "width": 2, "dash": dash},
+                x=group["frame"], y=group[column], mode="lines", name=name,
+                legendgroup=name, showlegend=column == "recorded",
+                line={"color": color, "width": 2 if column == "recorded" else 1.6, "dash": dash},
                 hovertemplate=(f"<b>{_esc(name)}</b> {column}<br>frame %{{x}}: "
                                "%{y:.4f}<extra></extra>"),
             ))
     _layout(fig, title=title, height=360, legend=True, yaxis={"title": y_title},
             margin={"b": 40})
     fig.update_layout(legend={"orientation": "v", "x": 1.02, "y": 1, "xanchor": "left",
-                              "font": {"size": 11}}, margin={"r": 170})
+                              "font": {"size": 11}, "title": {"text": "solid: recorded<br>"
+                                                                      "dashed: predicted"}},
+                      margin={"r": 150})
     fig.update_xaxes(title="frame", zeroline=False)
     return fig
 

@@ -55,7 +55,8 @@ async def upload(request: Request, session: SessionDep, user: PageResearcher):
         row = await registry.store_upload(
             session, settings=request.app.state.settings,
             files=[(f.filename or "", _chunks(f)) for f in files], policy=policy,
-            benchmark=benchmark, name=values["name"] or None, task=values["task"] or None,
+            benchmark=benchmark, name=values["name"] or _weights_name(files),
+            task=values["task"] or None,
             aliases=_aliases(values["aliases"]), actor=user)
     except AppError as exc:
         session.rollback()
@@ -239,6 +240,12 @@ def _datasets(request: Request, session: Session, *, values: dict, error: str | 
 async def _chunks(upload: UploadFile) -> AsyncIterator[bytes]:
     while chunk := await upload.read(_CHUNK):
         yield chunk
+
+
+def _weights_name(files: list[UploadFile]) -> str:
+    """The default name of an upload: its weights file's, not a config's."""
+    names = [f.filename or "" for f in files]
+    return next((n for n in names if not n.lower().endswith((".json", ".pkl"))), names[0])
 
 
 def _values(form, *names: str) -> dict[str, Any]:

@@ -174,7 +174,8 @@ def test_a_finished_report_shows_metrics_verdict_latency_and_traces(client, db, 
     assert "12.5 / 140.0 ms" in page and "p50 within, p95 over" in page
     figure = json.loads(re.search(r'id="tactile-fig">(.*?)</script>', page, re.S).group(1))
     assert figure["layout"]["title"]["text"].startswith("Episode 5")
-    assert {t["name"] for t in figure["data"]} >= {"tactile 0 (recorded)", "tactile 1 (predicted)"}
+    assert [(t["name"], t["line"]["dash"]) for t in figure["data"]] == [
+        ("tactile 0", "solid"), ("tactile 0", "dash"), ("tactile 1", "solid"), ("tactile 1", "dash")]
     assert 'id="action-fig"' in page and 'id="eval-form"' not in page  # a viewer reads only
 
 
