@@ -49,7 +49,8 @@ class Rendered:
 
 
 def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
-                policy_ids: Sequence[int] | None = None, with_text: bool = False) -> pd.DataFrame:
+                policy_ids: Sequence[int] | None = None, campaign_ids: Sequence[int] | None = None,
+                with_text: bool = False) -> pd.DataFrame:
     """The tidy trial frame (task, policy, trial, stage, score, intervention[, grader, notes]).
 
     One SELECT (one snapshot, whatever is written meanwhile) of integers through the driver's
@@ -62,6 +63,8 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
         where += f" AND c.task_id IN ({_ints(task_ids)})"
     if policy_ids is not None:
         where += f" AND c.policy_id IN ({_ints(policy_ids)})"
+    if campaign_ids is not None:
+        where += f" AND c.id IN ({_ints(campaign_ids)})"
     sql = _SCORES_SQL.format(benchmark_id=int(benchmark_id), where=where,
                              text=", tr.grader, s.rationale" if with_text else "")
     if with_text:
