@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import Response
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from sqlalchemy.exc import IntegrityError, OperationalError
@@ -69,7 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
-async def handle_error(request: Request, exc: Exception) -> JSONResponse:
+async def handle_error(request: Request, exc: Exception) -> Response:
     """The one error handler: every error becomes ``{"error": {code, message, details}}``."""
     error = to_app_error(exc)
     headers = {"WWW-Authenticate": "Bearer"} if error.status_code == 401 else None
@@ -77,7 +78,10 @@ async def handle_error(request: Request, exc: Exception) -> JSONResponse:
         headers = {"Retry-After": "1"}
     if error.status_code >= 500:
         log.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
-    return JSONResponse(error_payload(error), status_code=error.status_code, headers=headers)
+    # ASCII-escaped, so that whatever a client sent (a lone surrogate, say) can be echoed.
+    body = json.dumps(error_payload(error), ensure_ascii=True, default=str)
+    return Response(body, status_code=error.status_code, headers=headers,
+                    media_type="application/json")
 
 
 def to_app_error(exc: Exception) -> AppError:

@@ -1,10 +1,12 @@
 """What the routers share: the page envelope and typed path/query parameters."""
 
-from typing import Annotated, Generic, TypeVar
+import json
+from typing import Annotated, Any, Generic, TypeVar
 
 from fastapi import Path, Query
 from pydantic import BaseModel
 
+from app.errors import InvalidData
 from app.models._types import MAX_ID, SLUG_PATTERN
 
 T = TypeVar("T")
@@ -25,3 +27,11 @@ class Page(BaseModel, Generic[T]):
     total: int
     offset: int
     limit: int
+
+
+def ensure_unicode(doc: Any) -> None:
+    """JSON can escape lone surrogates, which no database stores: refuse them up front."""
+    try:
+        json.dumps(doc, ensure_ascii=False).encode("utf-8")
+    except UnicodeEncodeError:
+        raise InvalidData("the JSON contains invalid Unicode (a lone surrogate)") from None

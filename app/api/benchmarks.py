@@ -5,7 +5,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Request, Response, status
 
-from app.api._common import Limit, Offset, Page, Reason
+from app.api._common import Limit, Offset, Page, Reason, ensure_unicode
 from app.deps import AdminUser, IfMatch, Reader, SessionDep
 from app.errors import InvalidData, UnsupportedMediaType
 from app.models import BenchmarkCreate, BenchmarkPublic, BenchmarkUpdate
@@ -74,6 +74,7 @@ async def load_document(request: Request, session: SessionDep, admin: AdminUser)
             raise InvalidData(f"not valid JSON: {exc}") from None
         if not isinstance(document, dict):
             raise InvalidData("expected a JSON object (the benchmark document)")
+        ensure_unicode(document)
     else:
         raise UnsupportedMediaType("send application/toml or application/json")
     return benchmarks.load_benchmark_document(session, document=document, actor=admin)

@@ -5,15 +5,18 @@ from dataclasses import asdict
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response, status
-from pydantic import BaseModel
+from pydantic import AfterValidator, BaseModel
 
-from app.api._common import OptionalSlug
+from app.api._common import OptionalSlug, ensure_unicode
 from app.deps import CacheDep, GraderUser, Reader, SessionDep
 from app.errors import Forbidden, InvalidData, UnsupportedMediaType
 from app.models import Role
+from app.models._types import check_name
 from app.services import imports
 
 router = APIRouter(tags=["imports"])
+PolicyName = Annotated[str | None, Query(max_length=200), AfterValidator(
+    lambda v: v if v is None else check_name(v))]
 
 _ROW_SCHEMA = {"type": "object", "required": ["task", "policy", "trial", "stage", "score"],
                "properties": {"task": {"type": "string"}, "policy": {"type": "string"},
@@ -67,7 +70,7 @@ async def import_trials(
             responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}}})
 def export_trials(session: SessionDep, cache: CacheDep, _: Reader,
                   benchmark: OptionalSlug = None, task: OptionalSlug = None,
-                  policy: Annotated[str | None, Query(max_length=200)] = None):
+                  policy: PolicyName = None):
     """Stored trials as the tidy CSV; importing it elsewhere gives the same rows back."""
     body = imports.export_trials_csv(session, benchmark=benchmark, task=task, policy=policy,
                                      cache=cache)
@@ -93,6 +96,7 @@ async def _payload(request: Request) -> tuple[str | None, list[dict[str, Any]] |
             doc = json.loads(_decode(await request.body()))
         except ValueError as exc:
             raise InvalidData(f"not valid JSON: {exc}") from None
+        ensure_unicode(doc)
         rows = doc.get("rows") if isinstance(doc, dict) else doc
         if not isinstance(rows, list):
             raise InvalidData('expected a JSON list of rows or {"rows": [...]}')

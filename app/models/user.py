@@ -6,7 +6,9 @@ from enum import StrEnum
 import sqlalchemy as sa
 from sqlmodel import Field, SQLModel
 
-from app.models._types import Name, Username, UTCDateTime, utcnow
+from app.models._types import FreeText, Name, Username, UTCDateTime, utcnow
+
+Password = FreeText
 
 
 class Role(StrEnum):
@@ -44,13 +46,13 @@ class UserCreate(SQLModel):
     username: Username = Field(max_length=64)
     full_name: Name | None = Field(default=None, max_length=200)
     role: Role = Role.viewer
-    password: str = Field(min_length=8, max_length=200)
+    password: Password = Field(min_length=8, max_length=200)
 
 
 class UserUpdate(SQLModel):
     full_name: Name | None = Field(default=None, max_length=200)
     role: Role | None = None
-    password: str | None = Field(default=None, min_length=8, max_length=200)
+    password: Password | None = Field(default=None, min_length=8, max_length=200)
     is_active: bool | None = None
 
 

@@ -23,7 +23,7 @@ from sqlmodel import Session
 import scoring
 from app.errors import Conflict, InvalidData
 from app.models import Benchmark, Campaign, ImportBatch, Policy, StageScore, Task, Trial, User
-from app.models._types import check_name, utcnow
+from app.models._types import SLUG_RE, check_name, utcnow
 from app.services._base import commit, lock_benchmark
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
@@ -69,6 +69,7 @@ def import_trials(
         )
     for name in new_policies:
         _check_policy_name(name)
+    _check_texts(frame)
     task_ids = dict(session.execute(select(Task.slug, Task.id).where(
         Task.benchmark_id == bench.id, Task.deleted_at.is_(None))).all())
     lock_benchmark(session, bench.id,
@@ -132,7 +133,7 @@ def _target_benchmark(session: Session, csv_text: str | None, rows: list[dict] |
                            .limit(2)).scalars().all()
     if len(live) <= 1:
         return default_benchmark(session, name=None)
-    tasks = _task_names(csv_text, rows)
+    tasks = {t for t in _task_names(csv_text, rows) if SLUG_RE.match(t)}
     ids = set(session.execute(select(Task.benchmark_id).where(
         Task.slug.in_(tasks), Task.deleted_at.is_(None))).scalars()) if tasks else set()
     if len(ids) != 1:
@@ -153,6 +154,27 @@ def _task_names(csv_text: str | None, rows: list[dict] | None) -> set[str]:
         return set(head["task"].str.strip()) if "task" in head.columns else set()
     except (ValueError, pd.errors.ParserError):
         return set()
+
+
+_CONTROL = r"[\x00-\x1f\x7f\ud800-\udfff]"
+_CONTROL_IN_TEXT = r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f\ud800-\udfff]"
+
+
+def _check_texts(frame: pd.DataFrame) -> None:
+    """Graders are single-line names; notes may not hold control characters either."""
+    problems = []
+    for column, pattern, longest in (("grader", _CONTROL, 200), ("notes", _CONTROL_IN_TEXT,
+                                                                 20_000)):
+        values = frame[column].astype(str)
+        bad = values.str.contains(pattern, regex=True) | (values.str.len() > longest)
+        for i in np.flatnonzero(bad.to_numpy())[:20]:
+            row = frame.iloc[int(i)]
+            problems.append({"line": None, "field": column, "message": (
+                f"{column} of trial {row['trial']} of '{row['policy']}' on '{row['task']}', "
+                f"stage {row['stage']}: control characters or longer than {longest}")})
+    if problems:
+        raise InvalidData(f"{problems[0]['message']}", code="invalid_trials",
+                          details={"problems": problems})
 
 
 def _check_policy_name(name: str) -> None:
@@ -217,11 +239,13 @@ def _target_campaigns(session: Session, frame: pd.DataFrame, task_ids: dict[str,
             session.flush()
             cid = camp.id
         else:
-            wanted = [int(x) for x in np.unique(group["trial"].to_numpy())]
-            taken = set(session.execute(select(Trial.index).where(
-                Trial.campaign_id == cid, Trial.index.in_(wanted))).scalars())
-            problems += [{"task": task, "policy": policy, "trial": t, "campaign_id": cid}
-                         for t in sorted(taken)]
+            wanted = np.unique(group["trial"].to_numpy())
+            # A range, not an IN list: a group can hold more trials than SQL has parameters.
+            stored = np.fromiter(session.execute(select(Trial.index).where(
+                Trial.campaign_id == cid, Trial.index.between(int(wanted[0]), int(wanted[-1]))
+            )).scalars(), dtype=np.int64)
+            problems += [{"task": task, "policy": policy, "trial": int(t), "campaign_id": cid}
+                         for t in np.intersect1d(wanted, stored)]
         out[(task, policy)] = cid
     if problems:
         p = problems[0]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from datetime import timedelta
 
 from sqlmodel import Session, select
@@ -17,7 +18,7 @@ from app.models import (
     UserCreate,
     UserUpdate,
 )
-from app.models._types import utcnow
+from app.models._types import USERNAME_PATTERN, utcnow
 from app.services._base import apply_changes, commit, paginate, record
 
 
@@ -102,7 +103,9 @@ def deactivate_user(session: Session, *, username: str, actor: User | None) -> U
 
 def authenticate_password(session: Session, *, username: str, password: str) -> User | None:
     """The active user with this name and password, or None."""
-    user = session.exec(select(User).where(User.username == username)).first()
+    user = None
+    if re.fullmatch(USERNAME_PATTERN.strip("^$"), username):
+        user = session.exec(select(User).where(User.username == username)).first()
     ok = verify_password(user.password_hash if user else "", password)
     if not ok or user is None or not user.is_active or user.deleted_at is not None:
         return None

@@ -158,3 +158,51 @@ def test_huge_numbers_are_refused_not_overflowed(client, grader, campaign, nothi
     message(client.get(f"{API}/trials/{2**70}", headers=grader), 422, "less than or equal")
     message(client.post(f"{API}/trials", headers=grader,
                         json=trial(campaign["id"], 3, 3, index=2**40)), 422, "index")
+
+
+def test_control_characters_in_imported_grader_or_notes(client, grader, rubric,
+                                                        nothing_stored):
+    csv = ('task,policy,trial,stage,score,intervention,grader,notes\n'
+           'peg_insertion,ACT,1,1,3,false,"ann\x00",\n'
+           'peg_insertion,ACT,1,2,3,false,ann,"bell\x07"\n')
+    r = client.post(f"{API}/imports/trials", headers={**grader, "Content-Type": "text/csv"},
+                    content=csv.encode())
+    err = message(r, 422, "control characters")
+    assert {p["field"] for p in err["details"]["problems"]} == {"grader", "notes"}
+
+
+def test_lone_surrogates_are_refused(client, grader, admin, rubric, nothing_stored):
+    rows = ('[{"task": "peg_insertion", "policy": "ACT\\ud800", "trial": 1, "stage": 1, '
+            '"score": 3}]')
+    r = client.post(f"{API}/imports/trials", content=rows.encode(),
+                    headers={**grader, "Content-Type": "application/json"})
+    message(r, 422, "surrogate")
+    r = client.post(f"{API}/users", content=b'{"username": "zed", "password": "abc\\udc00defgh"}',
+                    headers={**admin, "Content-Type": "application/json"})
+    message(r, 422, "unicode")
+    r = client.post(f"{API}/users", content=b'{"username": "zed", "password": "abcdefgh", '
+                    b'"full_name": "Z\\ud800"}', headers={**admin, "Content-Type": "application/json"})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "invalid_request"
+
+
+def test_nul_bytes_in_query_and_form_fields_are_not_a_server_error(client, grader, rubric, db):
+    r = client.get(f"{API}/exports/trials?policy=AC%00T", headers=grader)
+    message(r, 422, "control characters")
+    page = client.get("/login")
+    token = page.text.split('name="csrf_token" value="')[1].split('"')[0]
+    r = client.post("/login", data={"username": "ad\x00min", "password": "whatever-1",
+                                    "csrf_token": token})
+    assert r.status_code == 401
+
+
+def test_import_naming_odd_tasks_with_two_benchmarks(client, grader, admin, rubric,
+                                                     nothing_stored):
+    second = {"benchmark": {"name": "other"}, "tasks": [{
+        "slug": "stack", "name": "Stack", "stages": [
+            {"name": "Pick", "weight": 1, "levels": ["0", "1", "2", "3"]}],
+        "criteria": [{"name": "success", "min_scores": 3}]}]}
+    assert client.post(f"{API}/benchmarks/documents", headers=admin,
+                       json=second).status_code == 201
+    rows = [{"task": "t\x00", "policy": "ACT", "trial": 1, "stage": 1, "score": 3}]
+    r = client.post(f"{API}/imports/trials", headers=grader, json=rows)
+    message(r, 422, "several benchmarks")

@@ -3,6 +3,7 @@ a bulk import, and schema-driven fuzzing of the OpenAPI."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 import uuid
@@ -21,6 +22,7 @@ from sqlalchemy.engine import make_url
 
 API = "/api/v1"
 CLIENTS, TRIALS = 16, 50
+FUZZ_EXAMPLES = int(os.environ.get("VITACEVAL_FUZZ_EXAMPLES", "12"))  # per operation
 REVOKE_TOKEN = ("DELETE", f"{API}/auth/tokens/{{token_id}}")
 
 
@@ -160,7 +162,7 @@ def test_fuzzing_the_openapi_finds_no_server_errors(live_server, admin, paper, c
         operations += 1
 
         @hypothesis.given(case=operation.as_strategy())
-        @hypothesis.settings(max_examples=12, deadline=None, database=None,
+        @hypothesis.settings(max_examples=FUZZ_EXAMPLES, deadline=None, database=None,
                              phases=[Phase.explicit, Phase.generate],
                              suppress_health_check=list(HealthCheck))
         def check(case) -> None:
