@@ -21,16 +21,21 @@ from tests.offline.factories import TINY, tiny_spec
 
 
 @pytest.mark.slow
-def test_trained_vitacformer_beats_the_trivial_predictor(tmp_path: Path, dataset_dir: Path) -> None:
-    """Synthetic data -> 300 training steps -> evaluation on the held-out episodes."""
-    result = train_policy(dataset_dir, tmp_path / "ck", TrainOptions("vitacformer", steps=300))
-    report = run_evaluation(tmp_path / "ck", dataset_dir)
+def test_trained_vitacformer_beats_the_trivial_predictor(tmp_path: Path) -> None:
+    """Synthetic data -> 300 training steps -> evaluation on the held-out episodes.
+
+    30 demonstrations (24 to train on): with fewer, the model learns the training scenes'
+    touch but not yet the held-out ones'.
+    """
+    dataset = synthesize(tmp_path / "data", episodes=30, seed=0)
+    result = train_policy(dataset, tmp_path / "ck", TrainOptions("vitacformer", steps=300))
+    report = run_evaluation(tmp_path / "ck", dataset)
     model, trivial = report["metrics"], report["trivial"]
     assert report["episodes"] == result.provenance["held_out_episodes"]
+    assert len(report["episodes"]) == 6
     assert model["action_l1"] < 0.8 * trivial["action_l1"]
     assert model["tactile_l1"] < 0.95 * trivial["tactile_l1"]
-    # The trivial predictor is exact one step ahead only for actions that do not move;
-    # its error grows along the chunk, which is what the model must beat.
+    # Holding the last action is good one step ahead and worse along the chunk.
     steps = trivial["action_l1_by_step"]
     assert steps[0] < steps[-1]
     json.dumps(report, allow_nan=False)
