@@ -5,10 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 
 from app.offline.synth import synthesize
 from app.offline.train import TrainOptions, train_policy
 from tests.offline.factories import TINY
+
+# One torch thread per test process: CI runs two pytest workers on two cores, and torch's
+# spinning threads slow each other down badly when there are more threads than cores.
+torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

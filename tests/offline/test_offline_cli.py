@@ -27,7 +27,7 @@ def app() -> typer.Typer:
 
 def _vitaceval(*args: str) -> subprocess.CompletedProcess:
     """Run ``python -m app ARGS`` in a fresh process, as a user would."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     return subprocess.run(
         [sys.executable, "-m", "app", *args], capture_output=True, text=True, env=env, timeout=300
     )
@@ -43,7 +43,7 @@ def test_help_does_not_import_torch() -> None:
         "assert result.exit_code == 0 and 'evaluate' in result.output, result.output\n"
         "print('torch' in sys.modules)\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     done = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
     )

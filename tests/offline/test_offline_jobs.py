@@ -29,7 +29,7 @@ def _run_job(tmp_path: Path, spec: dict) -> tuple[subprocess.CompletedProcess, d
     """Run ``python -m app.offline.run_job`` as the job runner would; return it and the result."""
     (tmp_path / "spec.json").write_text(json.dumps(spec))
     result = tmp_path / "result.json"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     done = subprocess.run(
         [sys.executable, "-m", "app.offline.run_job", str(tmp_path / "spec.json"), str(result)],
         capture_output=True,
@@ -98,7 +98,7 @@ def test_job_entry_point_imports_no_web_code(tmp_path: Path) -> None:
         f"run_job.main([{str(tmp_path / 'none.json')!r}, {str(tmp_path / 'r.json')!r}])\n"
         "print(sorted({m.split('.')[0] for m in sys.modules}))\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     done = subprocess.run(
         [sys.executable, "-c", code],
         capture_output=True,
