@@ -61,7 +61,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--train-steps", type=int, default=20)
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch threads (default: torch's)"
+    )
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         dataset = synthesize(Path(tmp) / "data", episodes=args.episodes, frames=args.frames)
         checkpoint = Path(tmp) / "ck"
@@ -91,8 +96,8 @@ def main() -> None:
     print(f"ratio:                 {eval_rate / bare_rate:8.2f} (target >= 0.80)")
     seconds = report["throughput"]["seconds"]
     print(
-        f"last evaluation: load {seconds['load']:.2f} s, "
-        f"forward+metrics {seconds['forward']:.2f} s, "
+        f"last evaluation: checkpoint and selection {seconds['prepare']:.2f} s, "
+        f"reading+windows {seconds['windows']:.2f} s, "
         f"total {seconds['total']:.2f} s; latency p50 {report['latency_ms']['p50']:.1f} ms, "
         f"p95 {report['latency_ms']['p95']:.1f} ms"
     )

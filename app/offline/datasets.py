@@ -122,6 +122,8 @@ class LeRobotDataset:
                 f"dataset {root} has meta/info.json but no data/chunk-*/file-*.parquet"
             )
         self.columns = self._columns()
+        self.episodes_in: dict[Path, set[int]] = {}
+        self._last: tuple[Any, Any] | None = None
         self.tactile_keys = sorted(
             c for c in self.columns if c == TACTILE or c.startswith(TACTILE + ".")
         )
@@ -184,14 +186,15 @@ class LeRobotDataset:
         counts: dict[int, int] = {}
         for path in self.files:
             values = pq.read_table(path, columns=["episode_index"]).column(0).to_numpy()
-            for episode, count in zip(*np.unique(values, return_counts=True), strict=True):
+            episodes, frames = np.unique(values, return_counts=True)
+            self.episodes_in[path] = {int(e) for e in episodes}
+            for episode, count in zip(episodes, frames, strict=True):
                 counts[int(episode)] = counts.get(int(episode), 0) + int(count)
         return counts
 
     def load(self, episodes: list[int], cameras: list[str], tactile: bool = True) -> list[Episode]:
         """Frames of the given episodes (in that order), with the named cameras."""
         import pyarrow as pa
-        import pyarrow.parquet as pq
 
         require(self.record, cameras=cameras, tactile=tactile)
         keys = [
@@ -201,23 +204,29 @@ class LeRobotDataset:
             *(IMAGES + c for c in cameras),
         ]
         wanted = list(episodes)
-        tables = [
-            pq.read_table(
-                path,
-                columns=["episode_index", "frame_index", *keys],
-                filters=[("episode_index", "in", wanted)],
-            )
-            for path in self.files
-        ]
-        table = pa.concat_tables(tables)
+        # Whole files with plain column reads: much faster than pyarrow's row filters.
+        files = [path for path in self.files if self.episodes_in[path] & set(wanted)]
+        columns = ["episode_index", "frame_index", *keys]
+        table = pa.concat_tables([self._read(path, columns) for path in files])
         episode_index = table.column("episode_index").to_numpy()
-        order = np.lexsort((table.column("frame_index").to_numpy(), episode_index))
+        rows = np.flatnonzero(np.isin(episode_index, wanted))
+        frame_index = table.column("frame_index").to_numpy()[rows]
+        order = rows[np.lexsort((frame_index, episode_index[rows]))]
         arrays = {key: _column_array(table.column(key), self._shape(key))[order] for key in keys}
         bounds = np.searchsorted(episode_index[order], [[e, e + 1] for e in wanted], side="left")
         return [
             self._episode(e, arrays, slice(lo, hi), tactile, cameras)
             for e, (lo, hi) in zip(wanted, bounds, strict=True)
         ]
+
+    def _read(self, path: Path, columns: list[str]) -> Any:
+        """A data file's columns; the last file read is kept: the next group often shares it."""
+        import pyarrow.parquet as pq
+
+        key = (path, tuple(columns))
+        if self._last is None or self._last[0] != key:
+            self._last = (key, pq.read_table(path, columns=columns))
+        return self._last[1]
 
     def _episode(
         self,
@@ -251,6 +260,8 @@ def _column_array(column: Any, shape: list[int]) -> np.ndarray:
 
     array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
     rows = len(array)
+    if pa.types.is_fixed_size_binary(array.type) or pa.types.is_binary(array.type):
+        return _binary_array(array, shape)
     while (
         pa.types.is_list(array.type)
         or pa.types.is_fixed_size_list(array.type)
@@ -265,6 +276,26 @@ def _column_array(column: Any, shape: list[int]) -> np.ndarray:
         )
     dtype = np.uint8 if values.dtype == np.uint8 else np.float32
     return values.astype(dtype, copy=False).reshape(rows, *shape)
+
+
+def _binary_array(array: Any, shape: list[int]) -> np.ndarray:
+    """One binary value of raw uint8 pixels per row -> (rows, *shape), read in place."""
+    import pyarrow as pa
+
+    per_row, rows = int(np.prod(shape)), len(array)
+    if pa.types.is_fixed_size_binary(array.type):
+        sizes = np.array([array.type.byte_width])
+        start, stop = array.offset * per_row, (array.offset + rows) * per_row
+        data = array.buffers()[1]
+    else:
+        offsets = np.frombuffer(array.buffers()[1], np.int32)[
+            array.offset : array.offset + rows + 1
+        ]
+        sizes = np.diff(offsets)
+        start, stop, data = int(offsets[0]), int(offsets[-1]), array.buffers()[2]
+    if np.any(sizes != per_row):
+        raise DatasetError(f"binary pixel values are not all {per_row} bytes (shape {shape})")
+    return np.frombuffer(data, np.uint8)[start:stop].reshape(rows, *shape)
 
 
 class ActHdf5Dataset:

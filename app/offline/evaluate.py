@@ -2,19 +2,20 @@
 
 The trivial predictor holds the last action for the whole chunk and repeats the current
 touch for every future frame; a model that does not beat it has learned nothing useful.
-By default only episodes the checkpoint did not train on are used (from its provenance:
-episode indices, and the content hash of each training episode, which also catches a
-training episode inside another copy of the data).
+By default only episodes the checkpoint did not train on are used (``heldout``).
 
-Windows are evaluated in batches (every frame of every episode); latency is measured
-separately, one window at a time as on the robot, against the 10 Hz (100 ms) budget.
+Every window (every frame of every episode) goes through the model in batches. Episodes
+are read in groups of at most ``GROUP_FRAMES`` frames by a background thread while the
+model works on the previous group, so memory stays bounded and reading overlaps compute.
+Latency is measured apart, one window at a time as on the robot, against the 10 Hz budget.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -23,28 +24,28 @@ import numpy as np
 import torch
 
 from app.offline.checkpoints import LoadedCheckpoint, load_checkpoint
-from app.offline.datasets import DatasetRecord, Episode, open_dataset
-from app.offline.errors import EvaluationError, IncompatibleDatasetError, TrainingEpisodesError
+from app.offline.datasets import DatasetRecord, open_dataset, require
+from app.offline.errors import IncompatibleDatasetError
+from app.offline.heldout import Selection, choose_episodes
 from app.offline.metrics import ErrorTotals, percentile_summary
 from app.offline.spec import CameraSpec, IOSpec
 from app.offline.windows import FrameTable, window_batch
 
 Progress = Callable[[float], None]
 BUDGET_MS = 100.0  # the 10 Hz control loop
+GROUP_FRAMES, MIN_GROUP_FRAMES = 20_000, 512
 INPUTS = ("state", "images", "tactile")
 WARMUP = 3
 
 
 @dataclass
-class _Prepared:
-    """A checkpoint and the frames it will be evaluated on."""
+class _Results:
+    """What the window passes accumulate: error sums, traces, frames per episode."""
 
-    loaded: LoadedCheckpoint
-    record: DatasetRecord
-    spec: IOSpec
-    table: FrameTable
-    excluded: list[int]
-    warnings: list[str]
+    model: ErrorTotals
+    trivial: ErrorTotals
+    traces: list[dict[str, Any]] = field(default_factory=list)
+    frames: list[int] = field(default_factory=list)
 
 
 def run_evaluation(
@@ -62,78 +63,128 @@ def run_evaluation(
     """Evaluate ``checkpoint`` on ``dataset``; returns the JSON-ready report."""
     started = time.perf_counter()
     report = progress or (lambda fraction: None)
-    prepared = _prepare(checkpoint, dataset, episodes, allow_training_episodes, report)
-    seconds = {"load": time.perf_counter() - started}
-    report(0.15)
+    loaded = load_checkpoint(checkpoint)
+    source = open_dataset(dataset)
+    spec, warnings = bind_spec(loaded.spec, source.record)
+    selection = choose_episodes(source, loaded.provenance, episodes, allow_training_episodes)
+    report(0.05)
     target = _device(device)
-    model = prepared.loaded.model.to(target)
-    passes = _evaluate_windows(model, prepared, batch_size, target, report)
-    seconds["forward"] = time.perf_counter() - started - seconds["load"]
-    latency = measure_latency(model, prepared.table, prepared.spec, target, latency_samples)
-    report(0.97)
-    traces = _traces(prepared, passes, trace_points)
+    model = loaded.model.to(target)
+    touch = spec.uses_touch or spec.tactile_future > 0
+    require(source.record, cameras=spec.camera_names, tactile=touch)
+    scale = loaded.normalization.scale("action")
+    count = len(selection.episodes)
+    future = spec.tactile_future > 0
+    results = _Results(*(ErrorTotals(count, spec, scale, future) for _ in range(2)))
+    seconds = {"prepare": time.perf_counter() - started}
+    stream = _Stream(model, loaded, source, spec, target, batch_size, trace_points, report)
+    last_table = stream.run(selection.episodes, results)
+    seconds["windows"] = time.perf_counter() - started - seconds["prepare"]
+    latency = measure_latency(model, last_table, spec, target, latency_samples)
+    latency.update(device=str(target), threads=torch.get_num_threads())
     seconds["total"] = time.perf_counter() - started
-    result = _report(prepared, passes, latency, traces, seconds, batch_size)
-    result["allow_training_episodes"] = allow_training_episodes
-    result["latency_ms"].update(device=str(target), threads=torch.get_num_threads())
+    result = _report(loaded, source.record, selection, results, latency, seconds, batch_size)
+    result.update(allow_training_episodes=allow_training_episodes, warnings=warnings)
     report(1.0)
     return result
 
 
-def _prepare(
-    checkpoint: str | Path,
-    dataset: str | Path,
-    episodes: list[int] | None,
-    allow: bool,
-    report: Progress,
-) -> _Prepared:
-    """Load and check the checkpoint, choose and load the episodes, build the frame table."""
-    loaded = load_checkpoint(checkpoint)
-    source = open_dataset(dataset)
-    spec, warnings = bind_spec(loaded.spec, source.record)
-    report(0.05)
-    touch = spec.uses_touch or spec.tactile_future > 0
-    chosen, excluded = select_episodes(source.record, loaded.provenance, episodes, allow)
-    frames = source.load(chosen, spec.camera_names, tactile=touch)
-    frames, by_content = _drop_trained_content(
-        frames, loaded.provenance, explicit=episodes is not None, allow=allow
-    )
-    table = FrameTable.build(frames, loaded.normalization, spec.camera_names, touch)
-    return _Prepared(loaded, source.record, spec, table, sorted(excluded + by_content), warnings)
+@dataclass
+class _Stream:
+    """Evaluates groups of episodes while a background thread reads the next group."""
+
+    model: torch.nn.Module
+    loaded: LoadedCheckpoint
+    source: Any
+    spec: IOSpec
+    device: torch.device
+    batch_size: int
+    trace_points: int
+    report: Progress
+
+    def run(self, episodes: list[int], results: _Results) -> FrameTable:
+        """All groups in order; returns the last group's table (for latency sampling)."""
+        self.total = sum(self.source.record.lengths[e] for e in episodes)
+        # At least four groups, so that reading overlaps computing even on small datasets.
+        limit = min(GROUP_FRAMES, max(MIN_GROUP_FRAMES, -(-self.total // 4)))
+        groups = episode_groups(episodes, self.source.record.lengths, limit)
+        self.done, offset = 0, 0
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            pending = pool.submit(self._load, groups[0])
+            for i, group in enumerate(groups):
+                table = pending.result()
+                if i + 1 < len(groups):
+                    pending = pool.submit(self._load, groups[i + 1])
+                self._evaluate(table, results, offset)
+                offset += len(group)
+        return table
+
+    def _load(self, group: list[int]) -> FrameTable:
+        """Read and normalise one group of episodes."""
+        touch = self.spec.uses_touch or self.spec.tactile_future > 0
+        frames = self.source.load(group, self.spec.camera_names, tactile=touch)
+        return FrameTable.build(frames, self.loaded.normalization, self.spec.camera_names, touch)
+
+    def _evaluate(self, table: FrameTable, results: _Results, offset: int) -> None:
+        """Every window of one table through the model and the trivial predictor."""
+        spec = self.spec
+        first_action = torch.zeros(len(table), spec.action_dim)
+        first_touch = (
+            torch.zeros(len(table), spec.tactile_dim) if results.model.tactile is not None else None
+        )
+        with torch.inference_mode():
+            for lo in range(0, len(table), self.batch_size):
+                frames = torch.arange(lo, min(lo + self.batch_size, len(table)))
+                batch = window_batch(table, frames, spec)
+                output = self.model({k: batch[k].to(self.device) for k in INPUTS if k in batch})
+                episode = table.episode[frames] + offset
+                first_action[frames] = _add_actions(results, output, batch, episode)
+                if first_touch is not None and output.future_tactile is not None:
+                    first_touch[frames] = _add_touch(results, output, batch, episode)
+                self.done += len(frames)
+                self.report(0.05 + 0.9 * self.done / self.total)
+        results.frames.extend(torch.bincount(table.episode).tolist())
+        results.traces.extend(
+            _traces(
+                table, first_action, first_touch, self.loaded, self.source.record, self.trace_points
+            )
+        )
 
 
-def _report(
-    prepared: _Prepared,
-    passes: dict[str, Any],
-    latency: dict[str, Any],
-    traces: list[dict[str, Any]],
-    seconds: dict[str, float],
-    batch_size: int,
-) -> dict[str, Any]:
-    """The report's JSON object (see the module docstring of ``metrics`` for the metrics)."""
-    table, record = prepared.table, prepared.record
-    return {
-        "evaluated_at": datetime.now(UTC).isoformat(),
-        "checkpoint": _checkpoint_summary(prepared.loaded),
-        "dataset": {k: v for k, v in record.to_dict().items() if k != "lengths"},
-        "episodes": table.episodes,
-        "excluded_training_episodes": prepared.excluded,
-        "training_overlap": _overlap(table.episodes, prepared.loaded.provenance, record),
-        "normalization": "z-score: (x - mean) / max(std, std_floor), training statistics",
-        "metrics": passes["model"].summary(),
-        "trivial": passes["trivial"].summary(),
-        "per_episode": _per_episode(table, passes),
-        "latency_ms": latency,
-        "throughput": {
-            "episodes_per_s": len(table.episodes) / seconds["total"],
-            "chunks_per_s": len(table) / seconds["total"],
-            "windows": len(table),
-            "batch_size": batch_size,
-            "seconds": seconds,
-        },
-        "traces": traces,
-        "warnings": prepared.warnings,
-    }
+def _add_actions(
+    results: _Results, output: Any, batch: dict[str, torch.Tensor], episode: torch.Tensor
+) -> torch.Tensor:
+    """Action errors of model and trivial predictor; returns the model's first chunk step."""
+    actions = output.actions.float().cpu()
+    results.model.add_actions(actions, batch["action"], batch["action_valid"], episode)
+    held = batch["previous_action"][:, None].expand_as(batch["action"])
+    results.trivial.add_actions(held, batch["action"], batch["action_valid"], episode)
+    return actions[:, 0]
+
+
+def _add_touch(
+    results: _Results, output: Any, batch: dict[str, torch.Tensor], episode: torch.Tensor
+) -> torch.Tensor:
+    """Future-touch errors of model and trivial predictor; returns the model's next frame."""
+    future = output.future_tactile.float().cpu()
+    args = (batch["future_tactile"], batch["tactile_valid"], episode)
+    results.model.add_tactile(future, *args)
+    repeat = batch["current_tactile"][:, None].expand_as(batch["future_tactile"])
+    results.trivial.add_tactile(repeat, *args)
+    return future[:, 0]
+
+
+def episode_groups(episodes: list[int], lengths: dict[int, int], limit: int) -> list[list[int]]:
+    """Consecutive runs of episodes with at most ``limit`` frames each (one episode at least)."""
+    groups: list[list[int]] = [[]]
+    frames = 0
+    for episode in episodes:
+        if groups[-1] and frames + lengths[episode] > limit:
+            groups.append([])
+            frames = 0
+        groups[-1].append(episode)
+        frames += lengths[episode]
+    return groups
 
 
 def _device(name: str) -> torch.device:
@@ -178,115 +229,6 @@ def bind_spec(spec: IOSpec, record: DatasetRecord) -> tuple[IOSpec, list[str]]:
     return replace(spec, cameras=tuple(bound)), warnings
 
 
-def _trained_indices(provenance: dict[str, Any], record: DatasetRecord) -> set[int]:
-    """Training episode indices that refer to this dataset.
-
-    Indices count when the checkpoint recorded no dataset hash, or recorded no per-episode
-    hashes (then indices are all we have), or recorded this very dataset.
-    """
-    indices = {int(e) for e in provenance.get("training_episodes") or []}
-    recorded = (provenance.get("dataset") or {}).get("content_hash")
-    has_hashes = bool(provenance.get("training_episode_hashes"))
-    if recorded and has_hashes and recorded != record.content_hash:
-        return set()
-    return indices
-
-
-def select_episodes(
-    record: DatasetRecord,
-    provenance: dict[str, Any],
-    episodes: list[int] | None,
-    allow: bool,
-) -> tuple[list[int], list[int]]:
-    """(episodes to evaluate, training episodes left out): refuse training episodes unless allowed.
-
-    Default: every episode not trained on. Given episodes must exist and, unless allowed,
-    include no training episode.
-    """
-    trained = _trained_indices(provenance, record)
-    if episodes is None:
-        chosen = [e for e in record.episodes if allow or e not in trained]
-        if not chosen:
-            raise TrainingEpisodesError(
-                "every episode of this dataset was used to train the checkpoint; pass "
-                "--episodes with --allow-training-episodes to evaluate on them anyway"
-            )
-        return chosen, [] if allow else sorted(trained & set(record.episodes))
-    unknown = sorted(set(episodes) - set(record.episodes))
-    if unknown:
-        raise EvaluationError(
-            f"episodes {unknown} are not in the dataset (it has {record.episodes})"
-        )
-    if not allow and (overlap := sorted(trained & set(episodes))):
-        raise TrainingEpisodesError(
-            f"episodes {overlap} were used to train this checkpoint; evaluate held-out episodes "
-            "or pass --allow-training-episodes"
-        )
-    return list(dict.fromkeys(episodes)), []
-
-
-def _drop_trained_content(
-    episodes: list[Episode], provenance: dict[str, Any], *, explicit: bool, allow: bool
-) -> tuple[list[Episode], list[int]]:
-    """Catch training episodes by content (same values, any index or copy of the data)."""
-    hashes = set((provenance.get("training_episode_hashes") or {}).values())
-    if allow or not hashes:
-        return episodes, []
-    same = [e.index for e in episodes if e.content_hash() in hashes]
-    if same and explicit:
-        raise TrainingEpisodesError(
-            f"episodes {same} have the same content as episodes this checkpoint was trained on; "
-            "pass --allow-training-episodes to evaluate on them anyway"
-        )
-    kept = [e for e in episodes if e.index not in same]
-    if not kept:
-        raise TrainingEpisodesError("every chosen episode was used to train the checkpoint")
-    return kept, same
-
-
-def _overlap(evaluated: list[int], provenance: dict[str, Any], record: DatasetRecord) -> list[int]:
-    """Evaluated episodes the checkpoint trained on (only non-empty when that was allowed)."""
-    return sorted(set(evaluated) & _trained_indices(provenance, record))
-
-
-def _evaluate_windows(
-    model: torch.nn.Module,
-    prepared: _Prepared,
-    batch_size: int,
-    device: torch.device,
-    report: Progress,
-) -> dict[str, Any]:
-    """Every window through the model in batches; errors of model and trivial predictor."""
-    table, spec, norm = prepared.table, prepared.spec, prepared.loaded.normalization
-    has_touch = spec.tactile_future > 0 and table.tactile is not None
-    scale = norm.scale("action")
-    totals = {
-        n: ErrorTotals(len(table.episodes), spec, scale, has_touch) for n in ("model", "trivial")
-    }
-    first_action = torch.zeros(len(table), spec.action_dim)
-    first_touch = torch.zeros(len(table), spec.tactile_dim) if has_touch else None
-    with torch.inference_mode():
-        for lo in range(0, len(table), batch_size):
-            frames = torch.arange(lo, min(lo + batch_size, len(table)))
-            batch = window_batch(table, frames, spec)
-            output = model({k: batch[k].to(device) for k in INPUTS if k in batch})
-            actions = output.actions.float().cpu()
-            episode = table.episode[frames]
-            totals["model"].add_actions(actions, batch["action"], batch["action_valid"], episode)
-            held = batch["previous_action"][:, None].expand_as(batch["action"])
-            totals["trivial"].add_actions(held, batch["action"], batch["action_valid"], episode)
-            first_action[frames] = actions[:, 0]
-            if has_touch and output.future_tactile is not None:
-                future = output.future_tactile.float().cpu()
-                args = (batch["future_tactile"], batch["tactile_valid"], episode)
-                totals["model"].add_tactile(future, *args)
-                repeat = batch["current_tactile"][:, None].expand_as(batch["future_tactile"])
-                totals["trivial"].add_tactile(repeat, *args)
-                first_touch[frames] = future[:, 0]  # type: ignore[index]
-            report(0.15 + 0.8 * frames[-1].item() / len(table))
-    return {**totals, "first_action": first_action, "first_touch": first_touch}
-
-
 def measure_latency(
     model: torch.nn.Module, table: FrameTable, spec: IOSpec, device: torch.device, samples: int
 ) -> dict[str, Any]:
@@ -319,21 +261,60 @@ def _checkpoint_summary(loaded: LoadedCheckpoint) -> dict[str, Any]:
     }
 
 
-def _per_episode(table: FrameTable, passes: dict[str, Any]) -> list[dict[str, Any]]:
-    """One entry per evaluated episode with both predictors' metrics."""
-    model, trivial = passes["model"].per_episode(), passes["trivial"].per_episode()
-    lengths = (
-        table.end[table.start.unique(sorted=True)] - table.start.unique(sorted=True)
-    ).tolist()
-    return [
+def _report(
+    loaded: LoadedCheckpoint,
+    record: DatasetRecord,
+    selection: Selection,
+    results: _Results,
+    latency: dict[str, Any],
+    seconds: dict[str, float],
+    batch_size: int,
+) -> dict[str, Any]:
+    """The report's JSON object (``metrics`` documents the metrics)."""
+    windows = sum(results.frames)
+    per_episode = [
         {"episode": e, "frames": n, "metrics": m, "trivial": t}
-        for e, n, m, t in zip(table.episodes, lengths, model, trivial, strict=True)
+        for e, n, m, t in zip(
+            selection.episodes,
+            results.frames,
+            results.model.per_episode(),
+            results.trivial.per_episode(),
+            strict=True,
+        )
     ]
+    return {
+        "evaluated_at": datetime.now(UTC).isoformat(),
+        "checkpoint": _checkpoint_summary(loaded),
+        "dataset": {k: v for k, v in record.to_dict().items() if k != "lengths"},
+        "episodes": selection.episodes,
+        "excluded_training_episodes": selection.excluded,
+        "training_overlap": selection.overlap,
+        "normalization": "z-score: (x - mean) / max(std, std_floor), training statistics",
+        "metrics": results.model.summary(),
+        "trivial": results.trivial.summary(),
+        "per_episode": per_episode,
+        "latency_ms": latency,
+        "throughput": {
+            "episodes_per_s": len(selection.episodes) / seconds["total"],
+            "chunks_per_s": windows / seconds["total"],
+            "windows": windows,
+            "batch_size": batch_size,
+            "seconds": seconds,
+        },
+        "traces": results.traces,
+    }
 
 
-def _traces(prepared: _Prepared, passes: dict[str, Any], points: int) -> list[dict[str, Any]]:
+def _traces(
+    table: FrameTable,
+    first_action: torch.Tensor,
+    first_touch: torch.Tensor | None,
+    loaded: LoadedCheckpoint,
+    record: DatasetRecord,
+    points: int,
+) -> list[dict[str, Any]]:
     """Recorded vs predicted (first chunk step, next touch frame) per episode, raw units."""
-    table, record, norm = prepared.table, prepared.record, prepared.loaded.normalization
+    norm = loaded.normalization
     traces = []
     for position, episode in enumerate(table.episodes):
         rows = torch.nonzero(table.episode == position).flatten().numpy()
@@ -344,18 +325,14 @@ def _traces(prepared: _Prepared, passes: dict[str, Any], points: int) -> list[di
             "action": {
                 "names": record.action_names,
                 "recorded": _rounded(norm.unnormalize("action", table.action[picks].numpy())),
-                "predicted": _rounded(
-                    norm.unnormalize("action", passes["first_action"][picks].numpy())
-                ),
+                "predicted": _rounded(norm.unnormalize("action", first_action[picks].numpy())),
             },
         }
-        if passes["first_touch"] is not None and table.tactile is not None:
+        if first_touch is not None and table.tactile is not None:
             following = np.minimum(picks + 1, rows[-1])
             trace["tactile"] = {
                 "recorded": _rounded(norm.unnormalize("tactile", table.tactile[following].numpy())),
-                "predicted": _rounded(
-                    norm.unnormalize("tactile", passes["first_touch"][picks].numpy())
-                ),
+                "predicted": _rounded(norm.unnormalize("tactile", first_touch[picks].numpy())),
             }
         traces.append(trace)
     return traces

@@ -1,8 +1,9 @@
 """Writing a LeRobot v3 dataset: ``meta/info.json``, ``meta/episodes``, ``meta/tasks``,
 ``meta/stats.json`` and frames in ``data/chunk-XXX/file-XXX.parquet``.
 
-Cameras are stored as ``uint8`` array features of shape (H, W, 3), one flattened list per
-frame, which LeRobot's readers accept as plain array features (no video decoding needed).
+Cameras are ``uint8`` array features of shape (H, W, 3), each frame's pixels stored as one
+fixed-size binary value (row-major H x W x 3): no video or PNG decoding, and several times
+faster to read than a list column of single bytes.
 """
 
 from __future__ import annotations
@@ -36,6 +37,13 @@ def _column(values: np.ndarray) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1)), flat.shape[1])
 
 
+def _pixels(frames: np.ndarray) -> pa.Array:
+    """Frames x H x W x 3 uint8 -> one fixed-size binary value per frame."""
+    size = int(np.prod(frames.shape[1:]))
+    data = pa.py_buffer(np.ascontiguousarray(frames, dtype=np.uint8).tobytes())
+    return pa.Array.from_buffers(pa.binary(size), len(frames), [None, data])
+
+
 def _frames_table(
     demos: Sequence[Demo], first_episode: int, first_index: int, fps: int
 ) -> pa.Table:
@@ -47,7 +55,7 @@ def _frames_table(
         "observation.tactile": _column(np.concatenate([d.tactile for d in demos])),
     }
     for cam in demos[0].images:
-        columns[f"observation.images.{cam}"] = _column(
+        columns[f"observation.images.{cam}"] = _pixels(
             np.concatenate([d.images[cam] for d in demos])
         )
     frame_index = np.concatenate([np.arange(n) for n in lengths])
@@ -114,7 +122,11 @@ def write_lerobot(
         part = demos[start : start + EPISODES_PER_FILE]
         path = out / DATA_PATH.format(chunk_index=0, file_index=file_index)
         path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(_frames_table(part, start, index, fps), path)
+        table = _frames_table(part, start, index, fps)
+        pixels = [name for name in table.column_names if name.startswith("observation.images.")]
+        pq.write_table(
+            table, path, use_dictionary=[c for c in table.column_names if c not in pixels]
+        )
         for offset, demo in enumerate(part):
             episode_rows.append(
                 {

@@ -6,7 +6,7 @@ and a transformer encoder-decoder maps z, proprioception, touch and camera token
 of actions. Batches are dicts of normalised tensors::
 
     state          (B, state_history, state_dim)
-    images         (B, cameras, 3, H, W) in [0, 1]
+    images         (B, cameras, H, W, 3) uint8, as the cameras deliver them
     tactile        (B, tactile_history, tactile_dim)      policies that use touch
     action         (B, chunk_size, action_dim)            training targets (CVAE posterior)
     future_tactile (B, tactile_future, tactile_dim)       ground truth, for teacher forcing
@@ -117,9 +117,11 @@ class _Policy(nn.Module):
         self.action_head = nn.Linear(dim, spec.action_dim)
 
     def vision_tokens(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, cameras, 3, H, W) -> (B, cameras * h * w, D) with position and camera codes."""
+        """(B, cameras, H, W, 3) uint8 -> (B, cameras * h * w, D) with position and camera codes."""
         batch, cameras = images.shape[:2]
-        features = self.input_proj_image(self.backbone(images.flatten(0, 1)))
+        # Converting here, not in the data pipeline, moves a quarter of the bytes to the device.
+        pixels = images.flatten(0, 1).permute(0, 3, 1, 2).float().div_(255.0)
+        features = self.input_proj_image(self.backbone(pixels))
         height, width = features.shape[-2:]
         tokens = features.flatten(2).transpose(1, 2)
         tokens = tokens + sine_positions_2d(height, width, tokens.shape[-1], tokens.device)

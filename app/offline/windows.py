@@ -3,7 +3,7 @@
 For a frame t of an episode with frames [start, end)::
 
     state, tactile history   frames t-h+1 .. t   (before the start: the first frame repeated)
-    images                   frame t
+    images                   frame t, (cameras, H, W, 3) uint8 as stored
     action chunk             frames t .. t+C-1   (past the end: the last action, marked invalid)
     future tactile           frames t+1 .. t+F   (past the end: the last frame, marked invalid)
 
@@ -48,13 +48,13 @@ class FrameTable:
         cameras: list[str],
         tactile: bool,
     ) -> FrameTable:
-        """Concatenate and normalise; images stay uint8 (N, cameras, 3, H, W)."""
+        """Concatenate and normalise; images stay uint8, (N, cameras, H, W, 3) as stored."""
         lengths = np.array([len(e) for e in episodes])
         ends = np.cumsum(lengths)
         starts = ends - lengths
         state = np.concatenate([e.state for e in episodes])
         action = np.concatenate([e.action for e in episodes])
-        images = np.stack([np.concatenate([e.images[c] for e in episodes]) for c in cameras], 1)
+        images = _stack_images(episodes, cameras, starts, int(ends[-1]) if len(ends) else 0)
         touch = None
         if tactile:
             raw = np.concatenate([e.tactile for e in episodes])  # type: ignore[misc]
@@ -67,12 +67,26 @@ class FrameTable:
                 _previous_action(normalized, state, starts, normalization)
             ),
             tactile=touch,
-            images=torch.from_numpy(np.ascontiguousarray(images.transpose(0, 1, 4, 2, 3))),
+            images=torch.from_numpy(images),
             start=torch.from_numpy(np.repeat(starts, lengths)),
             end=torch.from_numpy(np.repeat(ends, lengths)),
             episode=torch.from_numpy(np.repeat(np.arange(len(episodes)), lengths)),
             episodes=[e.index for e in episodes],
         )
+
+
+def _stack_images(
+    episodes: Sequence[Episode], cameras: list[str], starts: np.ndarray, frames: int
+) -> np.ndarray:
+    """All cameras' frames in one (N, cameras, H, W, 3) array, copied once."""
+    if not cameras:
+        return np.zeros((frames, 0, 1, 1, 3), np.uint8)
+    first = episodes[0].images[cameras[0]]
+    images = np.empty((frames, len(cameras), *first.shape[1:]), np.uint8)
+    for episode, start in zip(episodes, starts, strict=True):
+        for c, camera in enumerate(cameras):
+            images[start : start + len(episode), c] = episode.images[camera]
+    return images
 
 
 def _previous_action(
@@ -98,7 +112,7 @@ def window_batch(table: FrameTable, frames: torch.Tensor, spec: IOSpec) -> dict[
     chunk = frames[:, None] + torch.arange(spec.chunk_size)
     batch = {
         "state": table.state[torch.maximum(history, start)],
-        "images": table.images[frames].float().div_(255.0),
+        "images": table.images[frames],
         "action": table.action[torch.minimum(chunk, end)],
         "action_valid": chunk <= end,
         "previous_action": table.previous_action[frames],

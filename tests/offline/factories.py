@@ -54,7 +54,9 @@ def random_batch(spec: IOSpec, size: int = 3, seed: int = 0) -> dict[str, torch.
     camera = spec.cameras[0]
     batch = {
         "state": torch.randn(size, spec.state_history, spec.state_dim, generator=g),
-        "images": torch.rand(size, len(spec.cameras), 3, camera.height, camera.width, generator=g),
+        "images": torch.randint(
+            0, 256, (size, len(spec.cameras), camera.height, camera.width, 3), generator=g
+        ).to(torch.uint8),
     }
     if spec.uses_touch:
         batch["tactile"] = torch.randn(size, spec.tactile_history, spec.tactile_dim, generator=g)
