@@ -75,3 +75,15 @@ def joint_groups_from_names(names: list[str] | None, dim: int) -> dict[str, list
     for index, name in enumerate(names):
         groups.setdefault(name.split(".", 1)[0], []).append(index)
     return groups
+
+
+EE_POSITION, EE_ROTATION = "ee_pos", "ee_rot"
+
+
+def end_effector_indices(groups: dict[str, list[int]]) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Action indices of the end-effector position and rotation: groups ``ee_pos``, ``ee_rot``.
+
+    Data with end-effector targets names those action values ``ee_pos.x`` ... and
+    ``ee_rot.*``; without them, the end-effector metrics are left out.
+    """
+    return tuple(groups.get(EE_POSITION, ())), tuple(groups.get(EE_ROTATION, ()))

@@ -29,7 +29,7 @@ from app.offline.errors import DatasetError
 from app.offline.hashing import sha256_strings
 from app.offline.models import POLICIES, ModelConfig, PolicyOutput, build_policy
 from app.offline.normalization import FeatureStats, Normalization
-from app.offline.spec import CameraSpec, IOSpec, joint_groups_from_names
+from app.offline.spec import CameraSpec, IOSpec, end_effector_indices, joint_groups_from_names
 from app.offline.windows import FrameTable, window_batch
 
 Progress = Callable[[float], None]
@@ -85,6 +85,8 @@ def make_spec(record: Any, options: TrainOptions) -> IOSpec:
     """The I/O spec of a policy trained on this dataset with these options."""
     touch = options.policy != "act"
     cameras = tuple(CameraSpec(n, *shape[:2], shape[2]) for n, shape in record.cameras.items())
+    groups = joint_groups_from_names(record.action_names, record.action_dim)
+    ee_position, ee_rotation = end_effector_indices(groups)
     return IOSpec(
         state_dim=record.state_dim,
         state_history=options.state_history,
@@ -94,7 +96,9 @@ def make_spec(record: Any, options: TrainOptions) -> IOSpec:
         tactile_dim=record.tactile_dim if touch else 0,
         tactile_history=options.tactile_history if touch else 0,
         tactile_future=options.tactile_future if options.policy == "vitacformer" else 0,
-        joint_groups=joint_groups_from_names(record.action_names, record.action_dim),
+        joint_groups=groups,
+        ee_position=ee_position,
+        ee_rotation=ee_rotation,
         fps=record.fps,
     )
 

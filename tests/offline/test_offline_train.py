@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -12,7 +13,13 @@ from app.offline.checkpoints import load_checkpoint
 from app.offline.datasets import open_dataset
 from app.offline.errors import DatasetError
 from app.offline.models import build_policy
-from app.offline.train import TrainOptions, curriculum_switch_step, split_episodes, train_policy
+from app.offline.train import (
+    TrainOptions,
+    curriculum_switch_step,
+    make_spec,
+    split_episodes,
+    train_policy,
+)
 from tests.offline.factories import TINY, random_batch, tiny_spec
 
 
@@ -87,3 +94,11 @@ def test_given_episodes_are_the_training_set(tmp_path: Path, dataset_dir: Path) 
     assert provenance["held_out_episodes"] == [0, 2, 4, 5, 6, 7, 8, 9]
     with pytest.raises(DatasetError, match=r"episodes \[42\] are not in the dataset"):
         train_policy(dataset_dir, tmp_path / "x", TrainOptions("act", steps=1, episodes=[42]))
+
+
+def test_end_effector_targets_are_found_by_name(dataset_dir: Path) -> None:
+    names = ["arm.j1", "ee_pos.x", "ee_pos.y", "ee_pos.z", "ee_rot.yaw"]
+    record = replace(open_dataset(dataset_dir).record, action_dim=5, action_names=names)
+    spec = make_spec(record, TrainOptions("act", steps=1))
+    assert (spec.ee_position, spec.ee_rotation) == ((1, 2, 3), (4,))
+    assert make_spec(open_dataset(dataset_dir).record, TrainOptions("act", 1)).ee_position == ()
