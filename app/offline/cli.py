@@ -127,7 +127,8 @@ def evaluate(
         str | None, typer.Option(help="Episodes, e.g. 8,9 (default: those not trained on).")
     ] = None,
     allow_training_episodes: Annotated[
-        bool, typer.Option(help="Allow episodes the checkpoint was trained on.")
+        bool,
+        typer.Option("--allow-training-episodes", help="Allow episodes the checkpoint trained on."),
     ] = False,
     batch_size: Annotated[int, typer.Option(min=1, help="Windows per forward pass.")] = 256,
 ) -> None:

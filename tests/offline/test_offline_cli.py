@@ -118,6 +118,26 @@ def test_evaluate_refusals_exit_one(
         assert message in result.output
 
 
+def test_training_episodes_can_be_allowed(
+    app: typer.Typer, tmp_path: Path, quick_checkpoint: Path, dataset_dir: Path
+) -> None:
+    trained = json.loads((quick_checkpoint / "provenance.json").read_text())["training_episodes"]
+    args = [
+        "evaluate",
+        "--checkpoint",
+        str(quick_checkpoint),
+        "--dataset",
+        str(dataset_dir),
+        "--episodes",
+        str(trained[0]),
+        "--json",
+        str(tmp_path / "r.json"),
+    ]
+    result = CliRunner().invoke(app, [*args, "--allow-training-episodes"])
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "r.json").read_text())["training_overlap"] == [trained[0]]
+
+
 def test_bad_episode_list_is_a_usage_error(app: typer.Typer, tmp_path: Path) -> None:
     result = CliRunner().invoke(
         app,
