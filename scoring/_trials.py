@@ -303,6 +303,8 @@ def _policy_order(benchmark: Benchmark, names: np.ndarray) -> list[str]:
 
 
 def _check_complete(t_code, p_code, trial, stage, order, n_stages, p: _Problems, tidy) -> None:
+    if len(stage) == 0:
+        return
     same_trial = (t_code[1:] == t_code[:-1]) & (p_code[1:] == p_code[:-1]) & (trial[1:] == trial[:-1])
     dup = np.zeros(len(stage), dtype=bool)
     dup[1:] = same_trial & (stage[1:] == stage[:-1])

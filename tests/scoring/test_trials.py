@@ -108,3 +108,14 @@ def test_grader_and_notes_refuse_control_characters(seed_benchmark):
     assert [(ln, f) for ln, f, _ in found] == [(3, "grader")]
     ok = ['peg_insertion,ACT,1,1,3,false,ana,"two\nlines\tand a tab"', "peg_insertion,ACT,1,2,2,false,ana,"]
     assert read_trials_csv(csv_text(ok, header), seed_benchmark).to_frame()["notes"][0] == "two\nlines\tand a tab"
+
+
+def test_no_rows_is_an_empty_trial_set_and_tables_say_so(seed_benchmark):
+    ts = read_trials_csv("task,policy,trial,stage,score,intervention\n", seed_benchmark)
+    assert len(ts) == 0 and ts.tasks == []
+    import scoring
+
+    with pytest.raises(scoring.ScoringError, match="no task with trials"):
+        scoring.build_table("success-matrix", ts)
+    with pytest.raises(scoring.TrialDataError, match="no trials for task 'peg_insertion'"):
+        scoring.build_table("task-detail", ts, task="peg_insertion")
