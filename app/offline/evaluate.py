@@ -7,7 +7,9 @@ By default only episodes the checkpoint did not train on are used (``heldout``).
 Every window (every frame of every episode) goes through the model in batches. Episodes
 are read in groups of at most ``GROUP_FRAMES`` frames by a background thread while the
 model works on the previous group, so memory stays bounded and reading overlaps compute.
-Latency is measured apart, one window at a time as on the robot, against the 10 Hz budget.
+Latency is measured apart, one window at a time as on the robot, against the 10 Hz budget:
+up to ``latency_samples`` windows, fewer (at least 8) if that would take more than a tenth
+of the batched pass or half a second, whichever is more.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ BUDGET_MS = 100.0  # the 10 Hz control loop
 GROUP_FRAMES, MIN_GROUP_FRAMES = 20_000, 512
 INPUTS = ("state", "images", "tactile")
 WARMUP = 3
+MIN_LATENCY_SAMPLES = 8
+LATENCY_SHARE = 0.1  # of the time spent on the batched windows
 
 
 @dataclass
@@ -80,7 +84,8 @@ def run_evaluation(
     stream = _Stream(model, loaded, source, spec, target, batch_size, trace_points, report)
     last_table = stream.run(selection.episodes, results)
     seconds["windows"] = time.perf_counter() - started - seconds["prepare"]
-    latency = measure_latency(model, last_table, spec, target, latency_samples)
+    budget = max(0.5, LATENCY_SHARE * seconds["windows"])
+    latency = measure_latency(model, last_table, spec, target, latency_samples, budget)
     latency.update(device=str(target), threads=torch.get_num_threads())
     seconds["total"] = time.perf_counter() - started
     result = _report(loaded, source.record, selection, results, latency, seconds, batch_size)
@@ -230,11 +235,21 @@ def bind_spec(spec: IOSpec, record: DatasetRecord) -> tuple[IOSpec, list[str]]:
 
 
 def measure_latency(
-    model: torch.nn.Module, table: FrameTable, spec: IOSpec, device: torch.device, samples: int
+    model: torch.nn.Module,
+    table: FrameTable,
+    spec: IOSpec,
+    device: torch.device,
+    samples: int,
+    budget_s: float = float("inf"),
 ) -> dict[str, Any]:
-    """Milliseconds per action chunk, one window at a time (gather, transfer, forward)."""
+    """Milliseconds per action chunk, one window at a time (gather, transfer, forward).
+
+    Stops early, after at least ``MIN_LATENCY_SAMPLES``, once ``budget_s`` seconds are spent,
+    so that a slow machine does not spend most of an evaluation on this.
+    """
     picks = np.linspace(0, len(table) - 1, max(samples, 1) + WARMUP).astype(int)
-    times = []
+    times: list[float] = []
+    started = time.perf_counter()
     with torch.inference_mode():
         for i, frame in enumerate(picks):
             began = time.perf_counter()
@@ -243,6 +258,9 @@ def measure_latency(
             output.actions.cpu()
             if i >= WARMUP:  # the first passes warm up caches and allocators
                 times.append((time.perf_counter() - began) * 1000.0)
+            spent = time.perf_counter() - started
+            if len(times) >= MIN_LATENCY_SAMPLES and spent > budget_s:
+                break
     return percentile_summary(times, BUDGET_MS)
 
 
