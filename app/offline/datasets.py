@@ -115,7 +115,10 @@ class LeRobotDataset:
 
     def __init__(self, root: Path) -> None:
         self.root = root
-        self.info = json.loads((root / "meta" / "info.json").read_text())
+        try:
+            self.info = json.loads((root / "meta" / "info.json").read_text())
+        except ValueError as error:
+            raise DatasetError(f"{root}/meta/info.json is not valid JSON: {error}") from None
         self.files = sorted(root.glob("data/chunk-*/file-*.parquet"))
         if not self.files:
             raise MissingColumnsError(
@@ -133,7 +136,12 @@ class LeRobotDataset:
         """Columns present in every data file (info.json may promise more than there is)."""
         import pyarrow.parquet as pq
 
-        columns = [set(pq.read_schema(path).names) for path in self.files]
+        try:
+            columns = [set(pq.read_schema(path).names) for path in self.files]
+        except (OSError, ValueError) as error:  # pyarrow's ArrowInvalid is a ValueError
+            raise DatasetError(
+                f"dataset {self.root}: a data file cannot be read: {error}"
+            ) from None
         common = set.intersection(*columns)
         missing = [c for c in (STATE, ACTION, "episode_index", "frame_index") if c not in common]
         if missing:
@@ -311,11 +319,10 @@ class ActHdf5Dataset:
 
     def _record(self) -> DatasetRecord:
         """Shapes from the first file, lengths and required arrays checked in every file."""
-        import h5py
 
         lengths, dims, names, fps, features = {}, None, None, None, set()
         for index, path in sorted(self.paths.items()):
-            with h5py.File(path, "r") as handle:
+            with _open_hdf5(path) as handle:
                 present = _hdf5_keys(handle)
                 missing = [k for k in ("observations/qpos", "action") if k not in present]
                 if missing:
@@ -366,6 +373,16 @@ class ActHdf5Dataset:
                     )
                 )
         return loaded
+
+
+def _open_hdf5(path: Path) -> Any:
+    """An episode file, or a DatasetError when it is not a readable HDF5 file."""
+    import h5py
+
+    try:
+        return h5py.File(path, "r")
+    except OSError as error:
+        raise DatasetError(f"{path.name} cannot be read as HDF5: {error}") from None
 
 
 def _flat(values: np.ndarray) -> np.ndarray:

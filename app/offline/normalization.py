@@ -111,7 +111,11 @@ def _stats_from_mapping(value: dict[str, Any], key: str) -> FeatureStats:
 
 def load_normalization_json(path: str | Path) -> Normalization:
     """Read ``normalization.json``."""
-    return Normalization.from_dict(json.loads(Path(path).read_text()))
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:
+        raise CheckpointError(f"{Path(path).name} is not readable JSON: {error}") from None
+    return Normalization.from_dict(data)
 
 
 def load_dataset_stats_pickle(path: str | Path) -> Normalization:

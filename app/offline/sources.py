@@ -98,7 +98,7 @@ def _read_native(directory: Path) -> RawCheckpoint:
     config_path = directory / CONFIG
     if not config_path.exists():
         raise CheckpointError(f"{directory} has {WEIGHTS} but no {CONFIG}")
-    config = json.loads(config_path.read_text())
+    config = read_json(config_path)
     files = {WEIGHTS: sha256_file(directory / WEIGHTS), CONFIG: sha256_file(config_path)}
     provenance = _read_json_if_exists(directory / PROVENANCE, files)
     return RawCheckpoint(
@@ -117,7 +117,18 @@ def _read_json_if_exists(path: Path, files: dict[str, str]) -> dict[str, Any]:
     if not path.exists():
         return {}
     files[path.name] = sha256_file(path)
-    return json.loads(path.read_text())
+    return read_json(path)
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    """A JSON object from a file, or a CheckpointError saying what is wrong with it."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise CheckpointError(f"{path.name} is not readable JSON: {error}") from None
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{path.name} should hold a JSON object")
+    return data
 
 
 def _claims_from_native(config: dict[str, Any]) -> dict[str, Any]:
@@ -154,7 +165,7 @@ def _read_torch(path: Path) -> RawCheckpoint:
     obj = load_torch_file(path)
     files = {path.name: sha256_file(path)}
     sidecar = path.parent / CONFIG
-    claims = _claims_from_native(json.loads(sidecar.read_text())) if sidecar.exists() else {}
+    claims = _claims_from_native(read_json(sidecar)) if sidecar.exists() else {}
     provenance = _read_json_if_exists(path.parent / PROVENANCE, files)
     if (
         isinstance(obj, Mapping)

@@ -14,6 +14,7 @@ import torch
 
 from app.offline.checkpoints import load_checkpoint, save_checkpoint, sha256_file
 from app.offline.errors import (
+    CheckpointError,
     CheckpointMismatchError,
     TruncatedCheckpointError,
     UnknownLayoutError,
@@ -338,6 +339,13 @@ def test_wrong_policy_or_camera_count_is_a_mismatch(tmp_path: Path) -> None:
     config["io"]["cameras"] = config["io"]["cameras"][:1]
     (directory / "config.json").write_text(json.dumps(config))
     with pytest.raises(CheckpointMismatchError, match="policy 'act'.*1 cameras"):
+        load_checkpoint(directory)
+
+
+def test_unreadable_config_is_a_checkpoint_error(tmp_path: Path) -> None:
+    directory = _native(tmp_path)
+    (directory / "config.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="config.json is not readable JSON"):
         load_checkpoint(directory)
 
 

@@ -132,3 +132,15 @@ def test_video_cameras_and_unknown_directories_are_refused(
     (tmp_path / "empty").mkdir()
     with pytest.raises(UnknownDatasetFormatError):
         open_dataset(tmp_path / "empty")
+
+
+def test_corrupt_files_are_dataset_errors(tmp_path: Path, dataset_dir: Path) -> None:
+    act = synthesize(tmp_path / "act", fmt="act-hdf5", episodes=2, seed=1)
+    data = (act / "episode_1.hdf5").read_bytes()
+    (act / "episode_1.hdf5").write_bytes(data[: len(data) // 2])
+    with pytest.raises(DatasetError, match="episode_1.hdf5 cannot be read"):
+        open_dataset(act)
+    copy = shutil.copytree(dataset_dir, tmp_path / "copy")
+    (copy / "data/chunk-000/file-001.parquet").write_bytes(b"PAR1 not really")
+    with pytest.raises(DatasetError, match="cannot be read"):
+        open_dataset(copy)
