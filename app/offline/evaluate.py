@@ -217,6 +217,11 @@ def bind_spec(spec: IOSpec, record: DatasetRecord) -> tuple[IOSpec, list[str]]:
     warnings: list[str] = []
     cameras = list(spec.cameras)
     if all(c.height == 0 for c in cameras) and not set(spec.camera_names) & set(record.cameras):
+        if len(record.cameras) < len(cameras):
+            raise IncompatibleDatasetError(
+                f"the checkpoint reads {len(cameras)} cameras, "
+                f"the dataset has {len(record.cameras)}"
+            )
         names = sorted(record.cameras)[: len(cameras)]
         warnings.append(f"checkpoint does not name its cameras; using {names} in that order")
         cameras = [CameraSpec(n, 0, 0) for n in names]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from app.offline.errors import IncompatibleDatasetError, MissingColumnsError, TrainingEpisodesError
 from app.offline.evaluate import run_evaluation
@@ -85,6 +87,25 @@ def test_training_episodes_are_recognised_in_another_copy_of_the_data(
     assert report["excluded_training_episodes"] == provenance["training_episodes"]
     with pytest.raises(TrainingEpisodesError, match="same content"):
         run_evaluation(quick_checkpoint, copy, episodes=provenance["training_episodes"][:1])
+
+
+def test_legacy_state_dict_with_dataset_stats_is_evaluated(
+    tmp_path: Path, quick_checkpoint: Path, dataset_dir: Path
+) -> None:
+    """An older run: a raw state dict and dataset_stats.pkl, no config naming the cameras."""
+    weights = load_file(str(quick_checkpoint / "model.safetensors"))
+    torch.save({f"model.{k}": v for k, v in weights.items()}, tmp_path / "policy_best.ckpt")
+    stats = json.loads((quick_checkpoint / "normalization.json").read_text())["features"]
+    arrays = {k: {s: np.asarray(v) for s, v in stat.items()} for k, stat in stats.items()}
+    (tmp_path / "dataset_stats.pkl").write_bytes(pickle.dumps(arrays))
+    legacy = run_evaluation(
+        tmp_path / "policy_best.ckpt", dataset_dir, allow_training_episodes=True
+    )
+    native = run_evaluation(quick_checkpoint, dataset_dir, allow_training_episodes=True)
+    assert legacy["checkpoint"]["source_format"] == "vitacformer-legacy"
+    assert "does not name its cameras" in legacy["warnings"][0]
+    assert legacy["metrics"]["action_l1"] == pytest.approx(native["metrics"]["action_l1"])
+    assert legacy["metrics"]["tactile_l1"] == pytest.approx(native["metrics"]["tactile_l1"])
 
 
 def test_data_of_other_shapes_is_refused(tmp_path: Path, quick_checkpoint: Path) -> None:
