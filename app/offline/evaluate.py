@@ -89,6 +89,8 @@ def run_evaluation(
     latency.update(device=str(target), threads=torch.get_num_threads())
     seconds["total"] = time.perf_counter() - started
     result = _report(loaded, source.record, selection, results, latency, seconds, batch_size)
+    if not loaded.provenance.get("training_episodes"):
+        warnings.append("the checkpoint does not record its training episodes; none were left out")
     result.update(allow_training_episodes=allow_training_episodes, warnings=warnings)
     report(1.0)
     return result

@@ -104,6 +104,8 @@ def test_legacy_state_dict_with_dataset_stats_is_evaluated(
     native = run_evaluation(quick_checkpoint, dataset_dir, allow_training_episodes=True)
     assert legacy["checkpoint"]["source_format"] == "vitacformer-legacy"
     assert "does not name its cameras" in legacy["warnings"][0]
+    assert "does not record its training episodes" in legacy["warnings"][1]
+    assert native["warnings"] == []
     assert legacy["metrics"]["action_l1"] == pytest.approx(native["metrics"]["action_l1"])
     assert legacy["metrics"]["tactile_l1"] == pytest.approx(native["metrics"]["tactile_l1"])
 
