@@ -41,11 +41,18 @@ def enqueue_evaluation(session: Session, *, settings: Settings, data: Evaluation
             "episodes": data.episodes, "allow_training_episodes": data.allow_training_episodes}
     job = Job(kind="evaluate", spec=spec, checkpoint_id=data.checkpoint_id,
               dataset_id=data.dataset_id, backend=settings.job_backend,
-              wants_gpu=bool(art.io_spec.get("wants_gpu", False)), timeout_s=data.timeout_s,
+              wants_gpu=wants_gpu(art.io_spec, art.provenance), timeout_s=data.timeout_s,
               created_by_id=actor.id if actor else None)
     session.add(job)
     commit(session)
     return public(job)
+
+
+def wants_gpu(io_spec: dict, provenance: dict) -> bool:
+    """Whether a checkpoint asks for a GPU: its spec says so, or it was trained on CUDA."""
+    if io_spec.get("wants_gpu") is not None:
+        return bool(io_spec["wants_gpu"])
+    return str(provenance.get("device", "")).startswith("cuda")
 
 
 def get_job(session: Session, *, job_id: int) -> Job:

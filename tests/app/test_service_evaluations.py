@@ -271,3 +271,9 @@ def test_ray_backend_runs_an_inspection(db, storage_settings, trained):
     finally:
         ray.shutdown()
         subprocess.run(["ray", "stop", "--force"], capture_output=True, timeout=120)
+
+
+def test_a_checkpoint_trained_on_cuda_asks_ray_for_a_gpu():
+    assert job_service.wants_gpu({}, {"device": "cuda:0"})
+    assert not job_service.wants_gpu({}, {"device": "cpu"}) and not job_service.wants_gpu({}, {})
+    assert not job_service.wants_gpu({"wants_gpu": False}, {"device": "cuda"})
