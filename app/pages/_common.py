@@ -1,4 +1,4 @@
-"""What page routers share: the app's signing secret and result cache."""
+"""What page routers share: the signing secret, the result cache, ids and form fields."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import Any
 
 from fastapi import Request
+from starlette.datastructures import UploadFile
 
 from app.errors import NotFound
 from app.models._types import MAX_ID
@@ -47,3 +48,8 @@ def checked_id(value: int) -> int:
     if not 1 <= value <= MAX_ID:
         raise NotFound(f"no such id {value}")
     return value
+
+
+def form_values(form, *names: str) -> dict[str, str]:
+    """The named text fields of a submitted form, stripped (file fields read as empty)."""
+    return {n: "" if isinstance(form.get(n), UploadFile) else str(form.get(n, "")).strip() for n in names}

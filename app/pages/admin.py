@@ -20,7 +20,7 @@ from app.models import (
     UserCreate,
     UserUpdate,
 )
-from app.pages._common import checked_id
+from app.pages._common import checked_id, form_values
 from app.pages._deps import PageAdmin, PageUser
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
@@ -52,8 +52,8 @@ def task_list(request: Request, session: SessionDep, user: PageAdmin):
 async def create_task(request: Request, session: SessionDep, user: PageAdmin):
     """Create a task from the form's lines (validated by the scoring library)."""
     form = await request.form()
-    values = {k: str(form.get(k, "")).strip() for k in (
-        "benchmark", "slug", "name", "horizon", "description", "stages", "criteria", "penalties")}
+    values = form_values(form, "benchmark", "slug", "name", "horizon", "description", "stages",
+                         "criteria", "penalties")
     try:
         data = TaskCreate(
             benchmark=values["benchmark"], slug=values["slug"], name=values["name"],
@@ -116,8 +116,7 @@ def policy_list(request: Request, session: SessionDep, user: PageAdmin):
 async def policy_create(request: Request, session: SessionDep, user: PageAdmin):
     """Create a policy."""
     form = await request.form()
-    values = {k: str(form.get(k, "")).strip() for k in (
-        "benchmark", "name", "family", "role", "ablation_of", "description")}
+    values = form_values(form, "benchmark", "name", "family", "role", "ablation_of", "description")
     values["uses_touch"] = bool(form.get("uses_touch"))
     try:
         data = PolicyCreate(benchmark=values["benchmark"], name=values["name"],
@@ -168,7 +167,7 @@ def user_list(request: Request, session: SessionDep, user: PageAdmin):
 async def user_create(request: Request, session: SessionDep, user: PageAdmin):
     """Create an account."""
     form = await request.form()
-    values = {k: str(form.get(k, "")).strip() for k in ("username", "full_name", "role")}
+    values = form_values(form, "username", "full_name", "role")
     try:
         data = UserCreate(username=values["username"], full_name=values["full_name"] or None,
                           role=values["role"] or "viewer", password=str(form.get("password", "")))

@@ -18,7 +18,7 @@ from app import charts
 from app.deps import SessionDep
 from app.errors import AppError, InvalidData
 from app.models import CheckpointRegister, DatasetRegister, EvaluationCreate, User
-from app.pages._common import cache, checked_id, secret
+from app.pages._common import cache, checked_id, form_values, secret
 from app.pages._deps import PageReader, PageResearcher
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
@@ -46,7 +46,7 @@ def new_checkpoint(request: Request, session: SessionDep, user: PageResearcher):
 async def upload(request: Request, session: SessionDep, user: PageResearcher):
     """Stream the chosen files into the store (the API's service) and open the new checkpoint."""
     form = await request.form()
-    values = _values(form, "policy_id", "name", "task", "aliases")
+    values = form_values(form, "policy_id", "name", "task", "aliases")
     files = [f for f in form.getlist("files") if isinstance(f, UploadFile) and f.filename]
     try:
         if not files:
@@ -71,7 +71,7 @@ async def upload(request: Request, session: SessionDep, user: PageResearcher):
 async def register(request: Request, session: SessionDep, user: PageResearcher):
     """Register a checkpoint already on shared storage, by its absolute path."""
     form = await request.form()
-    values = _values(form, "policy_id", "name", "task", "aliases", "path", "notes")
+    values = form_values(form, "policy_id", "name", "task", "aliases", "path", "notes")
     try:
         policy, benchmark = _policy(session, values["policy_id"])
         data = CheckpointRegister(policy=policy, benchmark=benchmark, path=values["path"],
@@ -117,7 +117,7 @@ async def launch_evaluation(request: Request, checkpoint_id: int, session: Sessi
                             user: PageResearcher):
     """Queue an offline evaluation on a dataset; the page follows its progress."""
     form = await request.form()
-    values = _values(form, "dataset_id", "episodes")
+    values = form_values(form, "dataset_id", "episodes")
     values["allow_training_episodes"] = bool(form.get("allow_training_episodes"))
     try:
         data = EvaluationCreate(checkpoint_id=checked_id(checkpoint_id),
@@ -159,7 +159,7 @@ def dataset_list(request: Request, session: SessionDep, user: PageReader):
 async def register_dataset(request: Request, session: SessionDep, user: PageResearcher):
     """Register a dataset folder (LeRobot v3 or ACT hdf5) under a storage root."""
     form = await request.form()
-    values = _values(form, "path", "name")
+    values = form_values(form, "path", "name")
     try:
         data = DatasetRegister(path=values["path"], name=values["name"] or None)
         row = registry.register_dataset(session, settings=request.app.state.settings,
@@ -246,11 +246,6 @@ def _weights_name(files: list[UploadFile]) -> str:
     """The default name of an upload: its weights file's, not a config's."""
     names = [f.filename or "" for f in files]
     return next((n for n in names if not n.lower().endswith((".json", ".pkl"))), names[0])
-
-
-def _values(form, *names: str) -> dict[str, Any]:
-    return {n: str(form.get(n, "") if not isinstance(form.get(n), UploadFile) else "").strip()
-            for n in names}
 
 
 def _policy(session: Session, policy_id: str) -> tuple[str, str]:
