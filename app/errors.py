@@ -10,7 +10,9 @@ them as ``{"error": {"code", "message", "details"}}``. Services raise these, nev
     ├── PayloadTooLarge         413 payload_too_large
     ├── UnsupportedMediaType    415 unsupported_media_type
     ├── InvalidData             422 invalid
-    └── PreconditionRequired    428 precondition_required
+    ├── PreconditionRequired    428 precondition_required
+    ├── TooManyRequests         429 too_many_requests (with Retry-After)
+    └── Busy                    503 busy (with Retry-After)
 """
 
 from __future__ import annotations
@@ -74,6 +76,25 @@ class InvalidData(AppError):
 class PreconditionRequired(AppError):
     status_code = 428
     code = "precondition_required"
+
+
+class TooManyRequests(AppError):
+    """Too many attempts; ``retry_after_s`` says when the next one is allowed."""
+
+    status_code = 429
+    code = "too_many_requests"
+
+    def __init__(self, message: str, *, retry_after_s: int, **kwargs: Any) -> None:
+        super().__init__(message, **kwargs)
+        self.retry_after_s = max(1, int(retry_after_s))
+
+
+class Busy(AppError):
+    """The database stayed busy with other writers; retrying soon will work."""
+
+    status_code = 503
+    code = "busy"
+    retry_after_s = 1
 
 
 def error_payload(exc: AppError) -> dict[str, Any]:

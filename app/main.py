@@ -77,8 +77,8 @@ async def handle_error(request: Request, exc: Exception) -> Response:
     """The one error handler: every error becomes ``{"error": {code, message, details}}``."""
     error = to_app_error(exc)
     headers = {"WWW-Authenticate": "Bearer"} if error.status_code == 401 else None
-    if error.status_code == 503:
-        headers = {"Retry-After": "1"}
+    if error.status_code in (429, 503):
+        headers = {"Retry-After": str(getattr(error, "retry_after_s", 1))}
     if error.status_code >= 500:
         log.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
     # ASCII-escaped, so that whatever a client sent (a lone surrogate, say) can be echoed.

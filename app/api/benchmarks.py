@@ -3,7 +3,7 @@
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Request, Response, status
+from fastapi import APIRouter, Depends, Path, Request, Response, status
 
 from app.api._common import Limit, Offset, Page, Reason, ensure_unicode
 from app.deps import AdminUser, IfMatch, Reader, SessionDep
@@ -50,6 +50,11 @@ def delete_benchmark(name: NamePath, session: SessionDep, admin: AdminUser, reas
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
+async def read_document(request: Request, admin: AdminUser) -> bytes:
+    """The document's bytes, read after the sender is known to be an admin."""
+    return await request.body()
+
+
 document_router = APIRouter(prefix="/benchmarks", tags=["benchmarks"])
 
 
@@ -60,11 +65,11 @@ document_router = APIRouter(prefix="/benchmarks", tags=["benchmarks"])
         "application/toml": {"schema": {"type": "string"}},
     }}},
 )
-async def load_document(request: Request, session: SessionDep, admin: AdminUser):
+def load_document(request: Request, session: SessionDep, admin: AdminUser,
+                  body: Annotated[bytes, Depends(read_document)]):
     """Create a whole benchmark (tasks, rubrics, policies) from a benchmark TOML document
     (``application/toml``) or the same document as JSON."""
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    body = await request.body()
     if ctype == "application/toml":
         document = _text(body)
     elif ctype == "application/json":

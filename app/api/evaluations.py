@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from typing import Annotated
 
+from anyio import from_thread
 from fastapi import APIRouter, Depends, Query, Request, Response, UploadFile, status
+from fastapi.concurrency import run_in_threadpool
 from fastapi.params import Form
 
 from app.api._common import IdPath, OptionalId
@@ -29,7 +31,7 @@ _UPLOAD_CHUNK = 1024 * 1024
 
 @router.post("/checkpoints/files", response_model=CheckpointFilePublic,
              status_code=status.HTTP_201_CREATED)
-async def upload_checkpoint(
+def upload_checkpoint(
     session: SessionDep, settings: SettingsDep, user: ResearcherUser,
     files: list[UploadFile], policy: Annotated[str, Form(max_length=200)],
     benchmark: Annotated[str, Form(max_length=64)] = "vitacformer",
@@ -40,7 +42,7 @@ async def upload_checkpoint(
     """Upload a checkpoint (multipart field ``files``: one .pt/.pth/.ckpt/.safetensors file,
     or the native model.safetensors + config.json + normalization.json + provenance.json)."""
     streams = [(f.filename or "", _chunks_of(f)) for f in files]
-    return await registry.store_upload(
+    return registry.store_upload(
         session, settings=settings, files=streams, policy=policy, benchmark=benchmark,
         name=name, task=task, aliases=_split(aliases), actor=user)
 
@@ -56,9 +58,11 @@ async def upload_checkpoint_body(
     aliases: Annotated[str, Query(max_length=2000)] = "",
 ):
     """Upload one checkpoint file as the raw request body, streamed straight to the store."""
-    return await registry.store_upload(
-        session, settings=settings, files=[(filename, request.stream())], policy=policy,
-        benchmark=benchmark, name=name, task=task, aliases=_split(aliases), actor=user)
+    # The service runs in a worker thread and pulls the body from the event loop chunk by chunk.
+    return await run_in_threadpool(
+        registry.store_upload, session, settings=settings,
+        files=[(filename, _pulled(request.stream()))], policy=policy, benchmark=benchmark,
+        name=name, task=task, aliases=_split(aliases), actor=user)
 
 
 @router.post("/checkpoints/register", response_model=CheckpointFilePublic,
@@ -146,9 +150,21 @@ def cancel_evaluation(job_id: IdPath, session: SessionDep, _: ResearcherUser):
     return jobs.cancel_job(session, job_id=job_id)
 
 
-async def _chunks_of(upload: UploadFile) -> AsyncIterator[bytes]:
-    while chunk := await upload.read(_UPLOAD_CHUNK):
+def _chunks_of(upload: UploadFile) -> Iterator[bytes]:
+    """A parsed upload's bytes (spooled by the form parser), read in the worker thread."""
+    upload.file.seek(0)
+    while chunk := upload.file.read(_UPLOAD_CHUNK):
         yield chunk
+
+
+def _pulled(stream: AsyncIterator[bytes]) -> Iterator[bytes]:
+    """An async body stream read from a worker thread (each chunk awaited on the event loop)."""
+    chunks = stream.__aiter__()
+    while True:
+        try:
+            yield from_thread.run(chunks.__anext__)
+        except StopAsyncIteration:
+            return
 
 
 def _split(value: str) -> list[str]:

@@ -2,9 +2,9 @@
 
 import json
 from dataclasses import asdict
-from typing import Annotated, Any
+from typing import Annotated, Any, NamedTuple
 
-from fastapi import APIRouter, Query, Request, Response, status
+from fastapi import APIRouter, Depends, Query, Request, Response, status
 from pydantic import AfterValidator, BaseModel
 
 from app.api._common import OptionalSlug, ensure_unicode
@@ -32,10 +32,34 @@ class ImportResult(BaseModel):
     stage_scores: int
     campaigns: list[int]
     created_policies: list[str]
+    replayed: bool = False
+
+
+class Body(NamedTuple):
+    """A request body as received: its media type, bytes and (multipart) file name."""
+
+    ctype: str
+    data: bytes
+    filename: str
+
+
+async def read_body(request: Request, user: GraderUser) -> Body:
+    """The body, read on the event loop after the sender is known (parsing happens later)."""
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype != "multipart/form-data":
+        return Body(ctype, await request.body(), "")
+    upload = (await request.form()).get("file")
+    if upload is None:
+        raise InvalidData("the multipart body needs a field 'file' with the CSV")
+    if isinstance(upload, str):
+        return Body("text/csv", upload.encode("utf-8"), "upload.csv")
+    return Body("text/csv", await upload.read(), (upload.filename or "upload.csv")[:200])
 
 
 @router.post(
     "/imports/trials", response_model=ImportResult, status_code=status.HTTP_201_CREATED,
+    responses={200: {"model": ImportResult, "description": "These rows were imported before "
+                     "(a retry): the first import's report, nothing stored again"}},
     openapi_extra={"requestBody": {"required": True, "content": {
         "text/csv": {"schema": {"type": "string"}},
         "multipart/form-data": {"schema": {"type": "object", "required": ["file"],
@@ -48,21 +72,25 @@ class ImportResult(BaseModel):
         ]}},
     }}},
 )
-async def import_trials(
-    request: Request, session: SessionDep, cache: CacheDep, user: GraderUser,
+def import_trials(
+    response: Response, session: SessionDep, cache: CacheDep, user: GraderUser,
+    body: Annotated[Body, Depends(read_body)],
     create_policies: Annotated[bool, Query(description="Create policies the rows name.")] = False,
     benchmark: OptionalSlug = None,
 ):
     """Import trials all-or-nothing: the tidy CSV (task,policy,trial,stage,score,intervention
     [,grader,notes]) as a ``text/csv`` body or
     a multipart field ``file``, or the same rows as JSON. Every bad row is reported with its
-    line; nothing is stored unless everything is valid."""
+    line; nothing is stored unless everything is valid. Sending the same rows again (a retry)
+    answers 200 with the first import's report and stores nothing."""
     if create_policies and Role(user.role).rank < Role.researcher.rank:
         raise Forbidden("creating policies needs the researcher role")
-    csv_text, rows, source = await _payload(request)
+    csv_text, rows, source = _payload(body)
     report = imports.import_trials(session, csv_text=csv_text, rows=rows, source=source,
                                    benchmark=benchmark, create_policies=create_policies,
                                    actor=user, cache=cache)
+    if report.replayed:
+        response.status_code = status.HTTP_200_OK
     return ImportResult(**asdict(report))
 
 
@@ -78,22 +106,12 @@ def export_trials(session: SessionDep, cache: CacheDep, _: Reader,
                     headers={"Content-Disposition": 'attachment; filename="trials.csv"'})
 
 
-async def _payload(request: Request) -> tuple[str | None, list[dict[str, Any]] | None, str]:
-    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    if ctype in ("text/csv", "text/plain", "application/csv"):
-        return _decode(await request.body()), None, "upload.csv"
-    if ctype == "multipart/form-data":
-        form = await request.form()
-        upload = form.get("file")
-        if upload is None:
-            raise InvalidData("the multipart body needs a field 'file' with the CSV")
-        if isinstance(upload, str):
-            return upload, None, "upload.csv"
-        name = (upload.filename or "upload.csv")[:200]
-        return _decode(await upload.read()), None, name
-    if ctype == "application/json":
+def _payload(body: Body) -> tuple[str | None, list[dict[str, Any]] | None, str]:
+    if body.ctype in ("text/csv", "text/plain", "application/csv"):
+        return _decode(body.data), None, body.filename or "upload.csv"
+    if body.ctype == "application/json":
         try:
-            doc = json.loads(_decode(await request.body()))
+            doc = json.loads(_decode(body.data))
         except ValueError as exc:
             raise InvalidData(f"not valid JSON: {exc}") from None
         ensure_unicode(doc)
@@ -103,7 +121,7 @@ async def _payload(request: Request) -> tuple[str | None, list[dict[str, Any]] |
         return None, rows, "upload.json"
     raise UnsupportedMediaType(
         f"send the trials as text/csv, multipart/form-data (field 'file') or application/json "
-        f"(got '{ctype or 'none'}')")
+        f"(got '{body.ctype or 'none'}')")
 
 
 def _decode(body: bytes) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import Depends, Request
+from starlette.datastructures import FormData
 
 from app import auth
 from app.deps import SessionDep
@@ -19,29 +20,54 @@ from app.services import users
 _FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
 
 
-async def page_user(request: Request, session: SessionDep) -> User | None:
-    """The signed-in user (or None); refuses an unsafe request without the CSRF token."""
+def _signed_in(request: Request, session: SessionDep) -> User | None:
+    """The user of the session cookie (or None), looked up in a worker thread."""
     request.state.user = None
     request.state.csrf_token = ""
     data = request.app.state.signer.load(request.cookies.get(auth.SESSION_COOKIE))
     user = users.user_by_id(session, user_id=data.user_id) if data else None
     if user is None or auth.password_fingerprint(user.password_hash) != data.fingerprint:
         return None
-    if request.method in auth.UNSAFE_METHODS:
-        sent = request.headers.get(auth.CSRF_HEADER)
-        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-        if sent is None and ctype in _FORM_TYPES:
-            sent = (await request.form()).get(auth.CSRF_FIELD)
-        if not auth.same_token(str(sent) if sent is not None else None, data.csrf):
-            raise Forbidden("This form's security token is missing or out of date, so it was "
-                            "not accepted. Reload the page and send it again.",
-                            code="csrf_failed")
-    request.state.user = user
-    request.state.csrf_token = data.csrf
+    request.state.session_csrf = data.csrf
     return user
 
 
+SignedIn = Annotated[User | None, Depends(_signed_in)]
+
+
+async def _sent_csrf(request: Request, user: SignedIn) -> str | None:
+    """The CSRF token a signed-in user's unsafe request sent; the form is read only then."""
+    if user is None or request.method not in auth.UNSAFE_METHODS:
+        return None
+    sent = request.headers.get(auth.CSRF_HEADER)
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if sent is None and ctype in _FORM_TYPES:
+        sent = (await request.form()).get(auth.CSRF_FIELD)
+    return str(sent) if sent is not None else None
+
+
+def page_user(request: Request, user: SignedIn,
+              sent: Annotated[str | None, Depends(_sent_csrf)]) -> User | None:
+    """The signed-in user (or None); refuses an unsafe request without the CSRF token."""
+    if user is None:
+        return None
+    csrf = request.state.session_csrf
+    if request.method in auth.UNSAFE_METHODS and not auth.same_token(sent, csrf):
+        raise Forbidden("This form's security token is missing or out of date, so it was "
+                        "not accepted. Reload the page and send it again.",
+                        code="csrf_failed")
+    request.state.user = user
+    request.state.csrf_token = csrf
+    return user
+
+
+async def page_form(request: Request) -> FormData:
+    """The submitted form, parsed on the event loop (no database work) for a sync handler."""
+    return await request.form()
+
+
 PageUser = Annotated[User | None, Depends(page_user)]
+PageForm = Annotated[FormData, Depends(page_form)]
 
 
 def page_reader(request: Request, user: PageUser) -> User | None:

@@ -21,7 +21,7 @@ from app.models import (
     UserUpdate,
 )
 from app.pages._common import checked_id, form_values
-from app.pages._deps import PageAdmin, PageUser
+from app.pages._deps import PageAdmin, PageForm, PageUser
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import benchmarks, history, pages_support, policies, tasks, users
@@ -49,9 +49,8 @@ def task_list(request: Request, session: SessionDep, user: PageAdmin):
 
 
 @router.post("/admin/tasks")
-async def create_task(request: Request, session: SessionDep, user: PageAdmin):
+def create_task(request: Request, session: SessionDep, user: PageAdmin, form: PageForm):
     """Create a task from the form's lines (validated by the scoring library)."""
-    form = await request.form()
     values = form_values(form, "benchmark", "slug", "name", "horizon", "description", "stages",
                          "criteria", "penalties")
     try:
@@ -76,10 +75,9 @@ def task_edit(request: Request, slug: str, session: SessionDep, user: PageAdmin)
 
 
 @router.post("/admin/tasks/{slug}")
-async def task_save(request: Request, slug: str, session: SessionDep, user: PageAdmin):
+def task_save(request: Request, slug: str, session: SessionDep, user: PageAdmin, form: PageForm):
     """Save the rubric; every number that depends on it recomputes."""
     task = tasks.get_task(session, slug=slug)
-    form = await request.form()
     try:
         data = TaskUpdate(
             name=str(form.get("name", task.name)).strip(),
@@ -113,9 +111,8 @@ def policy_list(request: Request, session: SessionDep, user: PageAdmin):
 
 
 @router.post("/admin/policies")
-async def policy_create(request: Request, session: SessionDep, user: PageAdmin):
+def policy_create(request: Request, session: SessionDep, user: PageAdmin, form: PageForm):
     """Create a policy."""
-    form = await request.form()
     values = form_values(form, "benchmark", "name", "family", "role", "ablation_of", "description")
     values["uses_touch"] = bool(form.get("uses_touch"))
     try:
@@ -132,10 +129,9 @@ async def policy_create(request: Request, session: SessionDep, user: PageAdmin):
 
 
 @router.post("/admin/policies/{policy_id}")
-async def policy_update(request: Request, policy_id: int, session: SessionDep,
-                        user: PageAdmin):
+def policy_update(request: Request, policy_id: int, session: SessionDep,
+                        user: PageAdmin, form: PageForm):
     """Change a policy's role, what it ablates, family or description."""
-    form = await request.form()
     try:
         data = PolicyUpdate(
             role=str(form.get("role", "")) or None,
@@ -164,9 +160,8 @@ def user_list(request: Request, session: SessionDep, user: PageAdmin):
 
 
 @router.post("/admin/users")
-async def user_create(request: Request, session: SessionDep, user: PageAdmin):
+def user_create(request: Request, session: SessionDep, user: PageAdmin, form: PageForm):
     """Create an account."""
-    form = await request.form()
     values = form_values(form, "username", "full_name", "role")
     try:
         data = UserCreate(username=values["username"], full_name=values["full_name"] or None,
@@ -180,9 +175,8 @@ async def user_create(request: Request, session: SessionDep, user: PageAdmin):
 
 
 @router.post("/admin/users/{username}")
-async def user_update(request: Request, username: str, session: SessionDep, user: PageAdmin):
+def user_update(request: Request, username: str, session: SessionDep, user: PageAdmin, form: PageForm):
     """Change a user's role, or deactivate the account."""
-    form = await request.form()
     try:
         if form.get("action") == "deactivate":
             users.deactivate_user(session, username=username, actor=user)
@@ -207,11 +201,10 @@ def token_list(request: Request, session: SessionDep, user: PageUser):
 
 
 @router.post("/tokens")
-async def token_create(request: Request, session: SessionDep, user: PageUser):
+def token_create(request: Request, session: SessionDep, user: PageUser, form: PageForm):
     """A new token, shown once on the page that follows."""
     if user is None:
         raise Unauthenticated("sign in first")
-    form = await request.form()
     try:
         days = str(form.get("expires_in_days", "")).strip()
         data = ApiTokenCreate(name=str(form.get("name", "api")).strip() or "api",

@@ -12,7 +12,7 @@ from app.deps import SessionDep
 from app.errors import AppError, InvalidData
 from app.models import CampaignCreate, CampaignUpdate
 from app.pages._common import cache, checked_id, secret
-from app.pages._deps import PageReader, PageResearcher
+from app.pages._deps import PageForm, PageReader, PageResearcher
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import campaigns as campaign_service
@@ -51,9 +51,8 @@ def new_campaign(request: Request, session: SessionDep, user: PageResearcher,
 
 
 @router.post("/campaigns/new")
-async def create_campaign(request: Request, session: SessionDep, user: PageResearcher):
+def create_campaign(request: Request, session: SessionDep, user: PageResearcher, form: PageForm):
     """Create the campaign; a refused form comes back filled in with the reason."""
-    form = await request.form()
     values = {
         "task": str(form.get("task", "")), "policy": str(form.get("policy", "")),
         "name": str(form.get("name", "")).strip(), "notes": str(form.get("notes", "")).strip(),
@@ -93,10 +92,9 @@ def campaign_page(request: Request, campaign_id: int, session: SessionDep, user:
 
 
 @router.post("/campaigns/{campaign_id}/status")
-async def set_status(request: Request, campaign_id: int, session: SessionDep,
-                     user: PageResearcher):
+def set_status(request: Request, campaign_id: int, session: SessionDep,
+                     user: PageResearcher, form: PageForm):
     """Freeze (no more trials or edits) or reopen a campaign."""
-    form = await request.form()
     status = str(form.get("status", ""))
     if status not in ("open", "frozen"):
         raise InvalidData("status must be 'open' or 'frozen'")

@@ -6,7 +6,7 @@ Uploads, registrations, alias edits and evaluations go through the same services
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+from collections.abc import Iterator
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
@@ -19,7 +19,7 @@ from app.deps import SessionDep
 from app.errors import AppError, InvalidData
 from app.models import CheckpointRegister, DatasetRegister, EvaluationCreate, User
 from app.pages._common import cache, checked_id, form_values, secret
-from app.pages._deps import PageReader, PageResearcher
+from app.pages._deps import PageForm, PageReader, PageResearcher
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import checkpoint_pages, jobs, pages_support, registry
@@ -43,16 +43,15 @@ def new_checkpoint(request: Request, session: SessionDep, user: PageResearcher):
 
 
 @router.post("/checkpoints/upload")
-async def upload(request: Request, session: SessionDep, user: PageResearcher):
+def upload(request: Request, session: SessionDep, user: PageResearcher, form: PageForm):
     """Stream the chosen files into the store (the API's service) and open the new checkpoint."""
-    form = await request.form()
     values = form_values(form, "policy_id", "name", "task", "aliases")
     files = [f for f in form.getlist("files") if isinstance(f, UploadFile) and f.filename]
     try:
         if not files:
             raise InvalidData("choose a checkpoint file (or the native folder's files) to upload")
         policy, benchmark = _policy(session, values["policy_id"])
-        row = await registry.store_upload(
+        row = registry.store_upload(
             session, settings=request.app.state.settings,
             files=[(f.filename or "", _chunks(f)) for f in files], policy=policy,
             benchmark=benchmark, name=values["name"] or _weights_name(files),
@@ -68,9 +67,8 @@ async def upload(request: Request, session: SessionDep, user: PageResearcher):
 
 
 @router.post("/checkpoints/register")
-async def register(request: Request, session: SessionDep, user: PageResearcher):
+def register(request: Request, session: SessionDep, user: PageResearcher, form: PageForm):
     """Register a checkpoint already on shared storage, by its absolute path."""
-    form = await request.form()
     values = form_values(form, "policy_id", "name", "task", "aliases", "path", "notes")
     try:
         policy, benchmark = _policy(session, values["policy_id"])
@@ -97,10 +95,9 @@ def checkpoint_page(request: Request, checkpoint_id: int, session: SessionDep, u
 
 
 @router.post("/checkpoints/{checkpoint_id}/aliases")
-async def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
-                      user: PageResearcher):
+def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
+                      user: PageResearcher, form: PageForm):
     """Replace the checkpoint's aliases ("paper", "best")."""
-    form = await request.form()
     raw = str(form.get("aliases", ""))
     try:
         registry.set_aliases(session, checkpoint_id=checked_id(checkpoint_id),
@@ -113,10 +110,9 @@ async def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
 
 
 @router.post("/checkpoints/{checkpoint_id}/evaluations")
-async def launch_evaluation(request: Request, checkpoint_id: int, session: SessionDep,
-                            user: PageResearcher):
+def launch_evaluation(request: Request, checkpoint_id: int, session: SessionDep,
+                            user: PageResearcher, form: PageForm):
     """Queue an offline evaluation on a dataset; the page follows its progress."""
-    form = await request.form()
     values = form_values(form, "dataset_id", "episodes")
     values["allow_training_episodes"] = bool(form.get("allow_training_episodes"))
     try:
@@ -137,7 +133,7 @@ async def launch_evaluation(request: Request, checkpoint_id: int, session: Sessi
 
 
 @router.post("/evaluations/{job_id}/cancel")
-async def cancel(request: Request, job_id: int, session: SessionDep, user: PageResearcher):
+def cancel(request: Request, job_id: int, session: SessionDep, user: PageResearcher):
     """Cancel a queued or running evaluation."""
     job = jobs.get_job(session, job_id=checked_id(job_id))
     back = f"/checkpoints/{job.checkpoint_id}#evaluations"
@@ -156,9 +152,8 @@ def dataset_list(request: Request, session: SessionDep, user: PageReader):
 
 
 @router.post("/datasets")
-async def register_dataset(request: Request, session: SessionDep, user: PageResearcher):
+def register_dataset(request: Request, session: SessionDep, user: PageResearcher, form: PageForm):
     """Register a dataset folder (LeRobot v3 or ACT hdf5) under a storage root."""
-    form = await request.form()
     values = form_values(form, "path", "name")
     try:
         data = DatasetRegister(path=values["path"], name=values["name"] or None)
@@ -237,8 +232,10 @@ def _datasets(request: Request, session: Session, *, values: dict, error: str | 
 # --- form helpers --------------------------------------------------------------------------
 
 
-async def _chunks(upload: UploadFile) -> AsyncIterator[bytes]:
-    while chunk := await upload.read(_CHUNK):
+def _chunks(upload: UploadFile) -> Iterator[bytes]:
+    """The parsed upload's bytes (already spooled by the form parser), read in a worker thread."""
+    upload.file.seek(0)
+    while chunk := upload.file.read(_CHUNK):
         yield chunk
 
 

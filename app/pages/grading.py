@@ -14,7 +14,7 @@ from app.errors import AppError
 from app.models import StageScoreBase, TrialCreate, TrialUpdate
 from app.models._types import MAX_ID
 from app.pages._common import cache, checked_id, secret
-from app.pages._deps import PageGrader
+from app.pages._deps import PageForm, PageGrader
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import pages_support, trials
@@ -35,11 +35,10 @@ def grade_form(request: Request, campaign_id: int, session: SessionDep, user: Pa
 
 
 @router.post("/campaigns/{campaign_id}/trials")
-async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
-                       user: PageGrader):
+def submit_trial(request: Request, campaign_id: int, session: SessionDep,
+                       user: PageGrader, form: PageForm):
     """Store a graded trial (retrying with the same form is safe: the client UUID dedupes)."""
     campaign_id = checked_id(campaign_id)
-    form = await request.form()
     ctx = pages_support.grading_context(session, campaign_id=campaign_id, viewer=user,
                                         secret=secret(request))
     values = _values(form, len(ctx.task.stages))
@@ -75,12 +74,11 @@ def edit_form(request: Request, trial_id: int, session: SessionDep, user: PageGr
 
 
 @router.post("/trials/{trial_id}/edit")
-async def save_edit(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
+def save_edit(request: Request, trial_id: int, session: SessionDep, user: PageGrader, form: PageForm):
     """Save an edit of a trial; the reason goes into its history."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
     ctx = pages_support.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
                                         secret=secret(request))
-    form = await request.form()
     values = _values(form, len(ctx.task.stages))
     values["reason"] = str(form.get("reason", "")).strip()
     errors = _missing(values, ctx)

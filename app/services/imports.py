@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlmodel import Session
 
 import scoring
@@ -43,6 +43,7 @@ class ImportReport:
     stage_scores: int
     campaigns: list[int] = field(default_factory=list)
     created_policies: list[str] = field(default_factory=list)
+    replayed: bool = False
 
 
 def import_trials(
@@ -50,10 +51,16 @@ def import_trials(
     source: str = "<upload>", benchmark: str | None = None, create_policies: bool = False,
     actor: User | None, cache: ResultCache | None = None,
 ) -> ImportReport:
-    """Validate and store trial rows (CSV text or JSON rows) in one transaction."""
+    """Validate and store trial rows (CSV text or JSON rows) in one transaction.
+
+    Sending the same rows again while the trials they stored are still there is a retry:
+    it returns the first import's report (``replayed``) and stores nothing.
+    """
     raw = csv_text if csv_text is not None else json.dumps(rows, sort_keys=True, default=str)
     digest = hashlib.sha256(raw.encode("utf-8", "surrogatepass")).hexdigest()
     bench = _target_benchmark(session, csv_text, rows, benchmark)
+    if (earlier := _replayed(session, bench, digest)) is not None:
+        return earlier
     rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache)
     trials = _validate(csv_text, rows, rubric, source)
     frame = trials.to_frame()
@@ -74,6 +81,10 @@ def import_trials(
         Task.benchmark_id == bench.id, Task.deleted_at.is_(None))).all())
     lock_benchmark(session, bench.id,
                    task_ids=[task_ids[t] for t in frame["task"].unique() if t in task_ids])
+    # Under the lock: a concurrent retry of the same rows has committed or not started.
+    if (earlier := _replayed(session, bench, digest)) is not None:
+        session.rollback()  # nothing to write: release the lock, keep the data version
+        return earlier
     policy_ids = _ensure_policies(session, bench.id, new_policies)
     batch = ImportBatch(benchmark_id=bench.id, source=source[:200], sha256=digest,
                         created_by_id=actor.id if actor else None,
@@ -122,6 +133,23 @@ def export_trials_csv(
 
 
 # --- helpers ---------------------------------------------------------------------------------
+
+
+def _replayed(session: Session, bench: Benchmark, digest: str) -> ImportReport | None:
+    """The report of an earlier import of exactly these rows whose trials are all still stored."""
+    batch = session.execute(select(ImportBatch).where(
+        ImportBatch.benchmark_id == bench.id, ImportBatch.sha256 == digest)
+        .order_by(ImportBatch.id.desc()).limit(1)).scalar_one_or_none()
+    if batch is None or batch.n_trials == 0:
+        return None
+    campaigns = sorted(session.execute(select(Trial.campaign_id).where(
+        Trial.import_id == batch.id, Trial.deleted_at.is_(None)).distinct()).scalars())
+    live = session.execute(select(func.count()).select_from(Trial).where(
+        Trial.import_id == batch.id, Trial.deleted_at.is_(None))).scalar_one()
+    if live != batch.n_trials:
+        return None
+    return ImportReport(import_id=batch.id, benchmark=bench.name, trials=batch.n_trials,
+                        stage_scores=batch.n_scores, campaigns=campaigns, replayed=True)
 
 
 def _target_benchmark(session: Session, csv_text: str | None, rows: list[dict] | None,

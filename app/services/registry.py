@@ -13,7 +13,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import AsyncIterator, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 
 from sqlmodel import Session, select
@@ -55,8 +55,8 @@ def check_filename(name: str) -> str:
     return base
 
 
-async def store_upload(
-    session: Session, *, settings: Settings, files: list[tuple[str, AsyncIterator[bytes]]],
+def store_upload(
+    session: Session, *, settings: Settings, files: list[tuple[str, Iterable[bytes]]],
     policy: str, benchmark: str, name: str | None, task: str | None, aliases: list[str],
     actor: User | None,
 ) -> CheckpointFilePublic:
@@ -78,7 +78,7 @@ async def store_upload(
     try:
         hashes, total = {}, 0
         for fname, chunks in files:
-            digest, size = await _write_hashed(staging / fname, chunks,
+            digest, size = _write_hashed(staging / fname, chunks,
                                                settings.max_checkpoint_bytes - total)
             hashes[fname], total = digest, total + size
         sha = _manifest_sha(hashes)
@@ -211,10 +211,10 @@ def list_datasets(session: Session) -> list[DatasetPublic]:
 # --- helpers --------------------------------------------------------------------------------
 
 
-async def _write_hashed(target: Path, chunks: AsyncIterator[bytes], budget: int) -> tuple[str, int]:
+def _write_hashed(target: Path, chunks: Iterable[bytes], budget: int) -> tuple[str, int]:
     digest, size = hashlib.sha256(), 0
     with open(target, "wb") as fh:
-        async for chunk in chunks:
+        for chunk in chunks:
             size += len(chunk)
             if size > budget:
                 raise PayloadTooLarge(

@@ -84,11 +84,18 @@ def test_unknown_policy_is_an_error_unless_asked_to_create(client, grader, resea
     assert "Octo" in names
 
 
-def test_importing_the_same_trials_twice_is_a_conflict(paper_csv, client, grader, rubric, db):
+def test_a_resent_import_is_a_retry_and_overlapping_trials_a_conflict(paper_csv, client, grader,
+                                                                       rubric, db):
     body = paper_csv.read_text()
-    assert client.post(f"{API}/imports/trials", headers={**grader, **CSV},
-                       content=body).status_code == 201
-    r = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=body)
+    first = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=body)
+    assert first.status_code == 201
+    again = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=body)
+    assert again.status_code == 200 and again.json()["replayed"] is True
+    assert again.json()["import_id"] == first.json()["import_id"]
+    assert again.json()["trials"] == first.json()["trials"] == 350
+    assert count(db, "trial") == 350
+    overlapping = body.replace("paper,\n", "paper,retyped\n", 1)  # one note differs: not a retry
+    r = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=overlapping)
     assert r.status_code == 409 and r.json()["error"]["code"] == "duplicate_trial_index"
     assert len(r.json()["error"]["details"]["problems"]) == 200
     assert count(db, "trial") == 350
