@@ -26,7 +26,7 @@ from app.errors import (
     NotFound,
     error_payload,
 )
-from app.middleware import BodySizeLimit
+from app.middleware import BodySizeLimit, WriteQueue
 from app.pages import pages_router
 from app.services._cache import ResultCache
 from app.settings import Settings, get_settings
@@ -63,10 +63,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for exc_class in (AppError, RequestValidationError, StarletteHTTPException,
                       scoring.ScoringError, IntegrityError, OperationalError, Exception):
         app.add_exception_handler(exc_class, handle_error)
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes,
-                       streamed={"/api/v1/checkpoints/files": settings.max_checkpoint_bytes,
-                                 # the page's form: the file plus a little form overhead
-                                 "/checkpoints/upload": settings.max_checkpoint_bytes + 2**20})
+    streamed = {"/api/v1/checkpoints/files": settings.max_checkpoint_bytes,
+                # the page's form: the file plus a little form overhead
+                "/checkpoints/upload": settings.max_checkpoint_bytes + 2**20}
+    app.add_middleware(WriteQueue, slots=settings.concurrent_writes, exempt=tuple(streamed))
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes, streamed=streamed)
     app.include_router(api_router, prefix="/api/v1")
     app.include_router(pages_router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -1,10 +1,37 @@
-"""ASGI middleware: the request body size limit."""
+"""ASGI middleware: the queue of writing requests, and the request body size limit."""
 
 from __future__ import annotations
 
 import json
 
+import anyio
+
 from app.errors import PayloadTooLarge, error_payload
+
+UNSAFE = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+
+
+class WriteQueue:
+    """At most ``slots`` writing requests run at once; the others wait here, on the event loop.
+
+    A writer waiting for the database (SQLite's one write lock, a PostgreSQL row lock) would
+    otherwise hold a worker thread while it waits, and sixteen stations writing at once would
+    leave no thread for readers and ``/api/v1/health``. Streamed uploads (``exempt``) do not
+    queue: they spend minutes receiving the file and write to the database only at the end.
+    """
+
+    def __init__(self, app, slots: int, exempt: tuple[str, ...] = ()) -> None:
+        self.app = app
+        self.slots = anyio.Semaphore(slots)
+        self.exempt = exempt
+
+    async def __call__(self, scope, receive, send) -> None:
+        if (scope["type"] != "http" or scope.get("method") not in UNSAFE
+                or scope.get("path", "").startswith(self.exempt)):
+            await self.app(scope, receive, send)
+            return
+        async with self.slots:
+            await self.app(scope, receive, send)
 
 
 class BodySizeLimit:

@@ -27,6 +27,8 @@ class Settings(BaseSettings):
     session_max_age_s: int = 14 * 24 * 3600
     cookie_secure: bool = False
     sqlite_busy_timeout_ms: int = 15_000
+    concurrent_writes: int = Field(default=2, ge=1, le=64, description=(
+        "Writing requests handled at once; the rest queue without holding a thread."))
     cache_entries: int = 256
     debug_sql: bool = False
     # Offline evaluation: checkpoint store, shared storage, and the job backend.
