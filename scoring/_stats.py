@@ -18,7 +18,6 @@ from functools import lru_cache
 
 import numpy as np
 from scipy import stats
-from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.power import NormalIndPower
 from statsmodels.stats.proportion import (
     confint_proportions_2indep,
@@ -176,15 +175,24 @@ def newcombe_diff_ci(k1, n1, k2, n2, confidence: float = CONFIDENCE) -> tuple[np
 
 
 def holm_adjust(pvalues, alpha: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    """Holm step-down adjusted p-values and rejections (NaN p-values are left out)."""
+    """Holm step-down adjusted p-values and rejections (NaN p-values are left out).
+
+    With the m p-values sorted, p₍₁₎ ≤ … ≤ p₍ₘ₎: adjusted p₍ᵢ₎ = min(1, maxⱼ≤ᵢ (m − j + 1)·p₍ⱼ₎),
+    rejected where adjusted ≤ alpha. The same numbers as statsmodels'
+    ``multipletests(method="holm")``, which runs a full ``gc.collect()`` on every call: in the
+    web process that held every thread (and the event loop) for tens of milliseconds per table.
+    """
     p = np.asarray(pvalues, dtype=np.float64)
     adjusted = np.full(p.shape, np.nan)
-    reject = np.zeros(p.shape, dtype=bool)
     ok = ~np.isnan(p)
     if ok.any():
-        r, adj, _, _ = multipletests(p[ok], alpha=alpha, method="holm")
-        adjusted[ok], reject[ok] = adj, r
-    return adjusted, reject
+        q = p[ok]
+        order = np.argsort(q, kind="mergesort")
+        steps = q[order] * np.arange(q.size, 0, -1)
+        adj = np.empty_like(q)
+        adj[order] = np.minimum(1.0, np.maximum.accumulate(steps))
+        adjusted[ok] = adj
+    return adjusted, ok & (np.nan_to_num(adjusted, nan=np.inf) <= alpha)
 
 
 @dataclass(frozen=True)

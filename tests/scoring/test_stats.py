@@ -61,6 +61,16 @@ def test_newcombe_and_holm_match_statsmodels():
     assert rej[[0, 1, 2, 4]].tolist() == ref_rej.tolist()
 
 
+def test_holm_matches_statsmodels_on_random_and_tied_pvalues():
+    rng = np.random.default_rng(3)
+    for m in (1, 2, 7, 40):
+        p = np.round(rng.uniform(0, 0.2, m), 2)  # rounding makes ties
+        adj, rej = holm_adjust(p)
+        ref_rej, ref_adj, _, _ = multipletests(p, method="holm")
+        assert adj.tolist() == pytest.approx(ref_adj.tolist())
+        assert rej.tolist() == ref_rej.tolist()
+
+
 def test_bootstrap_is_seeded_bca_and_handles_degenerate_samples():
     rng = np.random.default_rng(1)
     a = rng.integers(0, 4, 10) / 3
