@@ -1,9 +1,11 @@
 """Credentials: argon2 password hashes, hashed bearer tokens, the signed session cookie, CSRF.
 
 Browsers sign in with a form and get ``vitaceval_session``: a signed (itsdangerous), HttpOnly,
-SameSite=Lax cookie holding the user id, a fingerprint of the password hash (changing the
-password ends every session) and the session's CSRF token. Every form post carries that token
-in a hidden field; a JSON request authenticated by the cookie carries it in ``X-CSRF-Token``.
+SameSite=Lax cookie (Secure over HTTPS) holding a random session key. The session itself is
+kept on the server (``app.services.sessions``): signing out, a new password, an admin or the
+idle timeout ends it, and the cookie is worthless from then on. Every form post carries the
+session's CSRF token in a hidden field; a JSON request authenticated by the cookie carries it
+in ``X-CSRF-Token``.
 Bearer tokens (``Authorization: Bearer vte_…``) are stored as their sha256 only.
 """
 
@@ -12,7 +14,6 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
-from dataclasses import dataclass
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
@@ -64,18 +65,9 @@ def same_token(a: str | None, b: str | None) -> bool:
     return bool(a) and bool(b) and hmac.compare_digest(str(a), str(b))
 
 
-def password_fingerprint(password_hash: str) -> str:
-    """A short digest of the password hash, kept in the session to end it on a change."""
-    return hashlib.sha256(password_hash.encode()).hexdigest()[:16]
-
-
-@dataclass(frozen=True)
-class SessionData:
-    """What the session cookie carries."""
-
-    user_id: int
-    fingerprint: str
-    csrf: str
+def new_session_key() -> str:
+    """The random key a session cookie carries (the server keeps its sha256)."""
+    return secrets.token_urlsafe(32)
 
 
 class SessionSigner:
@@ -86,19 +78,19 @@ class SessionSigner:
         self._login = URLSafeTimedSerializer(secret, salt="vitaceval.login-csrf")
         self.max_age_s = max_age_s
 
-    def dump(self, data: SessionData) -> str:
-        """The cookie value for ``data``."""
-        return self._session.dumps([data.user_id, data.fingerprint, data.csrf])
+    def dump(self, key: str) -> str:
+        """The cookie value for a session key."""
+        return self._session.dumps(key)
 
-    def load(self, value: str | None) -> SessionData | None:
-        """The session in a cookie value, or None if missing, tampered with or expired."""
+    def load(self, value: str | None) -> str | None:
+        """The session key in a cookie value, or None if missing, tampered with or too old."""
         if not value:
             return None
         try:
-            user_id, fingerprint, csrf = self._session.loads(value, max_age=self.max_age_s)
-            return SessionData(int(user_id), str(fingerprint), str(csrf))
+            key = self._session.loads(value, max_age=self.max_age_s)
         except (BadSignature, ValueError, TypeError):
             return None
+        return key if isinstance(key, str) else None
 
     def dump_login_csrf(self, token: str) -> str:
         """The signed cookie that the login form's CSRF token is checked against."""

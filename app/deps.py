@@ -15,6 +15,7 @@ from sqlmodel import Session
 
 from app import auth
 from app.errors import AppError, Forbidden, Unauthenticated, UnsupportedMediaType
+from app.identity import cookie_identity
 from app.models import Role, User
 from app.services import users
 from app.services._cache import ResultCache
@@ -54,20 +55,16 @@ def get_optional_user(request: Request, session: SessionDep) -> User | None:
         if user is None:
             raise Unauthenticated("this API token is unknown, revoked or expired")
         return user
-    signer: auth.SessionSigner = request.app.state.signer
-    data = signer.load(request.cookies.get(auth.SESSION_COOKIE))
-    if data is None:
-        return None
-    user = users.user_by_id(session, user_id=data.user_id)
-    if user is None or auth.password_fingerprint(user.password_hash) != data.fingerprint:
+    found = cookie_identity(request, session)
+    if found is None:
         return None
     if request.method in auth.UNSAFE_METHODS and not auth.same_token(
-        request.headers.get(auth.CSRF_HEADER), data.csrf
+        request.headers.get(auth.CSRF_HEADER), found.csrf
     ):
         raise Forbidden("missing or wrong CSRF token: send the session's token in X-CSRF-Token",
                         code="csrf_failed")
-    request.state.csrf_token = data.csrf
-    return user
+    request.state.csrf_token = found.csrf
+    return found.user
 
 
 OptionalUser = Annotated[User | None, Depends(get_optional_user)]

@@ -30,6 +30,7 @@ from app.middleware import BodySizeLimit, WriteQueue
 from app.pages import pages_router
 from app.services._cache import ResultCache
 from app.settings import Settings, get_settings
+from app.throttle import LoginThrottle
 
 ROOT = Path(__file__).resolve().parent.parent
 TEMPLATES_DIR = ROOT / "templates"
@@ -59,6 +60,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = engine
     app.state.cache = ResultCache(settings.cache_entries)
     app.state.signer = SessionSigner(settings.secret(), settings.session_max_age_s)
+    app.state.login_throttle = LoginThrottle()
     app.state.templates = Jinja2Templates(directory=TEMPLATES_DIR)
     for exc_class in (AppError, RequestValidationError, StarletteHTTPException,
                       scoring.ScoringError, IntegrityError, OperationalError, Exception):

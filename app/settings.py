@@ -25,7 +25,13 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
     public_read: bool = False
     session_max_age_s: int = 14 * 24 * 3600
-    cookie_secure: bool = False
+    session_idle_timeout_s: int = Field(default=12 * 3600, ge=60, description=(
+        "A browser session unused this long is ended."))
+    cookie_secure: bool = Field(default=False, description=(
+        "Always mark cookies Secure (they are anyway on requests that arrive over HTTPS)."))
+    trusted_proxies: str = Field(default="127.0.0.1", description=(
+        "Addresses whose X-Forwarded-Proto/-For headers are believed (uvicorn's "
+        "forwarded_allow_ips)."))
     sqlite_busy_timeout_ms: int = 15_000
     concurrent_writes: int = Field(default=2, ge=1, le=64, description=(
         "Writing requests handled at once; the rest queue without holding a thread."))

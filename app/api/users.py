@@ -6,9 +6,9 @@ from fastapi import APIRouter, Path, status
 
 from app.api._common import Limit, Offset, Page
 from app.deps import AdminUser, SessionDep
-from app.models import UserCreate, UserPublic, UserUpdate
+from app.models import UserCreate, UserPublic, UserSessionPublic, UserUpdate
 from app.models._types import USERNAME_PATTERN
-from app.services import users
+from app.services import sessions, users
 
 router = APIRouter(prefix="/users", tags=["users"])
 UsernamePath = Annotated[str, Path(pattern=USERNAME_PATTERN)]
@@ -43,3 +43,16 @@ def update_user(username: UsernamePath, data: UserUpdate, session: SessionDep, a
 def delete_user(username: UsernamePath, session: SessionDep, admin: AdminUser):
     """Deactivate an account (what it did stays attributed)."""
     users.deactivate_user(session, username=username, actor=admin)
+
+
+@router.get("/{username}/sessions", response_model=list[UserSessionPublic])
+def list_user_sessions(username: UsernamePath, session: SessionDep, _: AdminUser):
+    """An account's live browser sessions."""
+    return sessions.list_sessions(session, user=users.get_user(session, username=username))
+
+
+@router.delete("/{username}/sessions", status_code=status.HTTP_204_NO_CONTENT)
+def end_user_sessions(username: UsernamePath, session: SessionDep, admin: AdminUser):
+    """End every browser session of an account (recorded in the history)."""
+    sessions.end_sessions_of(session, user=users.get_user(session, username=username),
+                             actor=admin)

@@ -25,6 +25,7 @@ from app.models.policy import (
     PolicyPublic,
     PolicyUpdate,
 )
+from app.models.session import UserSession, UserSessionPublic
 from app.models.task import (
     Criterion,
     CriterionIn,
@@ -71,5 +72,5 @@ __all__ = [
     "PolicyPublic", "PolicyUpdate", "Role", "Stage", "StageBase", "StagePublic", "StageScore",
     "StageScoreBase", "StageScorePublic", "Task", "TaskCreate", "TaskPublic", "TaskUpdate",
     "Trial", "TrialCreate", "TrialPublic", "TrialUpdate", "User", "UserCreate", "UserPublic",
-    "UserUpdate",
+    "UserSession", "UserSessionPublic", "UserUpdate",
 ]

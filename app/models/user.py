@@ -54,6 +54,8 @@ class UserUpdate(SQLModel):
     role: Role | None = None
     password: Password | None = Field(default=None, min_length=8, max_length=200)
     is_active: bool | None = None
+    keep_tokens: bool = Field(default=False, description=(
+        "A new password revokes the user's API tokens unless this is true."))
 
 
 class UserPublic(UserBase):

@@ -14,8 +14,8 @@ from starlette.datastructures import FormData
 from app import auth
 from app.deps import SessionDep
 from app.errors import Forbidden, Unauthenticated
+from app.identity import cookie_identity
 from app.models import Role, User
-from app.services import users
 
 _FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
 
@@ -24,12 +24,11 @@ def _signed_in(request: Request, session: SessionDep) -> User | None:
     """The user of the session cookie (or None), looked up in a worker thread."""
     request.state.user = None
     request.state.csrf_token = ""
-    data = request.app.state.signer.load(request.cookies.get(auth.SESSION_COOKIE))
-    user = users.user_by_id(session, user_id=data.user_id) if data else None
-    if user is None or auth.password_fingerprint(user.password_hash) != data.fingerprint:
+    found = cookie_identity(request, session)
+    if found is None:
         return None
-    request.state.session_csrf = data.csrf
-    return user
+    request.state.session_csrf = found.csrf
+    return found.user
 
 
 SignedIn = Annotated[User | None, Depends(_signed_in)]

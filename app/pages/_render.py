@@ -14,6 +14,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.templating import Jinja2Templates
 from itsdangerous import BadSignature, URLSafeSerializer
 
+from app.identity import cookie_is_secure
 from app.models import Role
 from app.pages.assets import plotly_url
 
@@ -122,7 +123,8 @@ def redirect(request: Request, url: str, *, flash: str | None = None,
     response = RedirectResponse(url, status_code=303)
     if flash:
         response.set_cookie(FLASH_COOKIE, _flash_serializer(request).dumps([kind, flash]),
-                            httponly=True, samesite="lax", max_age=60, path="/")
+                            httponly=True, samesite="lax", max_age=60, path="/",
+                            secure=cookie_is_secure(request))
     return response
 
 

@@ -24,7 +24,7 @@ from app.pages._common import checked_id, form_values
 from app.pages._deps import PageAdmin, PageForm, PageUser
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import benchmarks, history, pages_support, policies, tasks, users
+from app.services import benchmarks, history, pages_support, policies, sessions, tasks, users
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
@@ -178,7 +178,11 @@ def user_create(request: Request, session: SessionDep, user: PageAdmin, form: Pa
 def user_update(request: Request, username: str, session: SessionDep, user: PageAdmin, form: PageForm):
     """Change a user's role, or deactivate the account."""
     try:
-        if form.get("action") == "deactivate":
+        if form.get("action") == "end_sessions":
+            n = sessions.end_sessions_of(session, user=users.get_user(session, username=username),
+                                         actor=user)
+            message = f"Ended {n} session(s) of “{username}”: they must sign in again."
+        elif form.get("action") == "deactivate":
             users.deactivate_user(session, username=username, actor=user)
             message = f"User “{username}” can no longer sign in."
         else:
@@ -212,7 +216,7 @@ def token_create(request: Request, session: SessionDep, user: PageUser, form: Pa
                               expires_in_days=int(days) if days else None)
         owner = users.token_owner(session, actor=user, username=data.username)
         created = users.create_token(session, user=owner, name=data.name,
-                                     expires_in_days=data.expires_in_days)
+                                     expires_in_days=data.expires_in_days, actor=user)
     except (ValidationError, AppError, ValueError) as exc:
         session.rollback()
         return _tokens_page(request, session, user, error=_message(exc), status_code=422)

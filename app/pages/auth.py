@@ -9,10 +9,13 @@ from fastapi.responses import Response
 
 from app import auth
 from app.deps import SessionDep
+from app.errors import TooManyRequests
+from app.identity import cookie_is_secure
 from app.pages._deps import PageUser
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import users
+from app.services import sessions, users
+from app.throttle import LoginThrottle
 
 router = APIRouter(route_class=PageRoute, tags=["pages"])
 
@@ -30,9 +33,8 @@ def _login_form(request: Request, *, next_url: str, error: str | None = None,
     response = render(request, "auth/login.html", {
         "login_csrf": token, "next": next_url, "error": error, "username": username,
     }, status_code=status_code)
-    settings = request.app.state.settings
     response.set_cookie(auth.LOGIN_CSRF_COOKIE, request.app.state.signer.dump_login_csrf(token),
-                        httponly=True, samesite="lax", secure=settings.cookie_secure,
+                        httponly=True, samesite="lax", secure=cookie_is_secure(request),
                         max_age=24 * 3600, path="/login")
     return response
 
@@ -59,25 +61,37 @@ def login(
     if not auth.same_token(csrf_token, expected):
         return _login_form(request, next_url=safe_next(next), username=username, status_code=403,
                            error="This sign-in form had expired. Please sign in again.")
-    user = users.authenticate_password(session, username=username.strip().lower(),
-                                       password=password)
+    account, address = username.strip().lower(), request.client.host if request.client else ""
+    throttle: LoginThrottle = request.app.state.login_throttle
+    try:
+        throttle.check(account, address)
+    except TooManyRequests as exc:
+        response = _login_form(request, next_url=safe_next(next), username=username,
+                               status_code=429, error=exc.message)
+        response.headers["Retry-After"] = str(exc.retry_after_s)
+        return response
+    user = users.authenticate_password(session, username=account, password=password)
     if user is None:
+        throttle.failed(account, address)
         return _login_form(request, next_url=safe_next(next), username=username, status_code=401,
                            error="Wrong user name or password.")
+    throttle.succeeded(account, address)
+    key, _csrf = sessions.start_session(session, user=user)
     settings = request.app.state.settings
-    cookie = signer.dump(auth.SessionData(user.id, auth.password_fingerprint(user.password_hash),
-                                          auth.new_csrf_token()))
     response = redirect(request, safe_next(next))
-    response.set_cookie(auth.SESSION_COOKIE, cookie, httponly=True, samesite="lax",
-                        secure=settings.cookie_secure, max_age=settings.session_max_age_s,
+    response.set_cookie(auth.SESSION_COOKIE, signer.dump(key), httponly=True, samesite="lax",
+                        secure=cookie_is_secure(request), max_age=settings.session_max_age_s,
                         path="/")
     response.delete_cookie(auth.LOGIN_CSRF_COOKIE, path="/login")
     return response
 
 
 @router.post("/logout", include_in_schema=False)
-def logout(request: Request, user: PageUser):
-    """End the session (the form carries the CSRF token like every other)."""
+def logout(request: Request, session: SessionDep, user: PageUser):
+    """End the session on the server (the form carries the CSRF token like every other)."""
+    key = request.app.state.signer.load(request.cookies.get(auth.SESSION_COOKIE))
+    if user is not None and key is not None:
+        sessions.end_session(session, key=key, why="signed out", actor=user)
     response = redirect(request, "/login", flash="You are signed out." if user else None,
                         kind="info")
     response.delete_cookie(auth.SESSION_COOKIE, path="/")

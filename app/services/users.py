@@ -19,7 +19,8 @@ from app.models import (
     UserUpdate,
 )
 from app.models._types import USERNAME_PATTERN, utcnow
-from app.services._base import apply_changes, commit, paginate, record
+from app.services import sessions
+from app.services._base import apply_changes, commit, jsonable, paginate, record
 
 
 def create_user(
@@ -35,6 +36,9 @@ def create_user(
     user = User(username=username, full_name=full_name, role=Role(role),
                 password_hash=hash_password(password) if password else "")
     session.add(user)
+    session.flush()
+    record(session, entity="user", entity_id=user.id, action="create",
+           changes={"username": username, "role": Role(role).value}, actor=actor)
     commit(session)
     session.refresh(user)
     return user
@@ -71,6 +75,9 @@ def update_user(session: Session, *, username: str, data: UserUpdate, actor: Use
     if data.password:
         user.password_hash = hash_password(data.password)
         changes["password"] = {"old": "(hidden)", "new": "(changed)"}
+        changes.update(_after_new_password(session, user, actor, keep_tokens=data.keep_tokens))
+    elif fields.get("is_active") is False:
+        sessions.end_user_sessions(session, user=user, why="account deactivated", actor=actor)
     if changes:
         user.updated_at = utcnow()
         record(session, entity="user", entity_id=user.id, action="update", changes=changes,
@@ -80,13 +87,36 @@ def update_user(session: Session, *, username: str, data: UserUpdate, actor: Use
     return user
 
 
-def set_password(session: Session, *, username: str, password: str) -> User:
-    """Set a user's password (the CLI and the demo use this)."""
+def set_password(session: Session, *, username: str, password: str,
+                 keep_tokens: bool = False) -> User:
+    """Set a user's password (the CLI and the demo use this); ends sessions, revokes tokens."""
     user = get_user(session, username=username)
     user.password_hash = hash_password(password)
     user.updated_at = utcnow()
+    changes = {"password": {"old": "(hidden)", "new": "(changed)"},
+               **_after_new_password(session, user, None, keep_tokens=keep_tokens)}
+    record(session, entity="user", entity_id=user.id, action="update", changes=changes,
+           actor=None)
     commit(session)
     return user
+
+
+def _after_new_password(session: Session, user: User, actor: User | None, *,
+                        keep_tokens: bool) -> dict:
+    """A new password ends every session of the user and (unless kept) revokes their tokens."""
+    ended = sessions.end_user_sessions(session, user=user, why="password changed", actor=actor)
+    revoked = 0 if keep_tokens else _revoke_all_tokens(session, user, actor)
+    return {"sessions_ended": ended, "tokens_revoked": revoked}
+
+
+def _revoke_all_tokens(session: Session, user: User, actor: User | None) -> int:
+    rows = session.exec(select(ApiToken).where(ApiToken.user_id == user.id,
+                                               ApiToken.revoked_at.is_(None))).all()
+    for row in rows:
+        row.revoked_at = utcnow()
+        record(session, entity="api_token", entity_id=row.id, action="revoke",
+               changes={"user": user.username, "why": "password changed"}, actor=actor)
+    return len(rows)
 
 
 def deactivate_user(session: Session, *, username: str, actor: User | None) -> User:
@@ -96,6 +126,7 @@ def deactivate_user(session: Session, *, username: str, actor: User | None) -> U
         raise Conflict("you cannot delete your own account")
     user.is_active = False
     user.deleted_at = utcnow()
+    sessions.end_user_sessions(session, user=user, why="account deleted", actor=actor)
     record(session, entity="user", entity_id=user.id, action="delete", changes={}, actor=actor)
     commit(session)
     return user
@@ -140,6 +171,7 @@ def user_for_token(session: Session, *, token: str) -> User | None:
 
 def create_token(
     session: Session, *, user: User, name: str = "api", expires_in_days: int | None = None,
+    actor: User | None = None,
 ) -> ApiTokenCreated:
     """A new bearer token for ``user``; the token text is returned once and never stored."""
     token = new_token()
@@ -147,6 +179,10 @@ def create_token(
     row = ApiToken(user_id=user.id, name=name, token_hash=hash_token(token),
                    prefix=token[:12], expires_at=expires)
     session.add(row)
+    session.flush()
+    record(session, entity="api_token", entity_id=row.id, action="create",
+           changes={"user": user.username, "name": name, "prefix": row.prefix,
+                    "expires_at": jsonable(expires)}, actor=actor)
     commit(session)
     session.refresh(row)
     return ApiTokenCreated(**_token_public(row, user).model_dump(), token=token)
@@ -167,6 +203,8 @@ def revoke_token(session: Session, *, token_id: int, actor: User) -> ApiTokenPub
     owner = session.get(User, row.user_id)
     if row.revoked_at is None:
         row.revoked_at = utcnow()
+        record(session, entity="api_token", entity_id=row.id, action="revoke",
+               changes={"user": owner.username}, actor=actor)
         commit(session)
     return _token_public(row, owner)
 
