@@ -61,7 +61,8 @@ def serve(
         _demo(settings, host, port)
     process = spawn_worker_process(settings) if worker else None
     try:
-        uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
+        uvicorn.run(create_app(settings), host=host, port=port, log_level="info",
+                    proxy_headers=True, forwarded_allow_ips=settings.trusted_proxies)
     finally:
         if process is not None:
             process.terminate()

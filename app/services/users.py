@@ -63,7 +63,7 @@ def list_users(session: Session, *, offset: int = 0, limit: int = 100) -> tuple[
 def update_user(session: Session, *, username: str, data: UserUpdate, actor: User | None) -> User:
     """Change a user's name, role, password or active flag (recorded without the password)."""
     user = get_user(session, username=username)
-    fields = data.model_dump(exclude_unset=True, exclude={"password"})
+    fields = data.model_dump(exclude_unset=True, exclude={"password", "keep_tokens"})
     if "role" in fields and fields["role"] is not None:
         fields["role"] = Role(fields["role"])
     fields = {k: v for k, v in fields.items() if v is not None}

@@ -1,15 +1,18 @@
 """The security suite runs against a real uvicorn on SQLite and PostgreSQL: it reuses the
 service tests' fixtures (a fresh migrated database per test, settings, the live server)."""
 
+from collections.abc import Callable, Iterator
+
+import pytest
+
+from tests.app.conftest import LiveServer as _LiveServer
 from tests.app.conftest import (  # noqa: F401 - fixtures
-    LiveServer,
     admin,
     app,
     client,
     database_url,
     db,
     grader,
-    live_server,
     make_user,
     paper,
     paper_csv,
@@ -20,3 +23,25 @@ from tests.app.conftest import (  # noqa: F401 - fixtures
     sqlite_template,
     viewer,
 )
+
+
+class LiveServer(_LiveServer):
+    """The service tests' live uvicorn, with a longer start-up allowance (a busy CI box)."""
+
+    def _wait_ready(self, timeout: float = 120) -> None:
+        super()._wait_ready(timeout)
+
+
+@pytest.fixture
+def live_server(settings, tmp_path) -> Iterator[Callable[[], LiveServer]]:
+    """Start uvicorn processes on the test's database; all are stopped afterwards."""
+    started: list[LiveServer] = []
+
+    def start() -> LiveServer:
+        server = LiveServer(settings, tmp_path / f"uvicorn-{len(started)}.log")
+        started.append(server)
+        return server
+
+    yield start
+    for server in started:
+        server.stop()
