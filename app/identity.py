@@ -1,4 +1,5 @@
-"""Who a browser is: the one function that turns the session cookie into a signed-in user.
+"""Who is asking: the one function that turns the session cookie into a signed-in user, and
+the middleware that refuses an unsigned write before its body is read.
 
 The API's dependencies and the pages' both call ``cookie_identity``; it decodes the signed
 cookie and looks the session up on the server, so an ended session is refused everywhere.
@@ -8,12 +9,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import anyio
 from fastapi import Request
 from sqlmodel import Session
 
 from app import auth
+from app.errors import Unauthenticated, error_payload
+from app.middleware import UNSAFE, send_json
 from app.models import User
-from app.services import sessions
+from app.services import sessions, users
 
 
 @dataclass(frozen=True)
@@ -46,3 +50,45 @@ def cookie_is_secure(request: Request) -> bool:
     ``VITACEVAL_TRUSTED_PROXIES``).
     """
     return bool(request.app.state.settings.cookie_secure or request.url.scheme == "https")
+
+
+class AuthenticateFirst:
+    """Every write (POST, PUT, PATCH, DELETE) must carry a live token or session cookie; an
+    unknown sender is answered 401 (pages: sent to sign in) before one byte of its body is read.
+
+    Roles and CSRF are checked later by the route's own dependencies; this only makes sure no
+    stranger can make the server read, parse or spool a body. ``public`` paths (the sign-in
+    form) are let through.
+    """
+
+    def __init__(self, app, public: tuple[str, ...] = ("/login",)) -> None:
+        self.app = app
+        self.public = public
+
+    async def __call__(self, scope, receive, send) -> None:
+        if (scope["type"] != "http" or scope.get("method") not in UNSAFE
+                or scope.get("path") in self.public):
+            await self.app(scope, receive, send)
+            return
+        request = Request(scope)
+        if await anyio.to_thread.run_sync(_has_credentials, request):
+            await self.app(scope, receive, send)
+            return
+        if request.url.path.startswith("/api/"):
+            error = Unauthenticated("sign in first (browser) or send 'Authorization: Bearer "
+                                    "<token>'; nothing of this request was read")
+            await send_json(send, 401, error_payload(error), [(b"www-authenticate", b"Bearer")])
+            return
+        await send({"type": "http.response.start", "status": 303, "headers": [
+            (b"location", b"/login"), (b"content-length", b"0"), (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": b""})
+
+
+def _has_credentials(request: Request) -> bool:
+    """Whether the request names a live API token or browser session (in a worker thread)."""
+    with Session(request.app.state.engine, expire_on_commit=False) as session:
+        scheme, _, token = request.headers.get("authorization", "").partition(" ")
+        if scheme:
+            return (scheme.lower() == "bearer" and bool(token.strip())
+                    and users.user_for_token(session, token=token.strip()) is not None)
+        return cookie_identity(request, session) is not None

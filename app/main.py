@@ -14,6 +14,7 @@ from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from sqlalchemy.exc import IntegrityError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 import scoring
 from app.api import api_router
@@ -26,6 +27,7 @@ from app.errors import (
     NotFound,
     error_payload,
 )
+from app.identity import AuthenticateFirst
 from app.middleware import BodySizeLimit, WriteQueue
 from app.pages import pages_router
 from app.services._cache import ResultCache
@@ -63,12 +65,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.login_throttle = LoginThrottle()
     app.state.templates = Jinja2Templates(directory=TEMPLATES_DIR)
     for exc_class in (AppError, RequestValidationError, StarletteHTTPException,
-                      scoring.ScoringError, IntegrityError, OperationalError, Exception):
+                      scoring.ScoringError, IntegrityError, OperationalError, ClientDisconnect,
+                      Exception):
         app.add_exception_handler(exc_class, handle_error)
     streamed = {"/api/v1/checkpoints/files": settings.max_checkpoint_bytes,
                 # the page's form: the file plus a little form overhead
                 "/checkpoints/upload": settings.max_checkpoint_bytes + 2**20}
+    # Outermost last: body limit, then who is asking, then the queue of writers.
     app.add_middleware(WriteQueue, slots=settings.concurrent_writes, exempt=tuple(streamed))
+    app.add_middleware(AuthenticateFirst)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes, streamed=streamed)
     app.include_router(api_router, prefix="/api/v1")
     app.include_router(pages_router)
@@ -115,6 +120,8 @@ def to_app_error(exc: Exception) -> AppError:
         return InvalidData(str(exc), code="invalid_rubric", details={"key": exc.key})
     if isinstance(exc, scoring.ScoringError):
         return InvalidData(str(exc), code="cannot_compute")
+    if isinstance(exc, ClientDisconnect):  # e.g. a body cut off at its size limit
+        return AppError("the client went away before its request was read", code="disconnected")
     if isinstance(exc, IntegrityError):
         return Conflict("this conflicts with something stored at the same time; retry",
                         code="conflict")

@@ -35,76 +35,69 @@ class WriteQueue:
 
 
 class BodySizeLimit:
-    """Refuse request bodies over ``max_bytes`` with 413, before the app reads them.
+    """Refuse request bodies over their limit with 413, however they are sent.
 
-    A declared Content-Length is checked up front; a chunked body is read (up to the limit)
-    and replayed to the app.
+    A declared Content-Length over the limit is refused before anything is read; a chunked body
+    (or one longer than it declared) is counted as the app reads it, and at the limit the
+    refusal is sent, the app is told the client went away and whatever it answers is dropped.
+    ``streamed`` gives upload paths their own (larger) limit.
     """
 
     def __init__(self, app, max_bytes: int, streamed: dict[str, int] | None = None) -> None:
         self.app = app
         self.max_bytes = max_bytes
-        # Path prefixes whose endpoints stream the body and count it themselves (uploads).
         self.streamed = streamed or {}
 
     async def __call__(self, scope, receive, send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        headers = dict(scope.get("headers") or [])
-        declared = headers.get(b"content-length")
         path = scope.get("path", "")
-        limit = next((v for k, v in self.streamed.items() if path.startswith(k)), None)
-        if limit is not None:
-            if declared is not None and (not declared.isdigit() or int(declared) > limit):
-                await self._refuse(send, limit)
-                return
-            await self.app(scope, receive, send)
+        limit = next((v for k, v in self.streamed.items() if path.startswith(k)), self.max_bytes)
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and (not declared.isdigit() or int(declared) > limit):
+            await self._refuse(send, limit, upload=limit != self.max_bytes)
             return
-        if declared is not None:
-            if not declared.isdigit() or int(declared) > self.max_bytes:
-                await self._refuse(send)
-                return
-            await self.app(scope, receive, send)
-            return
-        if b"transfer-encoding" not in headers:
-            await self.app(scope, receive, send)
-            return
-        chunks, size, more = [], 0, True
-        while more:
+        state = {"received": 0, "over": False, "started": False}
+
+        async def counted() -> dict:
+            if state["over"]:
+                return {"type": "http.disconnect"}
             message = await receive()
-            if message["type"] != "http.request":
-                return
-            chunks.append(message.get("body", b""))
-            size += len(chunks[-1])
-            more = message.get("more_body", False)
-            if size > self.max_bytes:
-                await self._refuse(send)
-                return
-        body = b"".join(chunks)
-        sent = False
+            if message["type"] == "http.request":
+                state["received"] += len(message.get("body", b""))
+                if state["received"] > limit:
+                    state["over"] = True
+                    if not state["started"]:
+                        await self._refuse(send, limit, upload=limit != self.max_bytes)
+                    return {"type": "http.disconnect"}
+            return message
 
-        async def replay():
-            nonlocal sent
-            if sent:
-                return await receive()
-            sent = True
-            return {"type": "http.request", "body": body, "more_body": False}
+        async def guarded(message: dict) -> None:
+            if state["over"]:
+                return  # the refusal has been sent; the app's own answer is dropped
+            state["started"] = True
+            await send(message)
 
-        await self.app(scope, replay, send)
+        await self.app(scope, counted, guarded)
 
-    async def _refuse(self, send, limit: int | None = None) -> None:
-        if limit is None:
-            exc = PayloadTooLarge(f"the request body is larger than the limit of {self.max_bytes} "
-                                  "bytes (VITACEVAL_MAX_UPLOAD_BYTES); split the import into parts",
-                                  details={"limit_bytes": self.max_bytes})
-        else:
+    async def _refuse(self, send, limit: int, *, upload: bool) -> None:
+        if upload:
             exc = PayloadTooLarge(f"the upload is larger than the limit of {limit} bytes "
                                   "(VITACEVAL_MAX_CHECKPOINT_BYTES); register it by path instead",
                                   details={"limit_bytes": limit})
-        body = json.dumps(error_payload(exc)).encode()
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/json"),
-                                (b"content-length", str(len(body)).encode()),
-                                (b"connection", b"close")]})
-        await send({"type": "http.response.body", "body": body})
+        else:
+            exc = PayloadTooLarge(f"the request body is larger than the limit of {limit} "
+                                  "bytes (VITACEVAL_MAX_UPLOAD_BYTES); split the import into parts",
+                                  details={"limit_bytes": limit})
+        await send_json(send, 413, error_payload(exc))
+
+
+async def send_json(send, status: int, payload: dict, headers: list | None = None) -> None:
+    """Answer with a small JSON body and close the connection (the body may be unread)."""
+    body = json.dumps(payload).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"),
+                            (b"content-length", str(len(body)).encode()),
+                            (b"connection", b"close"), *(headers or [])]})
+    await send({"type": "http.response.body", "body": body})
