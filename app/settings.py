@@ -65,8 +65,9 @@ class Settings(BaseSettings):
         return self.data_dir / "checkpoints"
 
     def allowed_roots(self) -> list[Path]:
-        """Folders registered paths must lie under: the data directory and ``storage_roots``."""
-        return [self.data_dir.resolve(), *(Path(r).resolve() for r in self.storage_roots)]
+        """Folders registered paths must lie under: ``storage_roots`` and, of the data
+        directory, only the checkpoint store (never the database or the signing key)."""
+        return [self.checkpoint_store.resolve(), *(Path(r).resolve() for r in self.storage_roots)]
 
     @property
     def is_sqlite(self) -> bool:
@@ -80,7 +81,7 @@ class Settings(BaseSettings):
         path = self.data_dir / SECRET_FILE
         if path.is_file():
             return path.read_text(encoding="utf-8").strip()
-        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.data_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
         key = secrets.token_urlsafe(48)
         # Write aside, then link into place: two processes starting at once agree on one key.
         tmp = path.with_name(f".{SECRET_FILE}.{os.getpid()}")

@@ -71,6 +71,7 @@ def _progress_printer() -> Any:
 
 def run(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one job spec; returns its result."""
+    _check_files(spec)
     if spec["kind"] == "inspect":
         from app.offline.checkpoints import load_checkpoint
 
@@ -84,6 +85,21 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
         allow_training_episodes=bool(spec.get("allow_training_episodes", False)),
         progress=_progress_printer(),
     )
+
+
+def _check_files(spec: dict[str, Any]) -> None:
+    """Every file the job opens lies under the spec's roots and matches its recorded sha256."""
+    from app import storage
+
+    if "roots" not in spec:
+        return  # a spec written by hand for the CLI: the caller vouches for its paths
+    roots = [Path(r) for r in spec["roots"]]
+    try:
+        storage.verify_recorded(Path(spec["checkpoint"]), roots, spec.get("files") or {})
+        if spec.get("dataset"):
+            storage.check_tree(Path(spec["dataset"]), roots)
+    except storage.UntrustedFile as exc:
+        raise SpecError(f"refused to open the job's files: {exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -38,7 +38,8 @@ def enqueue_evaluation(session: Session, *, settings: Settings, data: Evaluation
             raise InvalidData(f"dataset {dataset.name!r} has no episode(s) "
                               f"{', '.join(map(str, unknown[:10]))}", code="unknown_episodes")
     spec = {"kind": "evaluate", "checkpoint": art.path, "dataset": dataset.path,
-            "episodes": data.episodes, "allow_training_episodes": data.allow_training_episodes}
+            "episodes": data.episodes, "allow_training_episodes": data.allow_training_episodes,
+            "files": art.files, "roots": [str(r) for r in settings.allowed_roots()]}
     job = Job(kind="evaluate", spec=spec, checkpoint_id=data.checkpoint_id,
               dataset_id=data.dataset_id, backend=settings.job_backend,
               wants_gpu=wants_gpu(art.io_spec, art.provenance), timeout_s=data.timeout_s,

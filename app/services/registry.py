@@ -18,6 +18,7 @@ from pathlib import Path
 
 from sqlmodel import Session, select
 
+from app import storage
 from app.errors import Conflict, Forbidden, InvalidData, NotFound, PayloadTooLarge
 from app.models import (
     Checkpoint,
@@ -89,7 +90,7 @@ def store_upload(
         entry = next(target.iterdir()) if len(names) == 1 else target
         return _register(session, policy=row_policy, name=name or names[0], path=entry,
                          stored=True, sha=sha, size=total, files=hashes, task=task,
-                         aliases=aliases, actor=actor)
+                         aliases=aliases, actor=actor, roots=settings.allowed_roots())
     finally:
         shutil.rmtree(staging, ignore_errors=True)
 
@@ -99,14 +100,15 @@ def register_path(session: Session, *, settings: Settings, data: CheckpointRegis
     """Register a checkpoint already on shared storage; it must lie under an allowed root."""
     path = _allowed(settings, data.path, what="checkpoint")
     row_policy = _policy(session, data.benchmark, data.policy)
-    members = sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path]
+    members = _trusted(storage.checkpoint_members, path, settings)
     if not members:
         raise InvalidData(f"{path} holds no files", code="empty_checkpoint")
     hashes = {p.name: _hash_file(p) for p in members}
     size = sum(p.stat().st_size for p in members)
     return _register(session, policy=row_policy, name=data.name or path.name, path=path,
                      stored=False, sha=_manifest_sha(hashes), size=size, files=hashes,
-                     task=data.task, aliases=list(data.aliases), actor=actor, notes=data.notes)
+                     task=data.task, aliases=list(data.aliases), actor=actor, notes=data.notes,
+                     roots=settings.allowed_roots())
 
 
 def get_checkpoint_file(session: Session, *, checkpoint_id: int) -> CheckpointFilePublic:
@@ -175,7 +177,7 @@ def register_dataset(session: Session, *, settings: Settings, data: DatasetRegis
     from app.offline.datasets import open_dataset  # numpy/pyarrow/h5py only, never torch
     from app.offline.errors import OfflineError
 
-    path = _allowed(settings, data.path, what="dataset")
+    path = _trusted(storage.check_tree, _allowed(settings, data.path, what="dataset"), settings)
     try:
         rec = open_dataset(path).record
     except OfflineError as exc:
@@ -245,15 +247,20 @@ def _allowed(settings: Settings, raw: str, *, what: str) -> Path:
     path = Path(raw).expanduser()
     if not path.is_absolute():
         raise InvalidData(f"give the {what}'s absolute path", code="bad_path")
-    resolved = path.resolve()
-    roots = settings.allowed_roots()
-    if not any(resolved.is_relative_to(root) for root in roots):
-        raise Forbidden(f"{resolved} is outside the storage roots this server may read "
-                        "(VITACEVAL_STORAGE_ROOTS)", code="path_not_allowed",
-                        details={"roots": [str(r) for r in roots]})
+    resolved = _trusted(storage.inside, path, settings)  # before saying whether it exists
     if not resolved.exists():
         raise InvalidData(f"nothing at {resolved}", code="bad_path")
     return resolved
+
+
+def _trusted(check, path: Path, settings: Settings):
+    """``check(path, roots)``, with a refusal as a 403 that names the allowed roots."""
+    roots = settings.allowed_roots()
+    try:
+        return check(path, roots)
+    except storage.UntrustedFile as exc:
+        raise Forbidden(str(exc), code=exc.code,
+                        details={"roots": [str(r) for r in roots]}) from None
 
 
 def _policy(session: Session, benchmark: str, name: str) -> Policy:
@@ -275,7 +282,7 @@ def _check_aliases(session: Session, policy_id: int, aliases: Iterable[str], exc
 
 def _register(session: Session, *, policy: Policy, name: str, path: Path, stored: bool, sha: str,
               size: int, files: dict[str, str], task: str | None, aliases: list[str],
-              actor: User | None, notes: str = "") -> CheckpointFilePublic:
+              actor: User | None, roots: list[Path], notes: str = "") -> CheckpointFilePublic:
     _check_aliases(session, policy.id, aliases, exclude=None)
     ckpt = Checkpoint(policy_id=policy.id, name=name, uri=str(path), sha256=sha, notes=notes,
                       attributes={"size_bytes": size})
@@ -285,8 +292,9 @@ def _register(session: Session, *, policy: Policy, name: str, path: Path, stored
                              size_bytes=size, files=files, aliases=sorted(set(aliases)),
                              task_slug=task)
     session.add(art)
-    session.add(Job(kind="inspect", checkpoint_id=ckpt.id, spec={"kind": "inspect",
-                                                                 "checkpoint": str(path)},
+    session.add(Job(kind="inspect", checkpoint_id=ckpt.id, spec={
+        "kind": "inspect", "checkpoint": str(path), "files": files,
+        "roots": [str(r) for r in roots]},
                     timeout_s=600, created_by_id=actor.id if actor else None))
     record(session, entity="checkpoint", entity_id=ckpt.id, action="create",
            changes={"path": str(path), "sha256": sha, "stored": stored}, actor=actor)
