@@ -33,7 +33,7 @@ class LiveServer(_LiveServer):
 
 
 @pytest.fixture
-def live_server(settings, tmp_path)  # noqa: F811 - the imported fixture -> Iterator[Callable[[], LiveServer]]:
+def live_server(settings, tmp_path) -> Iterator[Callable[[], LiveServer]]:  # noqa: F811
     """Start uvicorn processes on the test's database; all are stopped afterwards."""
     started: list[LiveServer] = []
 

@@ -13,8 +13,8 @@ import httpx
 import pytest
 
 from app import storage
-from app.offline.run_job import SpecError, run
 from app.migrate import upgrade
+from app.offline.run_job import SpecError, run
 from app.settings import SECRET_FILE, SQLITE_FILE, Settings
 
 API = "/api/v1"
