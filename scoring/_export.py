@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import html
 import json
 import math
 from dataclasses import dataclass
@@ -9,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from ._csvsafe import neutralise_formulas
 from ._errors import UnknownNameError
 from ._tables import Column, Table
 
@@ -116,7 +118,8 @@ def _csv(table: Table, opts: ExportOptions) -> str:
         for c in frame.columns:
             if pd.api.types.is_float_dtype(frame[c]):
                 frame[c] = frame[c].map(lambda v: _fmt_num(v, opts.digits, opts.truncate))
-    body = frame.to_csv(index=False, lineterminator="\n")
+    frame.columns = [_inert_header(str(c)) for c in frame.columns]
+    body = neutralise_formulas(frame).to_csv(index=False, lineterminator="\n")
     return (f"# {provenance_comment(table)}\n" if opts.comment else "") + body
 
 
@@ -141,14 +144,23 @@ def _latex(table: Table, opts: ExportOptions) -> str:
 
 def _markdown(table: Table, opts: ExportOptions) -> str:
     text, best = display_frame(table, opts)
-    text = text.map(lambda s: s.replace("|", "\\|"))
-    text.columns = [c.replace("|", "\\|") for c in text.columns]
+    text = text.map(_markdown_text)
+    text.columns = [_markdown_text(c) for c in text.columns]
     if opts.highlight != "none":
         text = text.where(~best.to_numpy(), "**" + text + "**")
     md = text.to_markdown(index=False)
     caption = opts.caption if opts.caption is not None else caption_for(table, opts)
     head = f"<!-- {provenance_comment(table)} -->\n\n" if opts.comment else ""
     return f"{head}{md}\n\n{caption}\n"
+
+
+def _markdown_text(value: str) -> str:
+    """A cell as Markdown text: no table breaks, no raw HTML (a policy name is not markup)."""
+    return html.escape(str(value), quote=False).replace("|", "\\|")
+
+
+def _inert_header(name: str) -> str:
+    return neutralise_formulas(pd.DataFrame({"h": [name]}))["h"].iloc[0]
 
 
 # --- cells -----------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ._csvsafe import neutralise_formulas, restore_formulas
 from ._errors import Problem, TrialDataError
 from ._rubric import MAX_SCORE, Benchmark, Task
 
@@ -126,7 +127,7 @@ class TrialSet:
         """The tidy CSV interchange format (round-trips through :func:`read_trials_csv`)."""
         out = self._frame.copy()
         out["intervention"] = out["intervention"].map({True: "true", False: "false"})
-        return out.to_csv(index=False, lineterminator="\n")
+        return neutralise_formulas(out).to_csv(index=False, lineterminator="\n")
 
     @cached_property
     def data_hash(self) -> str:
@@ -163,7 +164,7 @@ def read_trials_csv(
         if not isinstance(handle, str) and isinstance(src, str | Path) and hasattr(handle, "close"):
             handle.close()
     df.columns = [str(c).strip().lower() for c in df.columns]
-    return _build(df, benchmark, source=name, line_offset=2)
+    return _build(restore_formulas(df), benchmark, source=name, line_offset=2)
 
 
 class _Problems:
