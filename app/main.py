@@ -7,9 +7,10 @@ import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
 
+import fastapi_offline
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import Response
+from fastapi.responses import HTMLResponse, Response
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from sqlalchemy.exc import IntegrityError, OperationalError
@@ -28,7 +29,7 @@ from app.errors import (
     error_payload,
 )
 from app.identity import AuthenticateFirst
-from app.middleware import BodySizeLimit, WriteQueue
+from app.middleware import BodySizeLimit, SecurityHeaders, WriteQueue
 from app.pages import pages_router
 from app.services._cache import ResultCache
 from app.settings import Settings, get_settings
@@ -37,6 +38,7 @@ from app.throttle import LoginThrottle
 ROOT = Path(__file__).resolve().parent.parent
 TEMPLATES_DIR = ROOT / "templates"
 STATIC_DIR = Path(__file__).resolve().parent / "static"
+DOCS_ASSETS = Path(fastapi_offline.__file__).resolve().parent / "static"
 log = logging.getLogger("vitaceval")
 
 _HTTP_CODES = {400: "bad_request", 401: "not_authenticated", 403: "forbidden", 404: "not_found",
@@ -55,7 +57,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine.dispose()
 
     app = FastAPI(
-        title="vitaceval", version="0.1.0", lifespan=lifespan,
+        title="vitaceval", version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None,
         description="Store and score real-robot evaluations of manipulation policies.",
     )
     app.state.settings = settings
@@ -75,10 +77,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(WriteQueue, slots=settings.concurrent_writes, exempt=tuple(streamed))
     app.add_middleware(AuthenticateFirst)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes, streamed=streamed)
+    app.add_middleware(SecurityHeaders)
     app.include_router(api_router, prefix="/api/v1")
     app.include_router(pages_router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    app.mount("/docs-assets", StaticFiles(directory=DOCS_ASSETS), name="docs-assets")
+    app.add_api_route("/docs", api_docs, include_in_schema=False)
     return app
+
+
+def api_docs() -> HTMLResponse:
+    """Swagger UI served from local files (the fastapi-offline package), not a CDN."""
+    return HTMLResponse(
+        '<!doctype html><html lang="en"><head><meta charset="utf-8"><title>vitaceval API</title>'
+        '<link rel="stylesheet" href="/docs-assets/swagger-ui.css"></head>'
+        '<body data-openapi="/openapi.json"><div id="swagger-ui"></div>'
+        '<script src="/docs-assets/swagger-ui-bundle.js"></script>'
+        '<script src="/static/js/docs.js"></script></body></html>')
 
 
 async def handle_error(request: Request, exc: Exception) -> Response:

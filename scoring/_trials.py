@@ -212,7 +212,9 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     p.add_rows(bad_name[policy_codes], "policy", "policy name must be 1–200 printable characters")
     task = pd.Series(task_names[task_codes], dtype=object)
     policy = pd.Series(policy_names[policy_codes], dtype=object)
-    trial = _integers(df["trial"], p, "trial", low=1, high=10**12, what="a trial number ≥ 1")
+    # Bounded like the service's trial index (a PostgreSQL integer).
+    trial = _integers(df["trial"], p, "trial", low=1, high=2**31 - 1,
+                      what="a trial number 1–2147483647")
     stage = _integers(df["stage"], p, "stage", low=1, high=10**6, what="a stage number ≥ 1")
     score = _integers(df["score"], p, "score", low=0, high=MAX_SCORE, what="an integer score 0–3")
     intervention = _booleans(df["intervention"], p)

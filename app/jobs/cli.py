@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 from typing import Annotated
 
@@ -16,7 +17,7 @@ def worker(
     poll: Annotated[float, typer.Option(min=0.1, help="Seconds between looks at the queue.")] = 1.0,
 ) -> None:
     """Run queued offline jobs until stopped (Ctrl-C or SIGTERM finishes the current one's record)."""
-    from app.jobs.worker import Worker
+    from app.jobs.worker import PARENT_ENV, Worker, stop_with_parent
     from app.migrate import upgrade
     from app.settings import get_settings
 
@@ -35,6 +36,8 @@ def worker(
             pass
         return
     signal.signal(signal.SIGTERM, lambda *_: w.stop())
+    if os.environ.get(PARENT_ENV, "").isdigit():
+        stop_with_parent(w, int(os.environ[PARENT_ENV]))
     typer.echo(f"worker {w.name} waiting for jobs")
     try:
         w.run_forever(poll_s=poll)

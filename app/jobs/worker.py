@@ -101,9 +101,30 @@ def _dead_local_worker(worker: str) -> bool:
     return False
 
 
+PARENT_ENV = "VITACEVAL_WORKER_PARENT"
+
+
 def spawn_worker_process(settings: Settings) -> subprocess.Popen:
-    """Start ``vitaceval worker`` beside the web server (it inherits the environment)."""
-    env = dict(os.environ, VITACEVAL_DATA_DIR=str(settings.data_dir))
+    """Start ``vitaceval worker`` beside the web server (it inherits the environment).
+
+    The worker ends with the server however the server is stopped (SIGTERM, SIGINT, even
+    SIGKILL): it watches its parent and stops when the parent is gone.
+    """
+    env = dict(os.environ, VITACEVAL_DATA_DIR=str(settings.data_dir), **{PARENT_ENV: str(os.getpid())})
     if settings.database_url:
         env["VITACEVAL_DATABASE_URL"] = settings.database_url
     return subprocess.Popen([sys.executable, "-m", "app", "worker"], env=env)
+
+
+def stop_with_parent(worker: Worker, parent_pid: int, *, every_s: float = 0.5) -> threading.Thread:
+    """Stop ``worker`` once the process that started it has gone (it is re-parented then)."""
+
+    def watch() -> None:
+        while not worker._stop.wait(every_s):
+            if os.getppid() != parent_pid:
+                log.warning("the server that started this worker is gone; stopping")
+                worker.stop()
+
+    thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
+    thread.start()
+    return thread
