@@ -43,6 +43,9 @@ def create_campaign(session: Session, *, data: CampaignCreate, actor: User | Non
         created_by_id=actor.id if actor else None,
     )
     session.add(row)
+    session.flush()
+    record(session, entity="campaign", entity_id=row.id, action="create", actor=actor,
+           changes={"task": task.slug, "policy_id": policy.id, "blind": row.blind})
     commit(session)
     session.refresh(row)
     return row

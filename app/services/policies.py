@@ -33,6 +33,9 @@ def create_policy(session: Session, *, data: PolicyCreate, actor: User | None) -
                  uses_touch=data.uses_touch, description=data.description,
                  factors=dict(data.factors), ablation_of_id=ablation_of_id)
     session.add(row)
+    session.flush()
+    record(session, entity="policy", entity_id=row.id, action="create", actor=actor,
+           changes={"benchmark": bench.name, "name": row.name, "role": str(row.role)})
     commit(session)
     return get_policy(session, policy_id=row.id)
 

@@ -75,7 +75,7 @@ def test_a_new_password_ends_sessions_and_revokes_tokens(server, grace, admin, d
 
 
 def test_an_admin_ends_every_session_of_a_user_and_the_history_says_so(server, grace, admin,
-                                                                         db):
+                                                                         db, rubric):
     with browser(server) as b:
         sign_in(b, "grace")
         listed = httpx.get(f"{server.url}{API}/users/grace/sessions", headers=admin).json()
@@ -87,6 +87,11 @@ def test_an_admin_ends_every_session_of_a_user_and_the_history_says_so(server, g
     assert [e.changes["why"] for e in ends] == ["ended by an admin"]
     kinds = {(e.entity, e.action) for e in db.exec(select(HistoryEntry)).all()}
     assert {("user", "create"), ("api_token", "create")} <= kinds
+    r = httpx.post(f"{server.url}{API}/campaigns", headers=admin,
+                   json={"task": "peg_insertion", "policy": "ACT"})
+    assert r.status_code == 201, r.text
+    kinds = {(e.entity, e.action) for e in db.exec(select(HistoryEntry)).all()}
+    assert ("campaign", "create") in kinds
 
 
 def test_an_idle_session_ends(server, grace, db):
