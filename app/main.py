@@ -28,11 +28,11 @@ from app.errors import (
 )
 from app.middleware import BodySizeLimit
 from app.pages import pages_router
+from app.resources import templates_dir
 from app.services._cache import ResultCache
 from app.settings import Settings, get_settings
 
-ROOT = Path(__file__).resolve().parent.parent
-TEMPLATES_DIR = ROOT / "templates"
+TEMPLATES_DIR = templates_dir()
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 log = logging.getLogger("vitaceval")
 

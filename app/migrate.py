@@ -2,24 +2,21 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Engine
 
+from app.resources import alembic_ini, migrations_dir
 from app.settings import Settings
-
-ROOT = Path(__file__).resolve().parent.parent
-MIGRATIONS = ROOT / "migrations"
 
 
 def alembic_config(settings: Settings | None = None) -> Config:
     """An Alembic config pointing at ``migrations/`` and at the settings' database."""
-    cfg = Config(str(ROOT / "alembic.ini")) if (ROOT / "alembic.ini").is_file() else Config()
-    cfg.set_main_option("script_location", str(MIGRATIONS))
+    ini = alembic_ini()
+    cfg = Config(str(ini)) if ini is not None else Config()
+    cfg.set_main_option("script_location", str(migrations_dir()))
     cfg.attributes["settings"] = settings or Settings()
     return cfg
 

@@ -37,6 +37,9 @@ class Settings(BaseSettings):
     job_backend: str = Field(default="local", pattern="^(local|ray)$")
     ray_address: str | None = Field(
         default=None, validation_alias=AliasChoices("VITACEVAL_RAY_ADDRESS", "RAY_ADDRESS"))
+    ray_auth_token_file: Path | None = Field(
+        default=None, description="The Ray cluster's token file (Ray's RAY_AUTH_TOKEN and "
+                                  "RAY_AUTH_TOKEN_PATH are honoured as well).")
     job_timeout_s: int = Field(default=3600, ge=5)
     job_stale_after_s: int = Field(default=60, ge=5,
                                    description="A running job whose worker is silent this long is requeued.")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
 import os
 import queue
@@ -31,6 +32,21 @@ class Outcome:
     cancelled: bool = False
 
 
+OFFLINE_PACKAGES = ("torch", "safetensors", "h5py", "pyarrow")
+
+
+def missing_offline_packages() -> list[str]:
+    """The offline-evaluation packages this Python lacks (looked up, never imported)."""
+    return [name for name in OFFLINE_PACKAGES if importlib.util.find_spec(name) is None]
+
+
+def offline_install_hint(missing: list[str]) -> str:
+    """What to install so this machine can run offline evaluations."""
+    return (f"this worker cannot run offline evaluations: {', '.join(missing)} "
+            f"{'is' if len(missing) == 1 else 'are'} not installed; install the offline extra "
+            "(pip install torch==2.13.0 && pip install 'vitaceval[offline]') and restart the worker")
+
+
 class LocalBackend:
     """Each job in its own ``python -m app.offline.run_job`` subprocess on this machine."""
 
@@ -39,6 +55,9 @@ class LocalBackend:
     def run(self, spec: dict[str, Any], *, timeout_s: float, heartbeat: Heartbeat,
             wants_gpu: bool = False) -> Outcome:
         """Run one job spec to its end, enforcing the timeout and honouring cancellation."""
+        missing = missing_offline_packages()
+        if missing:
+            return Outcome(error=offline_install_hint(missing))
         with tempfile.TemporaryDirectory(prefix="vitaceval-job-") as tmp:
             spec_path, result_path = Path(tmp) / "spec.json", Path(tmp) / "result.json"
             spec_path.write_text(json.dumps(spec))
@@ -138,13 +157,17 @@ class RayBackend:
 
     name = "ray"
 
-    def __init__(self, address: str | None) -> None:
-        import ray
-
+    def __init__(self, address: str | None, *, token_file: Path | None = None) -> None:
+        ray = _import_ray()
         self._ray = ray
+        if token_file is not None:
+            os.environ["RAY_AUTH_TOKEN_PATH"] = str(token_file)
         if not ray.is_initialized():
-            ray.init(address=address or "auto", include_dashboard=False, log_to_driver=False,
-                     ignore_reinit_error=True)
+            try:
+                ray.init(address=address or "auto", include_dashboard=False, log_to_driver=False,
+                         ignore_reinit_error=True)
+            except Exception as exc:
+                raise RayConnectError(_ray_connect_message(address, exc)) from exc
         self._task = ray.remote(max_retries=0)(_run_in_ray)
 
     def run(self, spec: dict[str, Any], *, timeout_s: float, heartbeat: Heartbeat,
@@ -177,10 +200,34 @@ def _run_in_ray(spec: dict[str, Any], timeout_s: float) -> dict[str, Any]:
     return {"result": outcome.result, "error": outcome.error, "cancelled": outcome.cancelled}
 
 
-def make_backend(name: str, *, ray_address: str | None = None) -> LocalBackend | RayBackend:
+class RayConnectError(RuntimeError):
+    """The worker could not reach (or was refused by) the Ray cluster."""
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise RayConnectError("the Ray backend needs Ray on the worker: "
+                              "pip install 'vitaceval[ray]'") from None
+    return ray
+
+
+def _ray_connect_message(address: str | None, exc: Exception) -> str:
+    """Why the connection failed, and what to set, in the worker's words."""
+    where = address or "auto (RAY_ADDRESS or a local head)"
+    if type(exc).__name__ == "AuthenticationError" or "authentication" in str(exc).lower():
+        return (f"the Ray cluster at {where} wants an authentication token: copy the head's token "
+                "(`ray get-auth-token` on the head) into a file and set VITACEVAL_RAY_AUTH_TOKEN_FILE "
+                "(or RAY_AUTH_TOKEN / RAY_AUTH_TOKEN_PATH) for the worker")
+    return f"cannot connect to the Ray cluster at {where}: {type(exc).__name__}: {exc}"[:_TAIL]
+
+
+def make_backend(name: str, *, ray_address: str | None = None,
+                 ray_token_file: Path | None = None) -> LocalBackend | RayBackend:
     """The backend called ``name``."""
     if name == "local":
         return LocalBackend()
     if name == "ray":
-        return RayBackend(ray_address)
+        return RayBackend(ray_address, token_file=ray_token_file)
     raise ValueError(f"unknown job backend {name!r}; use 'local' or 'ray'")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import signal
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -14,8 +15,12 @@ def worker(
         help="local (subprocesses here) or ray (RAY_ADDRESS); default VITACEVAL_JOB_BACKEND.")] = None,
     once: Annotated[bool, typer.Option("--once", help="Run the queued jobs, then exit.")] = False,
     poll: Annotated[float, typer.Option(min=0.1, help="Seconds between looks at the queue.")] = 1.0,
+    ray_token_file: Annotated[Path | None, typer.Option(
+        help="The Ray cluster's auth token file (default VITACEVAL_RAY_AUTH_TOKEN_FILE; Ray's own "
+             "RAY_AUTH_TOKEN / RAY_AUTH_TOKEN_PATH work too).")] = None,
 ) -> None:
     """Run queued offline jobs until stopped (Ctrl-C or SIGTERM finishes the current one's record)."""
+    from app.jobs.backends import missing_offline_packages, offline_install_hint
     from app.jobs.worker import Worker
     from app.migrate import upgrade
     from app.settings import get_settings
@@ -25,6 +30,14 @@ def worker(
     if backend not in (None, "local", "ray"):
         typer.echo("error: --backend must be local or ray", err=True)
         raise typer.Exit(code=2)
+    if ray_token_file is not None:
+        if not ray_token_file.is_file():
+            typer.echo(f"error: --ray-token-file {ray_token_file} is not a file", err=True)
+            raise typer.Exit(code=2)
+        settings.ray_auth_token_file = ray_token_file
+    missing = missing_offline_packages()
+    if missing:
+        typer.echo(f"warning: {offline_install_hint(missing)}", err=True)
     upgrade(settings)
     w = Worker(settings, backend=backend)
     recovered = w.recover()

@@ -35,7 +35,8 @@ class Worker:
     def backend(self) -> LocalBackend | RayBackend:
         """The backend, created on first use (Ray connects only when a job needs it)."""
         if self._backend is None:
-            self._backend = make_backend(self.backend_name, ray_address=self.settings.ray_address)
+            self._backend = make_backend(self.backend_name, ray_address=self.settings.ray_address,
+                                         ray_token_file=self.settings.ray_auth_token_file)
         return self._backend
 
     def stop(self) -> None:

@@ -16,12 +16,12 @@ from itsdangerous import BadSignature, URLSafeSerializer
 
 from app.models import Role
 from app.pages.assets import plotly_url
+from app.resources import templates_dir
 
-ROOT = Path(__file__).resolve().parent.parent.parent
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 FLASH_COOKIE = "vitaceval_flash"
 
-templates = Jinja2Templates(directory=ROOT / "templates")
+templates = Jinja2Templates(directory=templates_dir())
 
 
 def fmt(value: Any, digits: int = 2) -> str:

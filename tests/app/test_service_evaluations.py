@@ -241,36 +241,63 @@ def test_web_process_never_imports_torch():
     assert out.stdout.strip() == "False"
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-def test_ray_backend_runs_an_inspection(db, storage_settings, trained):
-    ray = pytest.importorskip("ray")
+def _ray_has_token_auth() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("ray._private.authentication") is not None
+
+
+@pytest.fixture
+def ray_head(tmp_path, monkeypatch):
+    """A local Ray head started with token authentication and a freshly generated token."""
+    import secrets
     import tempfile
 
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.ray/auth_token of the machine's
+    for name in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH", "RAY_ADDRESS"):
+        monkeypatch.delenv(name, raising=False)
+    token_file = tmp_path / "ray_token"
+    token_file.write_text(secrets.token_hex(32))
     temp = tempfile.mkdtemp(prefix="vr", dir="/tmp")  # Ray's socket paths must stay short
+    env = dict(os.environ, RAY_AUTH_MODE="token", RAY_AUTH_TOKEN_PATH=str(token_file))
     head = subprocess.run(["ray", "start", "--head", "--port=0", "--num-cpus=1",
                            "--include-dashboard=false", f"--temp-dir={temp}"],
-                          capture_output=True, text=True, timeout=180)
+                          capture_output=True, text=True, timeout=180, env=env)
     if head.returncode != 0:
         pytest.fail(f"could not start a local Ray head: {head.stderr[-1000:]}")
     address = next(line.split("'")[1] for line in head.stdout.splitlines()
                    if "ray start --address=" in line)
     try:
-        storage_settings.job_backend = "ray"
-        storage_settings.ray_address = address
-        job = Job(kind="evaluate", backend="ray", timeout_s=300, spec={
-            "kind": "inspect", "checkpoint": str(trained["ckpt"])})
-        db.add(job)
-        db.commit()
-        w = Worker(storage_settings, backend="ray")
-        assert w.run_once()
-        db.expire_all()
-        done = db.get(Job, job.id)
-        assert done.status == "succeeded", done.error
-        assert done.result["io_spec"]["chunk_size"] == 4
+        yield address, token_file
     finally:
+        import ray
+
         ray.shutdown()
-        subprocess.run(["ray", "stop", "--force"], capture_output=True, timeout=120)
+        subprocess.run(["ray", "stop", "--force"], capture_output=True, timeout=120, env=env)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_ray_backend_runs_an_inspection_on_a_token_cluster(db, storage_settings, trained, ray_head):
+    from app.jobs.backends import RayBackend, RayConnectError
+
+    address, token_file = ray_head
+    if _ray_has_token_auth():  # without the token the worker says what to set
+        with pytest.raises(RayConnectError, match="VITACEVAL_RAY_AUTH_TOKEN_FILE"):
+            RayBackend(address)
+    storage_settings.job_backend = "ray"
+    storage_settings.ray_address = address
+    storage_settings.ray_auth_token_file = token_file
+    job = Job(kind="evaluate", backend="ray", timeout_s=300, spec={
+        "kind": "inspect", "checkpoint": str(trained["ckpt"])})
+    db.add(job)
+    db.commit()
+    w = Worker(storage_settings, backend="ray")
+    assert w.run_once()
+    db.expire_all()
+    done = db.get(Job, job.id)
+    assert done.status == "succeeded", done.error
+    assert done.result["io_spec"]["chunk_size"] == 4
 
 
 def test_a_checkpoint_trained_on_cuda_asks_ray_for_a_gpu():

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Report-only: install the newest releases (ignoring constraints.txt) in a fresh venv and run the
+# quick part of the suite there; prints what breaks, always exits 0. Refresh the pins with scripts/lock.sh.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+dir="$(mktemp -d)"
+trap 'rm -rf "$dir"' EXIT
+echo "== newest versions: installing into a fresh venv (report only)"
+python -m venv "$dir/venv"
+py="$dir/venv/bin/python"
+if ! { "$py" -m pip install -q torch==2.13.0 && "$py" -m pip install -q -e '.[dev,offline,ray]'; } \
+    > "$dir/install.log" 2>&1; then
+  echo "== newest versions: the install FAILED:"; tail -20 "$dir/install.log"; exit 0
+fi
+"$py" -m pip freeze --exclude-editable | sort > "$dir/newest.txt"
+grep -v '^#' constraints.txt | sed -E 's/\+cpu$//' | sort > "$dir/pinned.txt"
+echo "== newest versions: packages that differ from constraints.txt:"
+comm -13 "$dir/pinned.txt" "$dir/newest.txt" | sed 's/^/   /'
+if "$py" -m pytest -q -n 2 -p no:cacheprovider -m "not slow and not browser" > "$dir/tests.log" 2>&1; then
+  echo "== newest versions: the quick suite passes ($(tail -1 "$dir/tests.log"))"
+else
+  echo "== newest versions: the quick suite FAILS with them (pins stay; see above what changed):"
+  grep -E '^(FAILED|ERROR)' "$dir/tests.log" | head -30
+  tail -1 "$dir/tests.log"
+fi
+exit 0
