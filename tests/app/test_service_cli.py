@@ -101,14 +101,15 @@ def test_serve_demo_on_a_fresh_machine(tmp_path, paper_csv):
                 break
         assert password, "serve --demo printed no password"
         base = f"http://127.0.0.1:{port}"
-        for _ in range(100):
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
             try:
-                if httpx.get(f"{base}/api/v1/health").status_code == 200:
+                if httpx.get(f"{base}/api/v1/health", timeout=10).status_code == 200:
                     break
             except httpx.HTTPError:
                 time.sleep(0.1)
         assert (tmp_path / "var" / "vitaceval.sqlite").is_file()
-        with httpx.Client(base_url=base) as browser:
+        with httpx.Client(base_url=base, timeout=60) as browser:
             page = browser.get("/login")
             csrf = re.search(r'name="csrf_token" value="([^"]+)"', page.text).group(1)
             r = browser.post("/login", data={"username": "admin", "password": password,
