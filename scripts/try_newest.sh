@@ -12,7 +12,7 @@ if ! { "$py" -m pip install -q torch==2.13.0 && "$py" -m pip install -q -e '.[de
     > "$dir/install.log" 2>&1; then
   echo "== newest versions: the install FAILED:"; tail -20 "$dir/install.log"; exit 0
 fi
-"$py" -m pip freeze --exclude-editable | sort > "$dir/newest.txt"
+"$py" -m pip freeze --exclude-editable | sed -E 's/\+cpu$//' | sort > "$dir/newest.txt"
 grep -v '^#' constraints.txt | sed -E 's/\+cpu$//' | sort > "$dir/pinned.txt"
 echo "== newest versions: packages that differ from constraints.txt:"
 comm -13 "$dir/pinned.txt" "$dir/newest.txt" | sed 's/^/   /'
