@@ -31,12 +31,12 @@ from app.errors import (
 from app.identity import AuthenticateFirst
 from app.middleware import BodySizeLimit, SecurityHeaders, WriteQueue
 from app.pages import pages_router
+from app.resources import templates_dir
 from app.services._cache import ResultCache
 from app.settings import Settings, get_settings
 from app.throttle import LoginThrottle
 
-ROOT = Path(__file__).resolve().parent.parent
-TEMPLATES_DIR = ROOT / "templates"
+TEMPLATES_DIR = templates_dir()
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 DOCS_ASSETS = Path(fastapi_offline.__file__).resolve().parent / "static"
 log = logging.getLogger("vitaceval")
