@@ -187,7 +187,8 @@ def _serve(settings: Settings, log: Path) -> tuple[subprocess.Popen, str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "VITACEVAL_DATA_DIR": str(settings.data_dir),
            "VITACEVAL_DATABASE_URL": settings.database_url or "", "VITACEVAL_SECRET_KEY": "bench"}
     proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
-                             "--port", str(port), "--log-level", "warning"], cwd=ROOT, env=env,
+                             "--port", str(port), "--log-level", "warning",
+                             "--timeout-keep-alive", "60"], cwd=ROOT, env=env,
                             stdout=log.open("wb"), stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     for _ in range(300):

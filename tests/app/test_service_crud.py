@@ -86,7 +86,8 @@ def test_every_score_change_is_kept_in_the_history(client, grader, campaign, db)
     assert history[1]["reason"] == "grasp was fine on replay"
     assert history[2]["changes"] == {"intervention": {"old": False, "new": True}, "stage": 2}
     assert all(h["actor"].startswith("grader-") for h in history)
-    assert count(db, "history") == 2
+    # the two score changes (users, tokens and the campaign have their own entries)
+    assert db.execute(text("SELECT count(*) FROM history WHERE trial_id IS NOT NULL")).scalar() == 2
 
 
 def test_soft_delete_hides_but_keeps(client, grader, campaign, db):
