@@ -131,13 +131,23 @@ def evaluate(
         typer.Option("--allow-training-episodes", help="Allow episodes the checkpoint trained on."),
     ] = False,
     batch_size: Annotated[int, typer.Option(min=1, help="Windows per forward pass.")] = 256,
+    stride: Annotated[
+        int | None,
+        typer.Option(min=1, help="Official checkpoints: every N-th frame (default 10 on CPU; 1 = all)."),
+    ] = None,
 ) -> None:
     """Evaluate a checkpoint offline on held-out episodes, next to a trivial predictor."""
     chosen = parse_episodes(episodes)
     from app.offline.errors import OfflineError
     from app.offline.evaluate import run_evaluation
+    from app.offline.official.cli import evaluate_official, summary
 
     try:
+        official = evaluate_official(checkpoint, dataset, chosen, stride, batch_size)
+        if official is not None:
+            _write_json(json_out, official)
+            typer.echo(summary(official), err=json_out == "-")
+            return
         report = run_evaluation(
             checkpoint, dataset, chosen, allow_training_episodes, batch_size=batch_size
         )
@@ -186,6 +196,9 @@ def register(cli: typer.Typer) -> None:
     """Add this area's commands to the root command line."""
     cli.command("train")(train)
     cli.command("evaluate")(evaluate)
+    from app.offline.official.cli import predict
+
+    cli.command("predict")(predict)
     datasets = typer.Typer(help="Datasets for offline evaluation.", no_args_is_help=True)
     datasets.command("synth")(synth)
     cli.add_typer(datasets, name="dataset")

@@ -1,0 +1,128 @@
+"""``predict`` and ``evaluate`` for official checkpoints: one code path for both.
+
+Metrics per frame t (frames 0, s, 2s, … with stride s):
+- chunk L1 = mean |a_t[i] - y_t[i]| over the chunk's steps inside the episode;
+- temporal ensembling (ACT's, k = 0.01): â_t = Σ_j w_j a_{t_j}[t - t_j] / Σ_j w_j over the
+  chunks predicted at evaluated frames t_j ≤ t with t - t_j < chunk, oldest first,
+  w_j = exp(-k j); its L1 against y_t[0];
+- query frequency q = s: each chunk executed open-loop for q steps, L1 over its first q steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.offline.files import load_torch_file
+from app.offline.official import episodes as ep
+from app.offline.official.formats import OfficialCheckpoint, load_official, recognise
+from app.offline.official.inference import Prediction, predict_frames
+
+ENSEMBLE_K = 0.01
+CPU_STRIDE = 10
+
+
+def open_official(path: Path) -> OfficialCheckpoint | None:
+    """The official checkpoint at ``path``, or None when the file is not one."""
+    if path.is_dir() or path.suffix not in (".ckpt", ".pth", ".pt"):
+        return None
+    obj = load_torch_file(path)
+    return load_official(path, obj) if recognise(obj) else None
+
+
+def _bind_cameras(ckpt: OfficialCheckpoint, episode: Path) -> None:
+    """An ACT file does not name its cameras: take the episode's, and say so."""
+    if ckpt.config.family == "act" and not ckpt.config.camera_names:
+        names = tuple(ep.act_cameras(episode))
+        ckpt.config = dataclasses.replace(ckpt.config, camera_names=names)
+        ckpt.policy.model.cfg = ckpt.config
+        ckpt.assumed.append(
+            f"camera_names {list(names)} (the episode's order; put policy_config.camera_names in config.json)"
+        )
+
+
+def predict(ckpt: OfficialCheckpoint, dataset: Path, episode: int, frame: int) -> dict[str, Any]:
+    """The action chunk (absolute joint targets) and predicted tactile for one frame."""
+    path = ep.resolve_episode(dataset, episode, ckpt.config.family)
+    _bind_cameras(ckpt, path)
+    out = predict_frames(ckpt, path, [frame], batch_size=1)
+    return {
+        "actions": out.actions[0].tolist(),
+        "tactile": None if out.tactile is None else out.tactile[0].tolist(),
+        "checkpoint": {"format": ckpt.format, "sha256": ckpt.sha256},
+        "episode": str(path),
+        "frame": frame,
+        "assumed": ckpt.assumed,
+    }
+
+
+def chunk_l1(pred: Prediction, valid: np.ndarray, steps: int | None = None) -> float:
+    """Mean absolute error over chunk steps inside the episode (the first ``steps`` if given)."""
+    err = np.abs(pred.actions - pred.truth).mean(-1)
+    mask = valid if steps is None else valid[:, :steps]
+    err = err if steps is None else err[:, :steps]
+    return float((err * mask).sum() / max(mask.sum(), 1))
+
+
+def ensembled_l1(pred: Prediction) -> float:
+    """L1 of ACT's temporal ensembling at each evaluated frame (see module docstring)."""
+    frames, chunk = np.array(pred.frames), pred.actions.shape[1]
+    errors = []
+    for row, t in enumerate(frames):
+        sources = [j for j, f in enumerate(frames) if f <= t and t - f < chunk]
+        weights = np.exp(-ENSEMBLE_K * np.arange(len(sources)))
+        stacked = np.stack([pred.actions[j, t - frames[j]] for j in sources])
+        action = (stacked * weights[:, None]).sum(0) / weights.sum()
+        errors.append(np.abs(action - pred.truth[row, 0]).mean())
+    return float(np.mean(errors))
+
+
+def _valid_steps(frames: list[int], chunk: int, length: int) -> np.ndarray:
+    """True where a chunk step falls inside the episode."""
+    return (np.array(frames)[:, None] + np.arange(chunk)[None, :]) < length
+
+
+def evaluate(
+    ckpt: OfficialCheckpoint, dataset: Path, episodes: list[int], stride: int = CPU_STRIDE, batch_size: int = 8
+) -> dict[str, Any]:
+    """Raw chunk L1, temporal-ensembling L1 and query-frequency L1 over episodes."""
+    rows, started, windows = [], time.perf_counter(), 0
+    for episode in episodes:
+        path = ep.resolve_episode(dataset, episode, ckpt.config.family)
+        _bind_cameras(ckpt, path)
+        length = ep.frame_count(path, ckpt.config.family)
+        frames = list(range(0, length, stride))
+        pred = predict_frames(ckpt, path, frames, batch_size)
+        valid = _valid_steps(frames, pred.actions.shape[1], length)
+        windows += len(frames)
+        rows.append(
+            {
+                "episode": episode,
+                "frames": len(frames),
+                "chunk_l1": chunk_l1(pred, valid),
+                "temporal_ensemble_l1": ensembled_l1(pred),
+                "query_frequency_l1": chunk_l1(pred, valid, stride),
+            }
+        )
+    elapsed = time.perf_counter() - started
+    weights = np.array([r["frames"] for r in rows], dtype=float)
+    overall = {
+        m: float(np.average([r[m] for r in rows], weights=weights))
+        for m in ("chunk_l1", "temporal_ensemble_l1", "query_frequency_l1")
+    }
+    return {
+        "checkpoint": {"format": ckpt.format, "sha256": ckpt.sha256, "path": str(ckpt.path)},
+        "model": ckpt.config.to_dict(),
+        "stride": stride,
+        "query_frequency": stride,
+        "ensemble_k": ENSEMBLE_K,
+        "metrics": overall,
+        "episodes": rows,
+        "windows": windows,
+        "windows_per_second": windows / elapsed if elapsed else None,
+        "assumed": ckpt.assumed,
+    }
