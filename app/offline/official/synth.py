@@ -140,7 +140,7 @@ def write_vitacformer_episode(path: Path, frames: int = 24, seed: int = 0) -> Pa
             height, width = (600, 700) if crop else (240, 320)
             data = file.create_dataset(name, (frames,), dtype=encoded)
             for t in range(frames):
-                data[t] = np.frombuffer(cv2.imencode(".jpg", _smooth_image(rng, height, width))[1].tobytes(), np.uint8)
+                data[t] = np.frombuffer(cv2.imencode(".jpg", _smooth_image(rng, height, width), [cv2.IMWRITE_JPEG_QUALITY, 70])[1].tobytes(), np.uint8)
     return path
 
 
@@ -155,7 +155,8 @@ def write_act_episode(
         file["/observations/qvel"] = rng.normal(0, 0.1, (frames, 14))
         file["/action"] = rng.normal(0, 0.3, (frames, 14))
         for cam in cameras:
-            file[f"/observations/images/{cam}"] = np.stack([_smooth_image(rng, 120, 160) for _ in range(frames)])
+            images = np.stack([_smooth_image(rng, 96, 128) for _ in range(frames)])
+            file.create_dataset(f"/observations/images/{cam}", data=images, compression="gzip")
         if tactile:
             file["/observations/tactile"] = rng.normal(0, 1, (frames, 60)).astype(np.float32)
     return path
