@@ -61,10 +61,10 @@ def _all_episodes(dataset: Path, family: str, ep: Any) -> list[int]:
 
 def summary(report: dict[str, Any]) -> str:
     """One line for the terminal."""
-    m = report["metrics"]
+    m, speed = report["metrics"], report["throughput"]
     return (
-        f"{report['checkpoint']['format']}: chunk L1 {m['chunk_l1']:.4f} · temporal ensembling L1 "
-        f"{m['temporal_ensemble_l1']:.4f} · query frequency {report['query_frequency']} L1 "
-        f"{m['query_frequency_l1']:.4f} · {report['windows']} windows (stride {report['stride']}), "
-        f"{report['windows_per_second']:.2f} windows/s"
+        f"{report['source_format']}: chunk L1 {m['action_l1_joint']:.4f} (hold still "
+        f"{report['trivial']['action_l1_joint']:.4f}) · temporal ensembling L1 {m['temporal_ensemble_l1']:.4f} · "
+        f"query frequency {report['query_frequency']} L1 {m['query_frequency_l1']:.4f} · "
+        f"{speed['windows']} windows (stride {report['stride']}), {speed['windows_per_s']:.2f} windows/s"
     )

@@ -86,43 +86,74 @@ def _valid_steps(frames: list[int], chunk: int, length: int) -> np.ndarray:
     return (np.array(frames)[:, None] + np.arange(chunk)[None, :]) < length
 
 
+def hold_still_l1(pred: Prediction, valid: np.ndarray) -> float:
+    """The trivial predictor: every chunk step targets the current joint state."""
+    err = np.abs(pred.truth - pred.reference[:, None, :]).mean(-1)
+    return float((err * valid).sum() / max(valid.sum(), 1))
+
+
+def _episode_row(ckpt: OfficialCheckpoint, dataset: Path, episode: int, stride: int, batch_size: int) -> tuple[dict, list[float]]:
+    """Metrics of one episode, and the seconds each window took."""
+    path = ep.resolve_episode(dataset, episode, ckpt.config.family)
+    _bind_cameras(ckpt, path)
+    length = ep.frame_count(path, ckpt.config.family)
+    frames = list(range(0, length, stride))
+    pred = predict_frames(ckpt, path, frames, batch_size)
+    valid = _valid_steps(frames, pred.actions.shape[1], length)
+    row = {
+        "episode": episode,
+        "frames": len(frames),
+        "action_l1_joint": chunk_l1(pred, valid),
+        "temporal_ensemble_l1": ensembled_l1(pred),
+        "query_frequency_l1": chunk_l1(pred, valid, stride),
+        "trivial_action_l1_joint": hold_still_l1(pred, valid),
+    }
+    return row, pred.seconds_per_window
+
+
+METRICS = ("action_l1_joint", "temporal_ensemble_l1", "query_frequency_l1")
+
+
 def evaluate(
     ckpt: OfficialCheckpoint, dataset: Path, episodes: list[int], stride: int = CPU_STRIDE, batch_size: int = 8
 ) -> dict[str, Any]:
-    """Raw chunk L1, temporal-ensembling L1 and query-frequency L1 over episodes."""
-    rows, started, windows = [], time.perf_counter(), 0
+    """Raw chunk L1, temporal-ensembling L1 and query-frequency L1 over episodes, beside holding still."""
+    started, rows, seconds = time.perf_counter(), [], []
     for episode in episodes:
-        path = ep.resolve_episode(dataset, episode, ckpt.config.family)
-        _bind_cameras(ckpt, path)
-        length = ep.frame_count(path, ckpt.config.family)
-        frames = list(range(0, length, stride))
-        pred = predict_frames(ckpt, path, frames, batch_size)
-        valid = _valid_steps(frames, pred.actions.shape[1], length)
-        windows += len(frames)
-        rows.append(
-            {
-                "episode": episode,
-                "frames": len(frames),
-                "chunk_l1": chunk_l1(pred, valid),
-                "temporal_ensemble_l1": ensembled_l1(pred),
-                "query_frequency_l1": chunk_l1(pred, valid, stride),
-            }
-        )
+        row, took = _episode_row(ckpt, dataset, episode, stride, batch_size)
+        rows.append(row)
+        seconds += took
     elapsed = time.perf_counter() - started
     weights = np.array([r["frames"] for r in rows], dtype=float)
-    overall = {
-        m: float(np.average([r[m] for r in rows], weights=weights))
-        for m in ("chunk_l1", "temporal_ensemble_l1", "query_frequency_l1")
-    }
+
+    def mean(key: str) -> float:
+        return float(np.average([r[key] for r in rows], weights=weights))
+
+    def spread(key: str) -> float:
+        return float(np.std([r[key] for r in rows]))
+
+    metrics = {k: mean(k) for k in METRICS} | {f"{k}_std": spread(k) for k in METRICS}
     return {
         "checkpoint": {"format": ckpt.format, "sha256": ckpt.sha256, "path": str(ckpt.path)},
+        "source_format": ckpt.format,
         "model": ckpt.config.to_dict(),
+        "episodes": [r["episode"] for r in rows],
+        "per_episode": rows,
         "stride": stride,
         "query_frequency": stride,
         "ensemble_k": ENSEMBLE_K,
-        "metrics": overall,
-        "episodes": rows,
-        "windows": windows,
-        "windows_per_second": windows / elapsed if elapsed else None,
+        "metrics": metrics,
+        "trivial": {"action_l1_joint": mean("trivial_action_l1_joint")},
+        "latency_ms": {
+            "p50": float(np.percentile(seconds, 50) * 1000),
+            "p95": float(np.percentile(seconds, 95) * 1000),
+            "device": "cpu",
+            "batch_size": batch_size,
+        },
+        "throughput": {
+            "windows": len(seconds),
+            "windows_per_s": len(seconds) / elapsed,
+            "episodes_per_s": len(rows) / elapsed,
+        },
         "assumed": ckpt.assumed,
     }

@@ -20,6 +20,7 @@ inside the policy; actions -> a*std + mean (absolute targets).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,6 +71,8 @@ class Prediction:
     actions: np.ndarray
     tactile: np.ndarray | None
     truth: np.ndarray
+    reference: np.ndarray
+    seconds_per_window: list[float]
 
 
 def preprocess_camera(image: np.ndarray, name: str) -> np.ndarray:
@@ -151,7 +154,7 @@ def act_inputs(file: h5py.File, frame: int, ckpt: OfficialCheckpoint) -> dict[st
         "state": torch.from_numpy((qpos - act["qpos_mean"]) / act["qpos_std"]).float(),
         "images": (images - mean) / std,
         "truth": torch.from_numpy(actions[rows].astype(np.float32)),
-        "valid": torch.from_numpy(np.arange(frame, frame + ckpt.config.chunk_size) < len(actions)),
+        "reference": torch.from_numpy(qpos.astype(np.float32)),
     }
 
 
@@ -175,19 +178,22 @@ def predict_frames(ckpt: OfficialCheckpoint, episode: Path, frames: list[int], b
     """Run the policy on frames of one episode, ``batch_size`` windows per forward pass."""
     check_stats(ckpt)
     build = act_inputs if ckpt.config.family == "act" else vitacformer_inputs
-    actions, tactile, truth = [], [], []
+    out: dict[str, list] = {"actions": [], "tactile": [], "truth": [], "reference": [], "seconds": []}
     with h5py.File(episode, "r") as file:
         _check_frames(file, frames, ckpt)
         for start in range(0, len(frames), batch_size):
+            began = time.perf_counter()
             batch = [build(file, t, ckpt) for t in frames[start : start + batch_size]]
-            a, tac = _run(ckpt, {k: torch.stack([b[k] for b in batch]) for k in batch[0]})
-            actions.append(a.numpy())
-            truth.append(torch.stack([b["truth"] for b in batch]).numpy())
-            if tac is not None:
-                tactile.append(tac.numpy())
-    return Prediction(
-        frames, np.concatenate(actions), np.concatenate(tactile) if tactile else None, np.concatenate(truth)
-    )
+            stacked = {k: torch.stack([b[k] for b in batch]) for k in batch[0]}
+            actions, tactile = _run(ckpt, stacked)
+            out["seconds"] += [(time.perf_counter() - began) / len(batch)] * len(batch)
+            for key, value in (("actions", actions), ("truth", stacked["truth"]), ("reference", stacked["reference"])):
+                out[key].append(value.numpy())
+            if tactile is not None:
+                out["tactile"].append(tactile.numpy())
+    joined = {k: np.concatenate(out[k]) for k in ("actions", "truth", "reference")}
+    tactile = np.concatenate(out["tactile"]) if out["tactile"] else None
+    return Prediction(frames, joined["actions"], tactile, joined["truth"], joined["reference"], out["seconds"])
 
 
 def _run(ckpt: OfficialCheckpoint, batch: dict[str, torch.Tensor]):  # noqa: ANN202
