@@ -50,8 +50,16 @@ def _official_vitacformer(source: Path, use_tactile: bool, sizes: dict):
     from policy import ACTPolicy
 
     cameras = list(synth.CAMERA_PREPROCESS)
-    config = {"num_queries": 100, "kl_weight": 10, "lr": 1e-4, "lr_backbone": 1e-5, "backbone": "resnet18",
-              "camera_names": cameras, "use_tactile": use_tactile, **sizes}
+    config = {
+        "num_queries": 100,
+        "kl_weight": 10,
+        "lr": 1e-4,
+        "lr_backbone": 1e-5,
+        "backbone": "resnet18",
+        "camera_names": cameras,
+        "use_tactile": use_tactile,
+        **sizes,
+    }
     return ACTPolicy(config).eval(), config
 
 
@@ -65,10 +73,16 @@ def _pipeline_outputs(episode: Path, frame: int, stats: dict, use_tactile: bool)
     from dataset.ha_pipelinev2_dataset import HaPipelineV2DatasetD020
     from dataset.pipelines_v2.compose import Compose
 
-    results = Compose(test_pipeline)({"data_path": str(episode), "start_ts": frame, "norm_stats": stats, "max_episode_len": 10**6})
+    results = Compose(test_pipeline)(
+        {"data_path": str(episode), "start_ts": frame, "norm_stats": stats, "max_episode_len": 10**6}
+    )
     results.pop("file_handle").close()
     batch = {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v) for k, v in results.items()}
-    batch = {k: (v if (isinstance(v, torch.Tensor) and v.ndim == 4) else v[None]) for k, v in batch.items() if isinstance(v, torch.Tensor)}
+    batch = {
+        k: (v if (isinstance(v, torch.Tensor) and v.ndim == 4) else v[None])
+        for k, v in batch.items()
+        if isinstance(v, torch.Tensor)
+    }
     return HaPipelineV2DatasetD020.postprocess(None, batch, "cpu", use_tactile)
 
 
@@ -81,7 +95,13 @@ def _official_normalizer(stats: dict):
 
 def _vitac_predict(policy, data: dict, normalizer, use_tactile: bool) -> tuple[torch.Tensor, torch.Tensor | None, dict]:
     """The steps of the official inference.py, calling the official functions in its order."""
-    from utils import apply_joint_mask, denormalize_action, denormalize_tactile_next, normalize_obs_lowdim, normalize_tactile
+    from utils import (
+        apply_joint_mask,
+        denormalize_action,
+        denormalize_tactile_next,
+        normalize_obs_lowdim,
+        normalize_tactile,
+    )
 
     hand_mask = [0, 1, 1, 1, 0, 1, 1, 1, 0, 1, 1, 1, 0, 1, 1, 1, 1, 1, 1, 1, 1]
     qpos = normalize_obs_lowdim(data["lowdim"], normalizer)
@@ -97,7 +117,11 @@ def _vitac_predict(policy, data: dict, normalizer, use_tactile: bool) -> tuple[t
     assert torch.equal(a_hat, via_policy)
     actions = denormalize_action(a_hat, normalizer) + data["lowdim"][:, -1, :].unsqueeze(1)
     tac = None if tactile_hat is None else denormalize_tactile_next(tactile_hat, normalizer)
-    inputs = {"state": qpos[0], "tactile": None if tactile is None else tactile[0], "image_mean": data["image"].mean((0, 3, 4))[0]}
+    inputs = {
+        "state": qpos[0],
+        "tactile": None if tactile is None else tactile[0],
+        "image_mean": data["image"].mean((0, 3, 4))[0],
+    }
     return actions, tac, inputs
 
 
@@ -114,21 +138,39 @@ def vitacformer(source: Path, out: Path) -> None:
         policy.load_state_dict(synth.seeded_state(shapes, SEED), strict=True)
         expected = {"policy_config": config, "seed": SEED, "frames": {}}
         for frame in VITAC_FRAMES:
-            actions, tac, inputs = _vitac_predict(policy, _pipeline_outputs(episode, frame, stats, use_tactile), normalizer, use_tactile)
+            actions, tac, inputs = _vitac_predict(
+                policy, _pipeline_outputs(episode, frame, stats, use_tactile), normalizer, use_tactile
+            )
             expected["frames"][str(frame)] = {
                 "actions": actions[0].tolist(),
                 "tactile": None if tac is None else tac[0].tolist(),
                 "inputs": {k: None if v is None else v.tolist() for k, v in inputs.items()},
             }
         _write(out / f"{name}.json", {"shapes": shapes, **expected})
-        real, _ = _official_vitacformer(source, use_tactile, {"hidden_dim": 512, "dim_feedforward": 3200, "enc_layers": 4, "dec_layers": 7, "nheads": 8})
+        real, _ = _official_vitacformer(
+            source,
+            use_tactile,
+            {"hidden_dim": 512, "dim_feedforward": 3200, "enc_layers": 4, "dec_layers": 7, "nheads": 8},
+        )
         _write(out / f"{name}_real_keys.json", _shapes(real))
 
 
 def act(source: Path, out: Path) -> None:
     """The original ACT: key lists, inputs, expected outputs for two frames of one episode."""
     sys.path[:0] = [str(source), str(source / "detr")]
-    sys.argv = [sys.argv[0], "--ckpt_dir", "x", "--policy_class", "ACT", "--task_name", "x", "--seed", "0", "--num_epochs", "1"]
+    sys.argv = [
+        sys.argv[0],
+        "--ckpt_dir",
+        "x",
+        "--policy_class",
+        "ACT",
+        "--task_name",
+        "x",
+        "--seed",
+        "0",
+        "--num_epochs",
+        "1",
+    ]
     import detr.models.backbone as backbone
 
     backbone.is_main_process = lambda: False
@@ -136,8 +178,17 @@ def act(source: Path, out: Path) -> None:
     from policy import ACTPolicy
 
     def build(sizes: dict):
-        return ACTPolicy({"num_queries": 100, "kl_weight": 10, "lr": 1e-4, "lr_backbone": 1e-5, "backbone": "resnet18",
-                          "camera_names": ACT_CAMERAS, **sizes}).eval()
+        return ACTPolicy(
+            {
+                "num_queries": 100,
+                "kl_weight": 10,
+                "lr": 1e-4,
+                "lr_backbone": 1e-5,
+                "backbone": "resnet18",
+                "camera_names": ACT_CAMERAS,
+                **sizes,
+            }
+        ).eval()
 
     policy = build(SMALL)
     shapes = _shapes(policy)
@@ -146,7 +197,9 @@ def act(source: Path, out: Path) -> None:
     synth.save_act(run, synth.seeded_state(shapes, SEED))
     (run / "policy_best.ckpt").unlink()  # tests rebuild the weights from the seed
     stats = pickle.loads((run / "dataset_stats.pkl").read_bytes())
-    episode = synth.write_act_episode(out / "act_data" / "episode_0.hdf5", cameras=tuple(ACT_CAMERAS), frames=12, seed=SEED, tactile=True)
+    episode = synth.write_act_episode(
+        out / "act_data" / "episode_0.hdf5", cameras=tuple(ACT_CAMERAS), frames=12, seed=SEED, tactile=True
+    )
     import h5py
 
     expected = {"policy_config": {**SMALL, "camera_names": ACT_CAMERAS}, "seed": SEED, "frames": {}}
@@ -161,7 +214,10 @@ def act(source: Path, out: Path) -> None:
             actions = raw * stats["action_std"] + stats["action_mean"]  # eval_bc's post_process
             expected["frames"][str(frame)] = {"actions": actions.tolist(), "tactile": None}
     _write(out / "act.json", {"shapes": shapes, **expected})
-    _write(out / "act_real_keys.json", _shapes(build({"hidden_dim": 512, "dim_feedforward": 3200, "enc_layers": 4, "dec_layers": 7, "nheads": 8})))
+    _write(
+        out / "act_real_keys.json",
+        _shapes(build({"hidden_dim": 512, "dim_feedforward": 3200, "enc_layers": 4, "dec_layers": 7, "nheads": 8})),
+    )
 
 
 def _write(path: Path, data: dict) -> None:

@@ -250,6 +250,7 @@ def _unknown_layout_message(raw: RawCheckpoint) -> str:
     """Say what was found, so that a user can tell a foreign architecture from a broken file."""
     sample = ", ".join(sorted(raw.state_dict)[:5])
     return (
-        f"{raw.weights_path.name} ({raw.source_format}): tensor names do not match the reference "
-        f"ViTacFormer/ACT layout (first keys: {sample}); convert it to {WEIGHTS} + {CONFIG}"
+        f"{raw.weights_path.name}: tensor names do not match the reference layouts vitaceval "
+        f"evaluates (its own {WEIGHTS} + {CONFIG}, official ViTacFormer format 2/3, original ACT); "
+        f"first keys: {sample}. vitaceval has no converter for other architectures"
     )

@@ -84,10 +84,15 @@ def open_dataset(path: str | Path) -> LeRobotDataset | ActHdf5Dataset:
         raise DatasetError(f"no dataset directory at {root}")
     if (root / "meta" / "info.json").exists():
         return LeRobotDataset(root)
+    from app.offline.official.dataset import ViTacFormerDataset, is_vitacformer_layout
+
+    if is_vitacformer_layout(root):
+        return ViTacFormerDataset(root)
     if any(root.glob("episode_*.hdf5")):
         return ActHdf5Dataset(root)
     raise UnknownDatasetFormatError(
-        f"{root} is neither a LeRobot v3 dataset (meta/info.json) nor ACT episode_N.hdf5 files"
+        f"{root} is neither a LeRobot v3 dataset (meta/info.json), ACT episode_N.hdf5 files, "
+        "nor official ViTacFormer episode files"
     )
 
 

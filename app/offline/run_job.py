@@ -73,9 +73,16 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one job spec; returns its result."""
     if spec["kind"] == "inspect":
         from app.offline.checkpoints import load_checkpoint
+        from app.offline.official.jobs import inspect_official
 
-        return load_checkpoint(spec["checkpoint"]).metadata()
+        return inspect_official(spec["checkpoint"]) or load_checkpoint(spec["checkpoint"]).metadata()
     from app.offline.evaluate import run_evaluation
+    from app.offline.official.cli import evaluate_official
+
+    episodes = spec.get("episodes")
+    official = evaluate_official(Path(spec["checkpoint"]), Path(spec["dataset"]), episodes, spec.get("stride"), 8)
+    if official is not None:
+        return official
 
     return run_evaluation(
         spec["checkpoint"],

@@ -26,6 +26,7 @@ from app.offline.normalization import (
     load_dataset_stats_pickle,
     load_normalization_json,
 )
+from app.offline.official.formats import recognise as recognise_official
 
 NATIVE_FORMAT = "vitaceval.policy"
 WEIGHTS, CONFIG = "model.safetensors", "config.json"
@@ -163,6 +164,11 @@ def _claims_from_policy_config(policy_config: Mapping[str, Any]) -> dict[str, An
 def _read_torch(path: Path) -> RawCheckpoint:
     """A .ckpt/.pth/.pt file: the ViTacFormer v3 dict or a raw state dict."""
     obj = load_torch_file(path)
+    if fmt := recognise_official(obj):
+        raise UnknownLayoutError(
+            f"{path.name} is an official {fmt} checkpoint; it runs through vitaceval's official path "
+            "(`vitaceval predict`, `vitaceval evaluate`, inspect jobs), not the native loader"
+        )
     files = {path.name: sha256_file(path)}
     sidecar = path.parent / CONFIG
     claims = _claims_from_native(read_json(sidecar)) if sidecar.exists() else {}
@@ -203,7 +209,10 @@ def _read_v3(
     """The official ViTacFormer dict: weights, policy_config, curriculum, normalisation files."""
     version = obj.get("format_version")
     if version != 3:
-        raise UnknownLayoutError(f"{path.name}: format_version {version!r}; only 3 is known")
+        raise UnknownLayoutError(
+            f"{path.name}: format_version {version!r} holding weights in neither vitaceval's layout "
+            "nor the official ViTacFormer one"
+        )
     merged = _claims_from_policy_config(obj.get("policy_config") or {})
     for section in ("model", "io"):
         merged[section].update(claims.get(section, {}))

@@ -20,7 +20,6 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 
-import cv2
 import h5py
 import numpy as np
 
@@ -96,6 +95,8 @@ def camera_image(file: h5py.File, key: str, frame: int) -> np.ndarray:
     data = np.asarray(file[key][min(frame, file[key].shape[0] - 1)])
     if data.ndim == 3:
         return data
+    import cv2  # only here: registering a dataset (web process) must not need it
+
     image = cv2.imdecode(data.astype(np.uint8), cv2.IMREAD_COLOR)
     if image is None:
         raise DatasetError(f"{key} frame {frame} is not a decodable image")

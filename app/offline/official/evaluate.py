@@ -92,7 +92,9 @@ def hold_still_l1(pred: Prediction, valid: np.ndarray) -> float:
     return float((err * valid).sum() / max(valid.sum(), 1))
 
 
-def _episode_row(ckpt: OfficialCheckpoint, dataset: Path, episode: int, stride: int, batch_size: int) -> tuple[dict, list[float]]:
+def _episode_row(
+    ckpt: OfficialCheckpoint, dataset: Path, episode: int, stride: int, batch_size: int
+) -> tuple[dict, list[float]]:
     """Metrics of one episode, and the seconds each window took."""
     path = ep.resolve_episode(dataset, episode, ckpt.config.family)
     _bind_cameras(ckpt, path)

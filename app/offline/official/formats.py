@@ -70,24 +70,33 @@ class OfficialCheckpoint:
         }
 
 
-def recognise(obj: Any) -> str | None:
-    """The official format of a loaded torch object, or None when it is not an official one."""
-    if isinstance(obj, Mapping) and "format_version" in obj and isinstance(obj.get("model"), Mapping):
-        version = obj["format_version"]
-        if version not in KNOWN_VERSIONS:
-            raise UnknownLayoutError(
-                f"ViTacFormer checkpoint with format_version {version!r}: vitaceval reads versions "
-                f"{', '.join(map(str, KNOWN_VERSIONS))} (what the official code writes today)"
-            )
-        return f"vitacformer-v{version}"
-    if not (isinstance(obj, Mapping) and obj and all(isinstance(v, torch.Tensor) for v in obj.values())):
+def official_family(keys: set[str]) -> str | None:
+    """``vitacformer`` or ``act`` when the tensor names are the official ones, else None."""
+    if "backbones.0.0.body.conv1.weight" not in keys:
         return None
-    keys = set(_strip(obj))
     if "transformer.encoder.layers.0.norm4.weight" in keys:
-        return "vitacformer-raw"
-    if "transformer.encoder.layers.0.norm2.weight" in keys and "backbones.0.0.body.conv1.weight" in keys:
-        return "act"
-    return None
+        return "vitacformer"
+    return "act" if "transformer.encoder.layers.0.norm2.weight" in keys else None
+
+
+def recognise(obj: Any) -> str | None:
+    """The official format of a loaded torch object, or None when its weights are not official."""
+    wrapped = isinstance(obj, Mapping) and "format_version" in obj and isinstance(obj.get("model"), Mapping)
+    state = obj["model"] if wrapped else obj
+    if not (isinstance(state, Mapping) and state and all(isinstance(v, torch.Tensor) for v in state.values())):
+        return None
+    family = official_family(set(_strip(state)))
+    if family is None:
+        return None
+    if not wrapped:
+        return "act" if family == "act" else "vitacformer-raw"
+    version = obj["format_version"]
+    if version not in KNOWN_VERSIONS:
+        raise UnknownLayoutError(
+            f"ViTacFormer checkpoint with format_version {version!r}: vitaceval reads versions "
+            f"{', '.join(map(str, KNOWN_VERSIONS))} (what the official imitate_episodes.py writes)"
+        )
+    return f"vitacformer-v{version}"
 
 
 def load_official(path: Path, obj: Any | None = None) -> OfficialCheckpoint:

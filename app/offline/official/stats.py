@@ -21,17 +21,19 @@ import torch
 
 from app.offline.errors import CheckpointError, CheckpointMismatchError
 from app.offline.hashing import sha256_file
+from app.offline.official.keys import (  # noqa: F401  (re-exported)
+    ACT_KEYS,
+    ACTION_KEYS,
+    ACTION_REL_KEYS,
+    GROUP_SIZES,
+    GROUPS,
+    NORMALIZER_FILE,
+    STATE_KEYS,
+    STATS_FILE,
+    TACTILE_KEY,
+    TACTILE_NEXT_KEY,
+)
 from app.offline.safe_pickle import safe_load_pickle
-
-STATS_FILE, NORMALIZER_FILE = "dataset_stats.pkl", "normalize.pkl"
-GROUPS = ("right_arm", "right_hand", "left_arm", "left_hand", "neck")
-GROUP_SIZES = (7, 21, 7, 21, 2)
-STATE_KEYS = tuple(f"/state/{g}/joint_angle" for g in GROUPS)
-ACTION_KEYS = tuple(f"/action/{g}/joint_angle" for g in GROUPS)
-ACTION_REL_KEYS = tuple(f"{k}/rel" for k in ACTION_KEYS)
-TACTILE_KEY = "/observe/tactile/total_force"
-TACTILE_NEXT_KEY = f"{TACTILE_KEY}/next"
-ACT_KEYS = ("qpos_mean", "qpos_std", "action_mean", "action_std")
 
 
 @dataclass(frozen=True)

@@ -140,7 +140,12 @@ def write_vitacformer_episode(path: Path, frames: int = 24, seed: int = 0) -> Pa
             height, width = (600, 700) if crop else (240, 320)
             data = file.create_dataset(name, (frames,), dtype=encoded)
             for t in range(frames):
-                data[t] = np.frombuffer(cv2.imencode(".jpg", _smooth_image(rng, height, width), [cv2.IMWRITE_JPEG_QUALITY, 70])[1].tobytes(), np.uint8)
+                data[t] = np.frombuffer(
+                    cv2.imencode(".jpg", _smooth_image(rng, height, width), [cv2.IMWRITE_JPEG_QUALITY, 70])[
+                        1
+                    ].tobytes(),
+                    np.uint8,
+                )
     return path
 
 

@@ -43,28 +43,52 @@ def _config(family: str, recorded: dict, tactile: bool = False) -> OfficialConfi
     pc = recorded["policy_config"]
     dims = {"action_dim": 14, "state_input_dim": 14} if family == "act" else {}
     return OfficialConfig(
-        family, hidden_dim=pc["hidden_dim"], ff_dim=pc["dim_feedforward"], enc_layers=pc["enc_layers"],
-        dec_layers=pc["dec_layers"], n_heads=pc["nheads"], tactile=tactile, camera_names=tuple(pc["camera_names"]), **dims,
+        family,
+        hidden_dim=pc["hidden_dim"],
+        ff_dim=pc["dim_feedforward"],
+        enc_layers=pc["enc_layers"],
+        dec_layers=pc["dec_layers"],
+        n_heads=pc["nheads"],
+        tactile=tactile,
+        camera_names=tuple(pc["camera_names"]),
+        **dims,
     )
 
 
 def _predict(app: typer.Typer, checkpoint: Path, dataset: Path, frame: int, out: Path) -> dict:
     """Run ``vitaceval predict`` and read its JSON."""
-    args = ["predict", "--checkpoint", str(checkpoint), "--dataset", str(dataset), "--episode", "0",
-            "--frame", str(frame), "--json", str(out)]
+    args = [
+        "predict",
+        "--checkpoint",
+        str(checkpoint),
+        "--dataset",
+        str(dataset),
+        "--episode",
+        "0",
+        "--frame",
+        str(frame),
+        "--json",
+        str(out),
+    ]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     return json.loads(out.read_text())
 
 
-@pytest.mark.parametrize(("name", "tactile", "version"), [("vitacformer_tactile", True, 3), ("vitacformer_notactile", False, 2)])
-def test_predict_matches_the_official_vitacformer(app: typer.Typer, tmp_path: Path, name: str, tactile: bool, version: int) -> None:
+@pytest.mark.parametrize(
+    ("name", "tactile", "version"), [("vitacformer_tactile", True, 3), ("vitacformer_notactile", False, 2)]
+)
+def test_predict_matches_the_official_vitacformer(
+    app: typer.Typer, tmp_path: Path, name: str, tactile: bool, version: int
+) -> None:
     recorded = _fixture(name)
     ours = OfficialPolicy(_config("vitacformer", recorded, tactile)).state_dict()
     assert {k: list(v.shape) for k, v in ours.items()} == recorded["shapes"]
     stats = __import__("pickle").loads((FIXTURES / "vitacformer_stats.pkl").read_bytes())
     state = synth.seeded_state(recorded["shapes"], recorded["seed"])
-    checkpoint = synth.save_vitacformer(tmp_path / "run", state, recorded["policy_config"], version=version, stats=stats)
+    checkpoint = synth.save_vitacformer(
+        tmp_path / "run", state, recorded["policy_config"], version=version, stats=stats
+    )
     for frame, expected in recorded["frames"].items():
         got = _predict(app, checkpoint, FIXTURES / "vitacformer_data", int(frame), tmp_path / "p.json")
         assert got["checkpoint"]["format"] == f"vitacformer-v{version}"
@@ -83,7 +107,9 @@ def test_predict_matches_the_original_act(app: typer.Typer, tmp_path: Path) -> N
     checkpoint = synth.save_act(run, synth.seeded_state(recorded["shapes"], recorded["seed"]))
     shutil.copy(FIXTURES / "act_run" / "dataset_stats.pkl", run / "dataset_stats.pkl")
     pc = recorded["policy_config"]
-    (run / "config.json").write_text(json.dumps({"policy_config": {"nheads": pc["nheads"], "camera_names": pc["camera_names"]}}))
+    (run / "config.json").write_text(
+        json.dumps({"policy_config": {"nheads": pc["nheads"], "camera_names": pc["camera_names"]}})
+    )
     for frame, expected in recorded["frames"].items():
         got = _predict(app, checkpoint, FIXTURES / "act_data", int(frame), tmp_path / "p.json")
         assert got["checkpoint"]["format"] == "act" and got["tactile"] is None
