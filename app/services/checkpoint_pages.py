@@ -151,6 +151,10 @@ def metric_pairs(report: dict[str, Any]) -> list[MetricPair]:
                        ("ee_rotation_l1", "End-effector rotation L1")):
         if model.get(key) is not None:
             pairs.append(MetricPair(label, model[key], model.get(f"{key}_std"), trivial.get(key)))
+    for key, label in (("temporal_ensemble_l1", "Action L1, temporal ensembling (joint units)"),
+                       ("query_frequency_l1", "Action L1, new chunk every query (joint units)")):
+        if model.get(key) is not None:
+            pairs.append(MetricPair(label, model[key], model.get(f"{key}_std"), trivial.get(key)))
     if model.get("tactile_l1") is not None:
         pairs.append(MetricPair("Future-tactile L1 (normalised)", model["tactile_l1"],
                                 model.get("tactile_l1_std"), trivial.get("tactile_l1")))
@@ -163,6 +167,8 @@ def verdict(pairs: list[MetricPair]) -> str:
     heads = [p.beats for p in pairs if p.label in ("Action L1 (normalised)",
                                                    "Future-tactile L1 (normalised)")]
     heads = [b for b in heads if b is not None]
+    if not heads:  # official checkpoints report joint units only
+        heads = [p.beats for p in pairs if p.label == "Action L1 (joint units)" and p.beats is not None]
     if not heads:
         return "unknown"
     if all(heads):

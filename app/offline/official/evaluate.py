@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from app.offline.files import load_torch_file
 from app.offline.official import episodes as ep
@@ -27,11 +28,19 @@ CPU_STRIDE = 10
 
 
 def open_official(path: Path) -> OfficialCheckpoint | None:
-    """The official checkpoint at ``path``, or None when the file is not one."""
-    if path.is_dir() or path.suffix not in (".ckpt", ".pth", ".pt"):
+    """The official checkpoint at ``path`` (a file, or a run directory's policy_best.ckpt), or None."""
+    if path.is_dir():
+        candidates = [path / "policy_best.ckpt"] + sorted(path.glob("*.ckpt"))
+        path = next((p for p in candidates if p.is_file()), path)
+    if not path.is_file() or path.suffix not in (".ckpt", ".pth", ".pt"):
         return None
     obj = load_torch_file(path)
-    return load_official(path, obj) if recognise(obj) else None
+    if not recognise(obj):
+        return None
+    ckpt = load_official(path, obj)
+    if torch.cuda.is_available():  # a Ray job that asked for a GPU got one
+        ckpt.policy.cuda()
+    return ckpt
 
 
 def _bind_cameras(ckpt: OfficialCheckpoint, episode: Path) -> None:
@@ -86,10 +95,10 @@ def _valid_steps(frames: list[int], chunk: int, length: int) -> np.ndarray:
     return (np.array(frames)[:, None] + np.arange(chunk)[None, :]) < length
 
 
-def hold_still_l1(pred: Prediction, valid: np.ndarray) -> float:
+def hold_still(pred: Prediction) -> Prediction:
     """The trivial predictor: every chunk step targets the current joint state."""
-    err = np.abs(pred.truth - pred.reference[:, None, :]).mean(-1)
-    return float((err * valid).sum() / max(valid.sum(), 1))
+    held = np.repeat(pred.reference[:, None, :], pred.truth.shape[1], axis=1)
+    return Prediction(pred.frames, held, None, pred.truth, pred.reference, pred.seconds_per_window)
 
 
 def _episode_row(
@@ -102,14 +111,11 @@ def _episode_row(
     frames = list(range(0, length, stride))
     pred = predict_frames(ckpt, path, frames, batch_size)
     valid = _valid_steps(frames, pred.actions.shape[1], length)
-    row = {
-        "episode": episode,
-        "frames": len(frames),
-        "action_l1_joint": chunk_l1(pred, valid),
-        "temporal_ensemble_l1": ensembled_l1(pred),
-        "query_frequency_l1": chunk_l1(pred, valid, stride),
-        "trivial_action_l1_joint": hold_still_l1(pred, valid),
-    }
+    row = {"episode": episode, "frames": len(frames)}
+    for prefix, p in (("", pred), ("trivial_", hold_still(pred))):
+        row[f"{prefix}action_l1_joint"] = chunk_l1(p, valid)
+        row[f"{prefix}temporal_ensemble_l1"] = ensembled_l1(p)
+        row[f"{prefix}query_frequency_l1"] = chunk_l1(p, valid, stride)
     return row, pred.seconds_per_window
 
 
@@ -145,7 +151,7 @@ def evaluate(
         "query_frequency": stride,
         "ensemble_k": ENSEMBLE_K,
         "metrics": metrics,
-        "trivial": {"action_l1_joint": mean("trivial_action_l1_joint")},
+        "trivial": {k: mean(f"trivial_{k}") for k in METRICS},
         "latency_ms": {
             "p50": float(np.percentile(seconds, 50) * 1000),
             "p95": float(np.percentile(seconds, 95) * 1000),

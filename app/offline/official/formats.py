@@ -182,9 +182,14 @@ def _check_heads(config: OfficialConfig) -> None:
 
 
 def build_and_load(config: OfficialConfig, state: Mapping[str, torch.Tensor]) -> OfficialPolicy:
-    """Our module tree, loaded with ``strict=True``; any difference is named."""
-    policy = OfficialPolicy(config)
-    state = {k if k.startswith("model.") else f"model.{k}": v for k, v in state.items()}
+    """Our module tree, loaded with ``strict=True``; any difference is named.
+
+    The tree is built on the meta device and takes the file's tensors (``assign=True``), so a
+    94M-value model is not initialised randomly only to be overwritten.
+    """
+    with torch.device("meta"):
+        policy = OfficialPolicy(config)
+    state = {(k if k.startswith("model.") else f"model.{k}"): v.to(torch.float32) for k, v in state.items()}
     expected = policy.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
@@ -200,5 +205,5 @@ def build_and_load(config: OfficialConfig, state: Mapping[str, torch.Tensor]) ->
             if items
         ]
         raise CheckpointMismatchError(f"weights do not fit the official {config.family} layout: " + "; ".join(parts))
-    policy.load_state_dict(state, strict=True)
+    policy.load_state_dict(state, strict=True, assign=True)
     return policy.eval()

@@ -198,7 +198,12 @@ def predict_frames(ckpt: OfficialCheckpoint, episode: Path, frames: list[int], b
 
 def _run(ckpt: OfficialCheckpoint, batch: dict[str, torch.Tensor]):  # noqa: ANN202
     """One forward pass; outputs in the dataset's action space."""
-    a_hat, tactile_hat = ckpt.policy(batch["state"], batch["images"], batch.get("tactile"))
+    device = next(ckpt.policy.parameters()).device
+    tactile = batch.get("tactile")
+    a_hat, tactile_hat = ckpt.policy(
+        batch["state"].to(device), batch["images"].to(device), None if tactile is None else tactile.to(device)
+    )
+    a_hat, tactile_hat = a_hat.cpu(), None if tactile_hat is None else tactile_hat.cpu()
     if ckpt.config.family == "act":
         act = ckpt.stats.act
         return torch.from_numpy(a_hat.numpy() * act["action_std"] + act["action_mean"]), None

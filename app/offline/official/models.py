@@ -208,13 +208,13 @@ class DetrVae(nn.Module):
         feats = self.input_proj(self.backbones[0][0].body(images.flatten(0, 1)))
         _, d, h, w = feats.shape
         src = feats.reshape(b, cams, d, h, w).permute(0, 2, 3, 1, 4).reshape(b, d, h, cams * w)
-        pos = sine_positions(h, w, d).to(feats.dtype).repeat(1, 1, 1, cams)
+        pos = sine_positions(h, w, d).to(feats).repeat(1, 1, 1, cams)
         return src, pos
 
     def forward(self, state: torch.Tensor, images: torch.Tensor, tactile: torch.Tensor | None = None):  # noqa: ANN201
         """Normalised action chunk (B, chunk, action_dim) and predicted tactile (B, 18, 120) or None."""
         src, pos = self.image_tokens(images)
-        latent = self.latent_out_proj(torch.zeros(state.shape[0], LATENT_DIM, dtype=state.dtype))
+        latent = self.latent_out_proj(torch.zeros(state.shape[0], LATENT_DIM, dtype=state.dtype, device=state.device))
         proprio = self.input_proj_robot_state(state)
         ape = self.additional_pos_embed.weight
         if not self.cfg.tactile:

@@ -150,7 +150,12 @@ def write_vitacformer_episode(path: Path, frames: int = 24, seed: int = 0) -> Pa
 
 
 def write_act_episode(
-    path: Path, cameras: tuple[str, ...] = ("top",), frames: int = 24, seed: int = 0, tactile: bool = False
+    path: Path,
+    cameras: tuple[str, ...] = ("top",),
+    frames: int = 24,
+    seed: int = 0,
+    tactile: bool = False,
+    size: tuple[int, int] = (96, 128),
 ) -> Path:
     """One ``episode_N.hdf5`` in tonyzhaozh/act's layout."""
     rng = np.random.default_rng(seed)
@@ -160,7 +165,7 @@ def write_act_episode(
         file["/observations/qvel"] = rng.normal(0, 0.1, (frames, 14))
         file["/action"] = rng.normal(0, 0.3, (frames, 14))
         for cam in cameras:
-            images = np.stack([_smooth_image(rng, 96, 128) for _ in range(frames)])
+            images = np.stack([_smooth_image(rng, *size) for _ in range(frames)])
             file.create_dataset(f"/observations/images/{cam}", data=images, compression="gzip")
         if tactile:
             file["/observations/tactile"] = rng.normal(0, 1, (frames, 60)).astype(np.float32)
