@@ -77,6 +77,7 @@ def save_vitacformer(
     *,
     version: int = 3,
     stats: dict | None = None,
+    extra: dict | None = None,
 ) -> Path:
     """A run directory as the official trainer leaves it; returns ``policy_best.ckpt``."""
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -90,6 +91,7 @@ def save_vitacformer(
         "policy_config": policy_config,
         "epoch": 0,
         "selection": "last",
+        **(extra or {}),
     }
     if version == 3:
         checkpoint["normalization"] = {

@@ -23,6 +23,7 @@ from app.offline.official.models import OfficialConfig, OfficialPolicy
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "official"
 TOLERANCE = 1e-5
+pytestmark = pytest.mark.slow  # about 4 s per case: ResNet-18 weights rebuilt from the seed
 
 
 @pytest.fixture(scope="module")
