@@ -6,6 +6,9 @@ Metrics per frame t (frames 0, s, 2s, … with stride s):
   chunks predicted at evaluated frames t_j ≤ t with t - t_j < chunk, oldest first,
   w_j = exp(-k j); its L1 against y_t[0];
 - query frequency q = s: each chunk executed open-loop for q steps, L1 over its first q steps.
+- future tactile (ViTacFormer with touch): L1 between the predicted next 18 tactile frames and
+  the dataset's, both normalised with the official ``…/next`` statistics.
+Each beside holding still: joint targets = the current state; touch = the current touch repeated.
 """
 
 from __future__ import annotations
@@ -116,6 +119,8 @@ def _episode_row(
         row[f"{prefix}action_l1_joint"] = chunk_l1(p, valid)
         row[f"{prefix}temporal_ensemble_l1"] = ensembled_l1(p)
         row[f"{prefix}query_frequency_l1"] = chunk_l1(p, valid, stride)
+    if pred.tactile_l1 is not None:
+        row["tactile_l1"], row["trivial_tactile_l1"] = float(pred.tactile_l1.mean()), float(pred.tactile_hold_l1.mean())
     return row, pred.seconds_per_window
 
 
@@ -140,7 +145,8 @@ def evaluate(
     def spread(key: str) -> float:
         return float(np.std([r[key] for r in rows]))
 
-    metrics = {k: mean(k) for k in METRICS} | {f"{k}_std": spread(k) for k in METRICS}
+    names = METRICS + (("tactile_l1",) if "tactile_l1" in rows[0] else ())
+    metrics = {k: mean(k) for k in names} | {f"{k}_std": spread(k) for k in names}
     return {
         "checkpoint": {"format": ckpt.format, "sha256": ckpt.sha256, "path": str(ckpt.path)},
         "source_format": ckpt.format,
@@ -151,7 +157,7 @@ def evaluate(
         "query_frequency": stride,
         "ensemble_k": ENSEMBLE_K,
         "metrics": metrics,
-        "trivial": {k: mean(f"trivial_{k}") for k in METRICS},
+        "trivial": {k: mean(f"trivial_{k}") for k in names},
         "latency_ms": {
             "p50": float(np.percentile(seconds, 50) * 1000),
             "p95": float(np.percentile(seconds, 95) * 1000),

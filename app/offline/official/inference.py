@@ -73,6 +73,8 @@ class Prediction:
     truth: np.ndarray
     reference: np.ndarray
     seconds_per_window: list[float]
+    tactile_l1: np.ndarray | None = None
+    tactile_hold_l1: np.ndarray | None = None
 
 
 def preprocess_camera(image: np.ndarray, name: str) -> np.ndarray:
@@ -127,7 +129,18 @@ def vitacformer_inputs(file: h5py.File, frame: int, ckpt: OfficialCheckpoint) ->
     if cfg.tactile:
         tactile = torch.from_numpy(_tactile_window(file, frame, cfg.tactile_frames))
         inputs["tactile"] = ckpt.stats.affine[TACTILE_KEY].normalize(tactile).reshape(-1)
+        inputs.update(_future_touch(file, frame, cfg.tactile_frames, tactile[-1, : tactile.shape[1] // 2], ckpt))
     return inputs
+
+
+def _future_touch(file: h5py.File, frame: int, frames: int, current: torch.Tensor, ckpt: OfficialCheckpoint) -> dict:
+    """The dataset's next ``frames`` tactile frames (abs + relative to the first, as the official
+    ``…/next`` target) and the hold-still guess (current touch repeated), both normalised."""
+    nxt = ckpt.stats.affine[TACTILE_NEXT_KEY]
+    future = np.concatenate([ep.plain_window(file, k, frame, range(frames)) for k in TACTILE_SENSORS], -1)
+    held = current.numpy()[None].repeat(frames, 0)
+    pack = lambda x: torch.from_numpy(np.concatenate([x, x - x[0]], -1))  # noqa: E731
+    return {"tactile_truth": nxt.normalize(pack(future)), "tactile_hold": nxt.normalize(pack(held))}
 
 
 def vitacformer_outputs(ckpt: OfficialCheckpoint, a_hat: torch.Tensor, reference: torch.Tensor, tactile_hat):  # noqa: ANN001, ANN201
@@ -170,7 +183,7 @@ def check_stats(ckpt: OfficialCheckpoint) -> None:
         return
     require_keys(ckpt.stats, STATE_KEYS + ACTION_REL_KEYS, GROUP_SIZES * 2)
     if ckpt.config.tactile:
-        require_keys(ckpt.stats, (TACTILE_KEY,), (ckpt.config.tactile_dim,))
+        require_keys(ckpt.stats, (TACTILE_KEY, TACTILE_NEXT_KEY), (ckpt.config.tactile_dim,) * 2)
 
 
 @torch.inference_mode()
@@ -178,7 +191,7 @@ def predict_frames(ckpt: OfficialCheckpoint, episode: Path, frames: list[int], b
     """Run the policy on frames of one episode, ``batch_size`` windows per forward pass."""
     check_stats(ckpt)
     build = act_inputs if ckpt.config.family == "act" else vitacformer_inputs
-    out: dict[str, list] = {"actions": [], "tactile": [], "truth": [], "reference": [], "seconds": []}
+    out: dict[str, list] = {k: [] for k in ("actions", "tactile", "truth", "reference", "seconds", "touch", "hold")}
     with h5py.File(episode, "r") as file:
         _check_frames(file, frames, ckpt)
         for start in range(0, len(frames), batch_size):
@@ -191,9 +204,13 @@ def predict_frames(ckpt: OfficialCheckpoint, episode: Path, frames: list[int], b
                 out[key].append(value.numpy())
             if tactile is not None:
                 out["tactile"].append(tactile.numpy())
+                predicted = ckpt.stats.affine[TACTILE_NEXT_KEY].normalize(tactile)
+                out["touch"].append((predicted - stacked["tactile_truth"]).abs().mean((1, 2)).numpy())
+                out["hold"].append((stacked["tactile_hold"] - stacked["tactile_truth"]).abs().mean((1, 2)).numpy())
     joined = {k: np.concatenate(out[k]) for k in ("actions", "truth", "reference")}
     tactile = np.concatenate(out["tactile"]) if out["tactile"] else None
-    return Prediction(frames, joined["actions"], tactile, joined["truth"], joined["reference"], out["seconds"])
+    touch = (np.concatenate(out["touch"]), np.concatenate(out["hold"])) if out["touch"] else (None, None)
+    return Prediction(frames, joined["actions"], tactile, joined["truth"], joined["reference"], out["seconds"], *touch)
 
 
 def _run(ckpt: OfficialCheckpoint, batch: dict[str, torch.Tensor]):  # noqa: ANN202
