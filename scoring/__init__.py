@@ -4,6 +4,7 @@ Pure and deterministic: it imports only the standard library, numpy, pandas, sci
 statsmodels, works on plain data, and takes every random seed explicitly.
 """
 
+from ._agreement import RankAgreement, rank_agreement
 from ._audit import AuditFinding, PublishedTable, audit_tables, load_paper_tables
 from ._benchmarks import (
     BUILTIN_BENCHMARKS,
@@ -62,6 +63,7 @@ __all__ = [
     "PowerResult",
     "Problem",
     "PublishedTable",
+    "RankAgreement",
     "Rate",
     "ScoringError",
     "Stage",
@@ -88,6 +90,7 @@ __all__ = [
     "newcombe_diff_ci",
     "parse_benchmark",
     "power_exact",
+    "rank_agreement",
     "read_trials_csv",
     "sample_size",
     "success_matrix",
