@@ -212,6 +212,22 @@ def trace_chart(frame: pd.DataFrame, *, title: str, y_title: str) -> go.Figure:
     return fig
 
 
+def agreement_chart(points: Sequence[Any], *, x_title: str, title: str) -> go.Figure:
+    """Each checkpoint's offline metric (x) against its real-robot HNS (y), labelled by name.
+
+    ``points``: objects with ``name``, ``offline``, ``hns`` and ``success``.
+    """
+    fig = go.Figure(go.Scatter(
+        x=[p.offline for p in points], y=[p.hns for p in points], mode="markers+text",
+        text=[p.name for p in points], textposition="top center",
+        customdata=[[p.success] for p in points], marker={"size": 10, "color": PALETTE[0]},
+        hovertemplate="<b>%{text}</b><br>offline %{x:.4f}<br>HNS %{y:.2f}<br>"
+                      "success %{customdata[0]:.0%}<extra></extra>"))
+    _layout(fig, title=title, height=340, yaxis={"title": "real-robot HNS"})
+    fig.update_xaxes(title=x_title, zeroline=False)
+    return fig
+
+
 def to_json(fig: go.Figure) -> str:
     """The figure as JSON that is safe inside a ``<script type="application/json">``."""
     return fig.to_json().replace("<", "\\u003c")

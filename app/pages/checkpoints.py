@@ -22,7 +22,7 @@ from app.pages._common import cache, checked_id, form_values, secret
 from app.pages._deps import PageReader, PageResearcher
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import checkpoint_pages, jobs, pages_support, registry
+from app.services import checkpoint_pages, jobs, offline_agreement, pages_support, registry
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 _CHUNK = 1024 * 1024
@@ -183,13 +183,20 @@ def _detail(request: Request, session: Session, user: User | None, checkpoint_id
     chosen = next((j for j in job_rows if j.id == job and j.result), None) \
         or checkpoint_pages.latest_report(job_rows)
     datasets = registry.list_datasets(session)
+    view = _report_view(chosen, episode)
+    agreements = offline_agreement.task_agreements(session, checkpoint_id=checkpoint_id, viewer=user,
+                                                   secret=secret(request), cache=cache(request))
+    for a in agreements:
+        if a.with_hns.spearman is not None:
+            view.setdefault("figures", {})[f"agreement-{a.task}"] = charts.to_json(charts.agreement_chart(
+                a.points, x_title=offline_agreement.OFFLINE_LABEL, title=f"{a.task_name}: offline vs robot"))
     return render(request, "checkpoints/detail.html", {
         "ck": ckpt, "jobs": job_rows, "datasets": datasets,
         "dataset_names": {d.id: d.name for d in datasets},
         "linked": checkpoint_pages.linked_results(session, checkpoint_id=checkpoint_id,
                                                   viewer=user, secret=secret(request),
                                                   cache=cache(request)),
-        **_report_view(chosen, episode), "values": values or {},
+        **view, "agreements": agreements, "values": values or {},
         "budget_ms": checkpoint_pages.LATENCY_BUDGET_MS, **errors,
     }, status_code=status_code)
 
