@@ -15,21 +15,45 @@ def test_offline_metric_against_robot_hns_across_checkpoints(client, db, sign_in
     csrf = sign_in("rhea")
     admin = users.create_user(db, username="owner", role="admin", password="owner-pass-1")
     # Three checkpoints: lower offline error goes with better graded trials, except C vs B.
-    setups = {"Alpha": (0.10, [(3, 3), (3, 3), (3, 2)]), "Bravo": (0.30, [(3, 1), (1, 0), (2, 0)]),
-              "Charlie": (0.20, [(1, 0), (1, 0), (0, 0)]), "Delta": (0.15, [(3, 2), (3, 3), (2, 1)])}
+    setups = {
+        "Alpha": (0.10, [(3, 3), (3, 3), (3, 2)]),
+        "Bravo": (0.30, [(3, 1), (1, 0), (2, 0)]),
+        "Charlie": (0.20, [(1, 0), (1, 0), (0, 0)]),
+        "Delta": (0.15, [(3, 2), (3, 3), (2, 1)]),
+    }
     ids = {}
     for name, (offline, scores) in setups.items():
-        policies.create_policy(db, actor=admin, data=PolicyCreate(benchmark="vitacformer", name=name,
-                                                                  role="baseline", family="test"))
+        policies.create_policy(
+            db, actor=admin, data=PolicyCreate(benchmark="vitacformer", name=name, role="baseline", family="test")
+        )
         ids[name] = int(upload(client, csrf, policy=name, name=f"{name}.pt").headers["location"].rsplit("/", 1)[1])
-        camp = campaigns.create_campaign(db, actor=admin, data=CampaignCreate(
-            task="peg_insertion", policy=name, planned_trials=3, checkpoint_id=ids[name]))
+        camp = campaigns.create_campaign(
+            db,
+            actor=admin,
+            data=CampaignCreate(task="peg_insertion", policy=name, planned_trials=3, checkpoint_id=ids[name]),
+        )
         for s1, s2 in scores:
-            trials.create_trial(db, actor=admin, data=TrialCreate(campaign_id=camp.id, scores=[
-                StageScoreBase(score=s1), StageScoreBase(score=s2)]))
-        db.add(Job(kind="evaluate", status="succeeded", progress=1.0, checkpoint_id=ids[name], spec={},
-                   result={"metrics": {"action_l1_joint": offline}, "trivial": {}, "episodes": [0],
-                           "latency_ms": {"p50": 10.0, "p95": 20.0}, "throughput": {"windows": 4, "episodes_per_s": 1.0}}))
+            trials.create_trial(
+                db,
+                actor=admin,
+                data=TrialCreate(campaign_id=camp.id, scores=[StageScoreBase(score=s1), StageScoreBase(score=s2)]),
+            )
+        db.add(
+            Job(
+                kind="evaluate",
+                status="succeeded",
+                progress=1.0,
+                checkpoint_id=ids[name],
+                spec={},
+                result={
+                    "metrics": {"action_l1_joint": offline},
+                    "trivial": {},
+                    "episodes": [0],
+                    "latency_ms": {"p50": 10.0, "p95": 20.0},
+                    "throughput": {"windows": 4, "episodes_per_s": 1.0},
+                },
+            )
+        )
     db.commit()
     board = client.get("/api/v1/tasks/peg_insertion/leaderboard", headers=make_user("viewer")).json()
     hns = {r["policy"]: r["hns"] for r in board["rows"]}
