@@ -170,7 +170,29 @@ def infer_config(
         camera_names=cameras,
     )
     _check_heads(config)
+    _check_claims(config, policy_config)
     return config, assumed
+
+
+_CLAIMS = {
+    "hidden_dim": "hidden_dim",
+    "dim_feedforward": "ff_dim",
+    "num_queries": "chunk_size",
+    "enc_layers": "enc_layers",
+    "dec_layers": "dec_layers",
+    "use_tactile": "tactile",
+}
+
+
+def _check_claims(config: OfficialConfig, policy_config: Mapping[str, Any]) -> None:
+    """What ``policy_config`` says must agree with the tensors (as the official loader insists)."""
+    wrong = [
+        f"{key}={policy_config[key]!r} but the weights have {getattr(config, ours)!r}"
+        for key, ours in _CLAIMS.items()
+        if key in policy_config and policy_config[key] != getattr(config, ours)
+    ]
+    if wrong:
+        raise CheckpointMismatchError("policy_config does not match the weights: " + "; ".join(wrong))
 
 
 def _check_heads(config: OfficialConfig) -> None:

@@ -133,3 +133,9 @@ def test_weights_that_do_not_fit_the_official_tree_are_named(tmp_path: Path) -> 
     state["transformer.encoder.layers.0.linear1.bias"] = torch.zeros(5)
     with pytest.raises(CheckpointMismatchError, match="reshaped: model.transformer.encoder.layers.0.linear1.bias"):
         open_official(synth.save_vitacformer(tmp_path, state, {"nheads": 2}))
+
+
+def test_a_policy_config_that_disagrees_with_the_weights_is_refused(tmp_path: Path) -> None:
+    path = synth.save_vitacformer(tmp_path, _small_state(tactile=False), {"nheads": 2, "use_tactile": True})
+    with pytest.raises(CheckpointMismatchError, match="use_tactile=True but the weights have False"):
+        open_official(path)
