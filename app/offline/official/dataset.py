@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
-
-import h5py
+from typing import TYPE_CHECKING
 
 from app.offline.datasets import DatasetRecord, Episode
 from app.offline.errors import IncompatibleDatasetError
 from app.offline.hashing import sha256_files
 from app.offline.official.episodes import episode_length, index_key, vitacformer_episodes
 from app.offline.official.keys import ACTION_KEYS, GROUP_SIZES, STATE_KEYS
+
+if TYPE_CHECKING:
+    import h5py
 
 TACTILE_PREFIX = "/observe/tactile/"
 CAMERA_PREFIX = "/observe/vision/"
@@ -19,6 +21,10 @@ CAMERA_PREFIX = "/observe/vision/"
 def is_vitacformer_layout(root: Path) -> bool:
     """Whether the directory holds episode files with the official state datasets."""
     files = vitacformer_episodes(root)
+    try:
+        import h5py
+    except ImportError:  # a service-only install: h5py comes with the offline extra
+        return False
     if not files:
         return False
     with h5py.File(files[0], "r") as file:
@@ -27,6 +33,8 @@ def is_vitacformer_layout(root: Path) -> bool:
 
 def _names(file: h5py.File) -> list[str]:
     """Every dataset path in an episode file."""
+    import h5py
+
     found: list[str] = []
     file.visititems(lambda name, obj: found.append("/" + name) if isinstance(obj, h5py.Dataset) else None)
     return found
@@ -42,6 +50,8 @@ class ViTacFormerDataset:
 
     def _record(self) -> DatasetRecord:
         """Lengths from each file; names and sizes from the first."""
+        import h5py
+
         lengths = {}
         for index, path in enumerate(self.paths):
             with h5py.File(path, "r") as file:

@@ -19,11 +19,14 @@ import os
 import re
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import h5py
 import numpy as np
 
 from app.offline.errors import DatasetError
+
+if TYPE_CHECKING:
+    import h5py
 
 _SKIPPED = ("features", "kinematic", "point", "stepmeta", "tactile", "anno")
 
@@ -127,6 +130,8 @@ def resolve_episode(dataset: Path, episode: int, family: str) -> Path:
 
 def act_cameras(path: Path) -> list[str]:
     """Camera names an ACT episode stores, in the file's order."""
+    import h5py
+
     with h5py.File(path, "r") as file:
         if "/observations/images" not in file:
             raise DatasetError(f"{path.name} has no /observations/images")
@@ -135,6 +140,8 @@ def act_cameras(path: Path) -> list[str]:
 
 def frame_count(path: Path, family: str) -> int:
     """Frames of an official episode."""
+    import h5py
+
     with h5py.File(path, "r") as file:
         if family == "act":
             return int(file["/observations/qpos"].shape[0])
