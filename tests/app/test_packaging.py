@@ -22,7 +22,7 @@ import httpx
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-OFFLINE = ("torch", "safetensors", "h5py", "pyarrow")
+OFFLINE = ("torch", "safetensors", "h5py", "opencv-python-headless", "pyarrow")
 
 
 @pytest.fixture(scope="module")
