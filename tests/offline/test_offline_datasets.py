@@ -120,15 +120,7 @@ def test_hdf5_episode_without_action_is_named(tmp_path: Path) -> None:
         open_dataset(act)
 
 
-def test_video_cameras_and_unknown_directories_are_refused(
-    tmp_path: Path, dataset_dir: Path
-) -> None:
-    copy = shutil.copytree(dataset_dir, tmp_path / "copy")
-    info = json.loads((copy / "meta/info.json").read_text())
-    info["features"]["observation.images.top"]["dtype"] = "video"
-    (copy / "meta/info.json").write_text(json.dumps(info))
-    with pytest.raises(DatasetError, match="stored as video"):
-        open_dataset(copy)
+def test_unknown_directories_are_refused(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     with pytest.raises(UnknownDatasetFormatError):
         open_dataset(tmp_path / "empty")

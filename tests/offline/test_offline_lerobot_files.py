@@ -1,0 +1,143 @@
+"""Reading datasets written by the real ``lerobot`` library, cameras as images and as videos.
+
+The fixtures under ``fixtures/`` were written once by lerobot 0.6.1 and 0.4.4 with
+``LeRobotDataset.create`` / ``add_frame`` / ``save_episode`` (``fixtures/make_lerobot_fixtures.py``
+says exactly how): four episodes of 30, 45, 60 and 38 frames at 30 fps, ``observation.state``
+(14), ``action`` (14), ``observation.tactile`` (60) and one 96 x 128 camera, stored as PNG
+images (``use_videos=False``) or as an AV1 video (``use_videos=True``, lerobot's default).
+``expected.npz`` holds what was given to ``add_frame``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from app.offline.datasets import open_dataset
+from app.offline.errors import DatasetError, MissingColumnsError
+
+FIXTURES = Path(__file__).parent / "fixtures"
+IMAGES = FIXTURES / "lerobot-0.6.1-images"
+VIDEOS = FIXTURES / "lerobot-0.6.1-videos"
+VIDEOS_044 = FIXTURES / "lerobot-0.4.4-videos"
+TOP = "observation.images.top"
+
+
+@pytest.fixture(scope="module")
+def expected() -> dict[str, np.ndarray]:
+    """What lerobot was given, per episode."""
+    data = np.load(FIXTURES / "expected.npz")
+    ends = np.cumsum(data["lengths"])
+    bounds = zip(ends - data["lengths"], ends, strict=True)
+    return {
+        episode: {k: data[k][lo:hi] for k in ("state", "action", "tactile", "images")}
+        for episode, (lo, hi) in enumerate(bounds)
+    }
+
+
+@pytest.mark.parametrize("root", [IMAGES, VIDEOS, VIDEOS_044], ids=lambda p: p.name)
+def test_lerobot_datasets_are_read_with_their_camera(root: Path, expected: dict) -> None:
+    record = open_dataset(root).record
+    assert (record.format, record.version, record.fps) == ("lerobot-v3", "v3.0", 30)
+    assert record.lengths == {0: 30, 1: 45, 2: 60, 3: 38}
+    assert (record.state_dim, record.action_dim, record.tactile_dim) == (14, 14, 60)
+    assert record.cameras == {"top": [96, 128, 3]} and record.missing == {}
+    episodes = open_dataset(root).load([3, 0], ["top"])
+    assert [e.index for e in episodes] == [3, 0]
+    for episode in episodes:
+        want = expected[episode.index]
+        np.testing.assert_array_equal(episode.state, want["state"])
+        np.testing.assert_array_equal(episode.tactile, want["tactile"])
+        assert episode.images["top"].shape == want["images"].shape
+
+
+def test_png_images_decode_to_the_exact_pixels(expected: dict) -> None:
+    for episode in open_dataset(IMAGES).load([0, 1, 2, 3], ["top"]):
+        np.testing.assert_array_equal(episode.images["top"], expected[episode.index]["images"])
+
+
+@pytest.mark.parametrize("root", [VIDEOS, VIDEOS_044], ids=lambda p: p.name)
+def test_each_video_frame_is_the_one_recorded_at_its_time(root: Path, expected: dict) -> None:
+    """AV1 is lossy: each frame is close to its own picture and far from its neighbours'."""
+    for episode in open_dataset(root).load([1, 2], ["top"]):
+        decoded = episode.images["top"].astype(np.int16)
+        truth = expected[episode.index]["images"].astype(np.int16)
+        own = np.abs(decoded - truth).mean(axis=(1, 2, 3))
+        before = np.abs(decoded[1:] - truth[:-1]).mean(axis=(1, 2, 3))
+        after = np.abs(decoded[:-1] - truth[1:]).mean(axis=(1, 2, 3))
+        assert own.max() < 8
+        assert np.all(own[1:] < before) and np.all(own[:-1] < after)
+
+
+def test_a_missing_video_file_is_named_not_a_crash(tmp_path: Path) -> None:
+    copy = shutil.copytree(VIDEOS, tmp_path / "copy")
+    shutil.rmtree(copy / "videos")
+    source = open_dataset(copy)
+    assert source.record.cameras == {}
+    assert "videos/observation.images.top/chunk-000/file-000.mp4 is missing" in (
+        source.record.missing[TOP]
+    )
+    assert len(source.load([0], [], tactile=True)[0]) == 30
+    with pytest.raises(MissingColumnsError, match=r"lacks observation.images.top \(declared as video"):
+        source.load([0], ["top"])
+
+
+def test_episode_metadata_without_video_columns_is_named(tmp_path: Path) -> None:
+    copy = shutil.copytree(VIDEOS, tmp_path / "copy")
+    path = copy / "meta/episodes/chunk-000/file-000.parquet"
+    table = pq.read_table(path)
+    pq.write_table(table.drop_columns([f"videos/{TOP}/from_timestamp"]), path)
+    missing = open_dataset(copy).record.missing[TOP]
+    assert "lacks videos/observation.images.top/from_timestamp" in missing
+
+
+def test_a_dropped_image_column_is_named(tmp_path: Path) -> None:
+    copy = shutil.copytree(IMAGES, tmp_path / "copy")
+    path = copy / "data/chunk-000/file-000.parquet"
+    pq.write_table(pq.read_table(path).drop_columns([TOP]), path)
+    source = open_dataset(copy)
+    assert source.record.missing == {TOP: "declared as image but not a column of the data files"}
+    with pytest.raises(MissingColumnsError, match="lacks observation.images.top"):
+        source.load([0], ["top"])
+
+
+def test_a_truncated_video_is_a_dataset_error(tmp_path: Path) -> None:
+    copy = shutil.copytree(VIDEOS, tmp_path / "copy")
+    video = copy / "videos/observation.images.top/chunk-000/file-000.mp4"
+    video.write_bytes(video.read_bytes()[: video.stat().st_size // 2])
+    with pytest.raises(DatasetError, match="observation.images.top"):
+        open_dataset(copy).load([3], ["top"])
+
+
+def test_frames_past_the_end_of_the_video_are_refused(tmp_path: Path) -> None:
+    copy = shutil.copytree(VIDEOS, tmp_path / "copy")
+    path = copy / "meta/episodes/chunk-000/file-000.parquet"
+    table = pq.read_table(path).to_pandas()
+    table[f"videos/{TOP}/from_timestamp"] = [0.0, 1.0, 2.5, 5.0]  # episode 3 runs past the end
+    table.to_parquet(path)
+    with pytest.raises(DatasetError, match="no frame within 33.2 ms of 5.7667 s"):
+        open_dataset(copy).load([3], ["top"])
+
+
+def test_a_video_path_outside_the_dataset_is_refused(tmp_path: Path) -> None:
+    copy = shutil.copytree(VIDEOS, tmp_path / "copy")
+    info = json.loads((copy / "meta/info.json").read_text())
+    for template in ("../../{video_key}.mp4", "videos/{video_key.__class__}.mp4"):
+        info["video_path"] = template
+        (copy / "meta/info.json").write_text(json.dumps(info))
+        with pytest.raises(DatasetError, match="video_path"):
+            open_dataset(copy)
+
+
+def test_older_lerobot_versions_are_refused_with_the_way_to_convert(tmp_path: Path) -> None:
+    copy = shutil.copytree(IMAGES, tmp_path / "copy")
+    info = json.loads((copy / "meta/info.json").read_text())
+    info["codebase_version"] = "v2.1"
+    (copy / "meta/info.json").write_text(json.dumps(info))
+    with pytest.raises(DatasetError, match="LeRobot v2.1 dataset.*convert_dataset_v21_to_v30"):
+        open_dataset(copy)
