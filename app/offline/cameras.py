@@ -16,6 +16,7 @@ one frame, whatever the length of the episode or the file.
 from __future__ import annotations
 
 import io
+import os
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -164,6 +165,7 @@ def encode_video(
     """Encode (H, W, 3) uint8 frames into an mp4 at ``fps``, yuv420p, lerobot's settings."""
     import av
 
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration otherwise
     path.parent.mkdir(parents=True, exist_ok=True)
     with av.open(str(path), "w") as container:
         stream = None

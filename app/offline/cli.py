@@ -24,6 +24,13 @@ class PolicyName(StrEnum):
     act_tactile = "act-tactile"
 
 
+class CameraStorage(StrEnum):
+    """How ``dataset synth --format lerobot`` stores cameras."""
+
+    video = "video"
+    image = "image"
+
+
 class DatasetFormat(StrEnum):
     """Layouts ``dataset synth`` can write."""
 
@@ -171,15 +178,22 @@ def synth(
     episodes: Annotated[int, typer.Option(min=1, help="Number of episodes.")] = 12,
     seed: Annotated[int, typer.Option(help="Seed of the random scenes.")] = 0,
     frames: Annotated[int, typer.Option(min=8, help="Frames per episode.")] = 64,
+    cameras: Annotated[
+        CameraStorage,
+        typer.Option(help="LeRobot cameras as AV1 videos (lerobot's default) or PNG images."),
+    ] = CameraStorage.video,
 ) -> None:
     """Write a small synthetic visuo-tactile dataset (touch depends on contact)."""
     from app.offline.synth import synthesize
 
     try:
-        synthesize(out, fmt=fmt.value, episodes=episodes, seed=seed, frames=frames)
+        synthesize(
+            out, fmt=fmt.value, episodes=episodes, seed=seed, frames=frames, cameras=cameras.value
+        )
     except (OSError, ValueError) as error:
         raise _fail(error) from None
-    typer.echo(f"wrote {episodes} episodes ({fmt.value}) to {out}")
+    stored = f", cameras as {cameras.value}s" if fmt is DatasetFormat.lerobot else ""
+    typer.echo(f"wrote {episodes} episodes ({fmt.value}{stored}) to {out}")
 
 
 def register(cli: typer.Typer) -> None:

@@ -1,9 +1,17 @@
-"""Writing a LeRobot v3 dataset: ``meta/info.json``, ``meta/episodes``, ``meta/tasks``,
-``meta/stats.json`` and frames in ``data/chunk-XXX/file-XXX.parquet``.
+"""Writing a LeRobot v3 dataset the way the ``lerobot`` library writes one (0.4.4 to 0.6.1).
 
-Cameras are ``uint8`` array features of shape (H, W, 3), each frame's pixels stored as one
-fixed-size binary value (row-major H x W x 3): no video or PNG decoding, and several times
-faster to read than a list column of single bytes.
+- ``data/chunk-000/file-NNN.parquet``: ``EPISODES_PER_FILE`` episodes per file, one row group
+  per episode, values as fixed-size float32 lists, ``timestamp`` float32, indices int64, and
+  the ``huggingface`` schema metadata ``datasets`` reads the column types from;
+- cameras as ``image`` (PNG bytes in a ``struct<bytes, path>`` column) or ``video`` (one AV1
+  mp4 per camera and data file under ``videos/<key>/chunk-000/``, lerobot's encoder settings,
+  episodes one after the other);
+- ``meta/episodes/chunk-000/file-000.parquet``: per episode its tasks, length, data and video
+  locations (``videos/<key>/from_timestamp`` ...) and ``stats/<feature>/<stat>``;
+- ``meta/tasks.parquet``: ``task_index`` indexed by the ``task`` string, as lerobot looks tasks up;
+- ``meta/stats.json``: min, max, mean, std, count and the quantiles q01, q10, q50, q90, q99 of
+  every feature (cameras per channel, scaled to [0, 1], shaped (3, 1, 1));
+- ``meta/info.json``: codebase version v3.0, fps, totals, path templates and the features.
 """
 
 from __future__ import annotations
@@ -17,9 +25,16 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from app.offline.cameras import VIDEO_CODEC, VIDEO_OPTIONS, encode_image, encode_video
+
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 EPISODES_PER_FILE = 8
 TASK = "grasp and lift the object"
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+VALUES = (("observation.state", "state"), ("action", "action"), ("observation.tactile", "tactile"))
+INDICES = ("frame_index", "episode_index", "index", "task_index")
+CAMERA_STORAGE = ("image", "video")
 
 
 class Demo(Protocol):
@@ -31,131 +46,258 @@ class Demo(Protocol):
     images: dict[str, np.ndarray]
 
 
-def _column(values: np.ndarray) -> pa.Array:
+def feature_stats(values: np.ndarray) -> dict[str, list]:
+    """Min, max, mean, std, count and quantiles (numpy's linear ones) over frames (axis 0)."""
+    data = values.reshape(len(values), -1).astype(np.float64)
+    stats = {"min": data.min(axis=0), "max": data.max(axis=0)}
+    stats.update(mean=data.mean(axis=0), std=data.std(axis=0))
+    stats.update(zip(QUANTILES, np.quantile(data, list(QUANTILES.values()), axis=0), strict=True))
+    return {**{k: v.tolist() for k, v in stats.items()}, "count": [len(values)]}
+
+
+def image_stats(frames: np.ndarray) -> dict[str, list]:
+    """The same over every pixel of (frames, H, W, C) uint8, per channel, scaled to [0, 1].
+
+    Counted exactly from each channel's histogram of the 256 levels; a quantile q is the
+    lowest level whose cumulative share reaches q. Values are shaped (C, 1, 1), as lerobot
+    shapes image statistics.
+    """
+    levels = np.arange(256) / 255.0
+    counts = np.stack(
+        [np.bincount(frames[..., c].ravel(), minlength=256) for c in range(frames.shape[-1])]
+    )
+    total = counts.sum(axis=1, keepdims=True)
+    mean = (counts * levels).sum(axis=1) / total[:, 0]
+    seen = counts > 0
+    cumulative = np.cumsum(counts, axis=1) / total
+    stats = {
+        "min": levels[seen.argmax(axis=1)],
+        "max": levels[255 - seen[:, ::-1].argmax(axis=1)],
+        "mean": mean,
+        "std": np.sqrt((counts * (levels - mean[:, None]) ** 2).sum(axis=1) / total[:, 0]),
+    }
+    for name, q in QUANTILES.items():
+        stats[name] = levels[(cumulative >= q - 1e-12).argmax(axis=1)]
+    return {**{k: v.reshape(-1, 1, 1).tolist() for k, v in stats.items()}, "count": [len(frames)]}
+
+
+def _column(values: np.ndarray, dtype: Any = pa.float32()) -> pa.Array:
     """Frames x values -> a fixed-size list column (one list per frame)."""
     flat = values.reshape(len(values), -1)
-    return pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1)), flat.shape[1])
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1), dtype), flat.shape[1])
 
 
-def _pixels(frames: np.ndarray) -> pa.Array:
-    """Frames x H x W x 3 uint8 -> one fixed-size binary value per frame."""
-    size = int(np.prod(frames.shape[1:]))
-    data = pa.py_buffer(np.ascontiguousarray(frames, dtype=np.uint8).tobytes())
-    return pa.Array.from_buffers(pa.binary(size), len(frames), [None, data])
+def _images(frames: np.ndarray, frame_index: np.ndarray) -> pa.Array:
+    """Frames x H x W x C uint8 -> ``struct<bytes, path>`` with PNG bytes, as ``datasets.Image``."""
+    paths = [f"frame-{i:06d}.png" for i in frame_index]
+    return pa.StructArray.from_arrays(
+        [pa.array([encode_image(f) for f in frames], pa.binary()), pa.array(paths, pa.string())],
+        names=["bytes", "path"],
+    )
+
+
+def _frames(demos: Sequence[Demo], attr: str) -> np.ndarray:
+    """One attribute of several demonstrations, frames concatenated."""
+    return np.concatenate([getattr(d, attr) for d in demos])
 
 
 def _frames_table(
-    demos: Sequence[Demo], first_episode: int, first_index: int, fps: int
+    demos: Sequence[Demo], first_episode: int, first_index: int, fps: int, cameras: str
 ) -> pa.Table:
-    """All frames of some demonstrations, in LeRobot's column layout."""
+    """All frames of some demonstrations, in lerobot's column layout."""
     lengths = [len(d.state) for d in demos]
-    columns: dict[str, pa.Array] = {
-        "observation.state": _column(np.concatenate([d.state for d in demos])),
-        "action": _column(np.concatenate([d.action for d in demos])),
-        "observation.tactile": _column(np.concatenate([d.tactile for d in demos])),
-    }
-    for cam in demos[0].images:
-        columns[f"observation.images.{cam}"] = _pixels(
-            np.concatenate([d.images[cam] for d in demos])
-        )
     frame_index = np.concatenate([np.arange(n) for n in lengths])
+    columns: dict[str, pa.Array] = {key: _column(_frames(demos, attr)) for key, attr in VALUES}
+    if cameras == "image":
+        for cam in demos[0].images:
+            frames = np.concatenate([d.images[cam] for d in demos])
+            columns[f"observation.images.{cam}"] = _images(frames, frame_index)
     columns["timestamp"] = pa.array((frame_index / fps).astype(np.float32))
     columns["frame_index"] = pa.array(frame_index.astype(np.int64))
-    columns["episode_index"] = pa.array(
-        np.repeat(np.arange(first_episode, first_episode + len(demos)), lengths).astype(np.int64)
-    )
+    episodes = np.arange(first_episode, first_episode + len(demos))
+    columns["episode_index"] = pa.array(np.repeat(episodes, lengths).astype(np.int64))
     columns["index"] = pa.array(np.arange(first_index, first_index + sum(lengths), dtype=np.int64))
     columns["task_index"] = pa.array(np.zeros(sum(lengths), np.int64))
     return pa.table(columns)
 
 
-def _features(demo: Demo, names: dict[str, list[str]]) -> dict[str, Any]:
-    """The ``features`` block of info.json."""
-    features: dict[str, Any] = {
-        key: {"dtype": "float32", "shape": [getattr(demo, attr).shape[1]], "names": names[key]}
-        for key, attr in (
-            ("observation.state", "state"),
-            ("action", "action"),
-            ("observation.tactile", "tactile"),
-        )
+def _hf_features(features: dict[str, Any]) -> dict[str, Any]:
+    """The ``datasets`` feature types of the data parquet (what lerobot's loader casts to)."""
+    out: dict[str, Any] = {}
+    for key, feature in features.items():
+        if feature["dtype"] == "video":
+            continue
+        if feature["dtype"] == "image":
+            out[key] = {"_type": "Image"}
+        elif feature["shape"] == [1]:
+            out[key] = {"dtype": feature["dtype"], "_type": "Value"}
+        else:
+            value = {"dtype": feature["dtype"], "_type": "Value"}
+            out[key] = {"feature": value, "length": feature["shape"][0], "_type": "List"}
+    return out
+
+
+def _write_frames(path: Path, table: pa.Table, features: dict[str, Any]) -> None:
+    """One parquet file, one row group per episode, with the ``huggingface`` metadata."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    metadata = {"huggingface": json.dumps({"info": {"features": _hf_features(features)}})}
+    table = table.replace_schema_metadata(metadata)
+    episodes = table.column("episode_index").to_numpy()
+    starts = np.flatnonzero(np.diff(episodes, prepend=-1))
+    with pq.ParquetWriter(path, table.schema, compression="snappy") as writer:
+        for start, stop in zip(starts, [*starts[1:], len(episodes)], strict=True):
+            writer.write_table(table.slice(start, stop - start))
+
+
+def _write_videos(
+    out: Path, demos: Sequence[Demo], file_index: int, fps: int
+) -> dict[str, list[float]]:
+    """One mp4 per camera for these demonstrations; returns each episode's start time (s)."""
+    lengths = np.array([len(d.state) for d in demos])
+    starts = (np.cumsum(lengths) - lengths) / fps
+    for cam in demos[0].images:
+        key = f"observation.images.{cam}"
+        path = out / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=file_index)
+        encode_video(path, (frame for d in demos for frame in d.images[cam]), fps)
+    return {cam: starts.tolist() for cam in demos[0].images}
+
+
+def _episode_row(
+    demo: Demo, episode: int, index: int, file_index: int, starts: dict[str, float], fps: int
+) -> dict[str, Any]:
+    """One row of ``meta/episodes``: where the episode is, and its statistics."""
+    length = len(demo.state)
+    row: dict[str, Any] = {
+        "episode_index": episode,
+        "tasks": [TASK],
+        "length": length,
+        "data/chunk_index": 0,
+        "data/file_index": file_index,
+        "dataset_from_index": index,
+        "dataset_to_index": index + length,
     }
-    for cam, frames in demo.images.items():
-        features[f"observation.images.{cam}"] = {
-            "dtype": "uint8",
-            "shape": list(frames.shape[1:]),
-            "names": ["height", "width", "channels"],
-        }
-    for key, dtype in (
-        ("timestamp", "float32"),
-        ("frame_index", "int64"),
-        ("episode_index", "int64"),
-        ("index", "int64"),
-        ("task_index", "int64"),
-    ):
-        features[key] = {"dtype": dtype, "shape": [1], "names": None}
-    return features
+    for cam, start in starts.items():
+        prefix = f"videos/observation.images.{cam}/"
+        row.update({prefix + "chunk_index": 0, prefix + "file_index": file_index})
+        row.update(
+            {prefix + "from_timestamp": start, prefix + "to_timestamp": start + length / fps}
+        )
+    for key, stats in _all_stats([demo], episode, index, fps).items():
+        row.update({f"stats/{key}/{name}": value for name, value in stats.items()})
+    row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+    return row
 
 
-def _stats(demos: Sequence[Demo]) -> dict[str, Any]:
-    """``meta/stats.json``: mean, std, min, max per numeric feature."""
-    stats = {}
-    for key, attr in (
-        ("observation.state", "state"),
-        ("action", "action"),
-        ("observation.tactile", "tactile"),
-    ):
-        values = np.concatenate([getattr(d, attr) for d in demos]).astype(np.float64)
-        stats[key] = {
-            name: getattr(np, name)(values, axis=0).tolist()
-            for name in ("mean", "std", "min", "max")
-        }
+def _all_stats(
+    demos: Sequence[Demo], first_episode: int, first_index: int, fps: int
+) -> dict[str, Any]:
+    """``feature_stats`` of every feature of some demonstrations, cameras and indices included."""
+    stats = {key: feature_stats(_frames(demos, attr)) for key, attr in VALUES}
+    for cam in demos[0].images:
+        frames = np.concatenate([d.images[cam] for d in demos])
+        stats[f"observation.images.{cam}"] = image_stats(frames)
+    lengths = [len(d.state) for d in demos]
+    frame_index = np.concatenate([np.arange(n) for n in lengths])
+    indices = {
+        "timestamp": frame_index / fps,
+        "frame_index": frame_index,
+        "episode_index": np.repeat(np.arange(first_episode, first_episode + len(demos)), lengths),
+        "index": np.arange(first_index, first_index + sum(lengths)),
+        "task_index": np.zeros(sum(lengths)),
+    }
+    stats.update({key: feature_stats(values) for key, values in indices.items()})
     return stats
 
 
+def _features(demo: Demo, names: dict[str, list[str]], cameras: str, fps: int) -> dict[str, Any]:
+    """The ``features`` block of info.json."""
+    features: dict[str, Any] = {
+        key: {"dtype": "float32", "shape": [getattr(demo, attr).shape[1]], "names": names[key]}
+        for key, attr in VALUES
+    }
+    for cam, frames in demo.images.items():
+        height, width, channels = frames.shape[1:]
+        feature = {
+            "dtype": cameras,
+            "shape": [height, width, channels],
+            "names": ["height", "width", "channels"],
+        }
+        if cameras == "video":
+            feature["info"] = _video_info(height, width, channels, fps)
+        features[f"observation.images.{cam}"] = feature
+    features["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
+    features.update({key: {"dtype": "int64", "shape": [1], "names": None} for key in INDICES})
+    return features
+
+
+def _video_info(height: int, width: int, channels: int, fps: int) -> dict[str, Any]:
+    """The ``info`` block lerobot gives a video feature."""
+    return {
+        "video.height": height,
+        "video.width": width,
+        "video.codec": "av1" if VIDEO_CODEC == "libsvtav1" else VIDEO_CODEC,
+        "video.pix_fmt": "yuv420p",
+        "video.is_depth_map": False,
+        "video.fps": fps,
+        "video.channels": channels,
+        "video.g": int(VIDEO_OPTIONS["g"]),
+        "video.crf": int(VIDEO_OPTIONS["crf"]),
+        "has_audio": False,
+    }
+
+
+def _write_tasks(meta: Path) -> None:
+    """``meta/tasks.parquet``: ``task_index`` with the task string as the (pandas) index."""
+    import pandas as pd
+
+    frame = pd.DataFrame({"task_index": [0]}, index=pd.Index([TASK], name="task"))
+    table = pa.Table.from_pandas(frame)
+    at = table.schema.get_field_index("task")
+    table = table.cast(table.schema.set(at, pa.field("task", pa.string())))  # not large_string
+    pq.write_table(table, meta / "tasks.parquet")
+
+
 def write_lerobot(
-    out: Path, demos: Sequence[Demo], *, fps: int, names: dict[str, list[str]]
+    out: Path,
+    demos: Sequence[Demo],
+    *,
+    fps: int,
+    names: dict[str, list[str]],
+    cameras: str = "video",
 ) -> None:
-    """Write every demonstration; episodes are packed ``EPISODES_PER_FILE`` to a data file."""
-    episode_rows: list[dict[str, Any]] = []
+    """Write every demonstration, cameras stored as ``image`` or ``video``."""
+    if cameras not in CAMERA_STORAGE:
+        raise ValueError(f"cameras are stored as image or video, not {cameras!r}")
+    features = _features(demos[0], names, cameras, fps)
+    rows: list[dict[str, Any]] = []
     index = 0
-    for file_index, start in enumerate(range(0, len(demos), EPISODES_PER_FILE)):
-        part = demos[start : start + EPISODES_PER_FILE]
-        path = out / DATA_PATH.format(chunk_index=0, file_index=file_index)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        table = _frames_table(part, start, index, fps)
-        pixels = [name for name in table.column_names if name.startswith("observation.images.")]
-        pq.write_table(
-            table, path, use_dictionary=[c for c in table.column_names if c not in pixels]
-        )
+    for file_index, first in enumerate(range(0, len(demos), EPISODES_PER_FILE)):
+        part = demos[first : first + EPISODES_PER_FILE]
+        table = _frames_table(part, first, index, fps, cameras)
+        _write_frames(out / DATA_PATH.format(chunk_index=0, file_index=file_index), table, features)
+        starts = _write_videos(out, part, file_index, fps) if cameras == "video" else {}
         for offset, demo in enumerate(part):
-            episode_rows.append(
-                {
-                    "episode_index": start + offset,
-                    "length": len(demo.state),
-                    "tasks": [TASK],
-                    "data/chunk_index": 0,
-                    "data/file_index": file_index,
-                    "dataset_from_index": index,
-                    "dataset_to_index": index + len(demo.state),
-                }
-            )
+            at = {cam: s[offset] for cam, s in starts.items()}
+            rows.append(_episode_row(demo, first + offset, index, file_index, at, fps))
             index += len(demo.state)
     meta = out / "meta"
     (meta / "episodes" / "chunk-000").mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pylist(episode_rows), meta / "episodes/chunk-000/file-000.parquet")
-    pq.write_table(pa.table({"task_index": [0], "task": [TASK]}), meta / "tasks.parquet")
+    pq.write_table(pa.Table.from_pylist(rows), meta / "episodes/chunk-000/file-000.parquet")
+    _write_tasks(meta)
     info = {
         "codebase_version": "v3.0",
         "robot_type": "synthetic-gripper",
-        "fps": fps,
         "total_episodes": len(demos),
         "total_frames": index,
         "total_tasks": 1,
         "chunks_size": 1000,
-        "data_path": DATA_PATH,
-        "video_path": None,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "fps": fps,
         "splits": {"train": f"0:{len(demos)}"},
-        "features": _features(demos[0], names),
+        "data_path": DATA_PATH,
+        "video_path": VIDEO_PATH if cameras == "video" else None,
+        "features": features,
     }
-    (meta / "info.json").write_text(json.dumps(info, indent=2) + "\n")
-    (meta / "stats.json").write_text(json.dumps(_stats(demos)) + "\n")
+    (meta / "info.json").write_text(json.dumps(info, indent=4) + "\n")
+    (meta / "stats.json").write_text(json.dumps(_all_stats(demos, 0, 0, fps), indent=4) + "\n")

@@ -219,8 +219,12 @@ def synthesize(
     height: int = 48,
     width: int = 64,
     fps: int = 10,
+    cameras: str = "image",
 ) -> Path:
-    """Write a synthetic dataset in LeRobot v3 (``lerobot``) or ACT (``act-hdf5``) layout."""
+    """Write a synthetic dataset in LeRobot v3 (``lerobot``) or ACT (``act-hdf5``) layout.
+
+    LeRobot cameras are stored as ``image`` (PNG, lossless) or ``video`` (AV1, lossy).
+    """
     rng = np.random.default_rng(seed)
     demos = [simulate_episode(rng, frames, height, width) for _ in range(episodes)]
     out = Path(out)
@@ -228,7 +232,7 @@ def synthesize(
     if fmt == "lerobot":
         from app.offline.lerobot_writer import write_lerobot
 
-        write_lerobot(out, demos, fps=fps, names=_names())
+        write_lerobot(out, demos, fps=fps, names=_names(), cameras=cameras)
     elif fmt == "act-hdf5":
         _write_act_hdf5(out, demos, fps)
     else:

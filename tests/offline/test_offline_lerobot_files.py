@@ -79,11 +79,14 @@ def test_a_missing_video_file_is_named_not_a_crash(tmp_path: Path) -> None:
     shutil.rmtree(copy / "videos")
     source = open_dataset(copy)
     assert source.record.cameras == {}
-    assert "videos/observation.images.top/chunk-000/file-000.mp4 is missing" in (
-        source.record.missing[TOP]
+    assert (
+        "videos/observation.images.top/chunk-000/file-000.mp4 is missing"
+        in (source.record.missing[TOP])
     )
     assert len(source.load([0], [], tactile=True)[0]) == 30
-    with pytest.raises(MissingColumnsError, match=r"lacks observation.images.top \(declared as video"):
+    with pytest.raises(
+        MissingColumnsError, match=r"lacks observation.images.top \(declared as video"
+    ):
         source.load([0], ["top"])
 
 
