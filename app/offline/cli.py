@@ -1,4 +1,4 @@
-"""Commands of the offline-evaluation area: ``train``, ``evaluate`` and ``dataset synth``.
+"""Commands of the offline-evaluation area: ``train``, ``evaluate``, ``dataset synth`` and ``inspect``.
 
 Imports of torch happen inside the command functions, so ``vitaceval --help`` stays light.
 Every command prints ``error: <one line>`` on stderr and exits 1 when it refuses its input.
@@ -196,10 +196,29 @@ def synth(
     typer.echo(f"wrote {episodes} episodes ({fmt.value}{stored}) to {out}")
 
 
+def inspect(
+    directory: Annotated[Path, typer.Argument(help="LeRobot v3 or ACT episode_N.hdf5 directory.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the description as JSON.")] = False,
+) -> None:
+    """Describe a dataset: format, episodes, features and their storage, decoders, statistics."""
+    from app.offline.errors import OfflineError
+    from app.offline.inspection import format_inspection, inspect_dataset
+
+    try:
+        report = inspect_dataset(directory)
+    except OfflineError as error:
+        raise _fail(error) from None
+    if as_json:
+        _write_json("-", report)
+    else:
+        typer.echo(format_inspection(report))
+
+
 def register(cli: typer.Typer) -> None:
     """Add this area's commands to the root command line."""
     cli.command("train")(train)
     cli.command("evaluate")(evaluate)
     datasets = typer.Typer(help="Datasets for offline evaluation.", no_args_is_help=True)
     datasets.command("synth")(synth)
+    datasets.command("inspect")(inspect)
     cli.add_typer(datasets, name="dataset")

@@ -155,6 +155,13 @@ def dataset_list(request: Request, session: SessionDep, user: PageReader):
     return _datasets(request, session, values={})
 
 
+@router.get("/datasets/{dataset_id}")
+def dataset_page(request: Request, dataset_id: int, session: SessionDep, user: PageReader):
+    """One dataset: format, episodes, features and their storage, as inspected on registration."""
+    row = registry.get_dataset(session, dataset_id=checked_id(dataset_id))
+    return render(request, "checkpoints/dataset.html", {"dataset": row})
+
+
 @router.post("/datasets")
 async def register_dataset(request: Request, session: SessionDep, user: PageResearcher):
     """Register a dataset folder (LeRobot v3 or ACT hdf5) under a storage root."""

@@ -172,12 +172,14 @@ def apply_inspection(session: Session, *, checkpoint_id: int, result: dict | Non
 def register_dataset(session: Session, *, settings: Settings, data: DatasetRegister,
                      actor: User | None) -> DatasetPublic:
     """Register a held-out dataset folder (LeRobot v3 or ACT hdf5): episodes and content hash."""
-    from app.offline.datasets import open_dataset  # numpy/pyarrow/h5py only, never torch
+    from app.offline.datasets import open_dataset  # numpy/pyarrow/h5py/av only, never torch
     from app.offline.errors import OfflineError
+    from app.offline.inspection import describe
 
     path = _allowed(settings, data.path, what="dataset")
     try:
-        rec = open_dataset(path).record
+        source = open_dataset(path)
+        rec, inspection = source.record, describe(source)
     except OfflineError as exc:
         raise InvalidData(f"cannot read the dataset at {path}: {exc}", code="bad_dataset") from None
     name = data.name or path.name
@@ -186,8 +188,9 @@ def register_dataset(session: Session, *, settings: Settings, data: DatasetRegis
     info = rec.to_dict()
     row = Dataset(name=name, path=str(path), format=rec.format, episodes=list(rec.episodes),
                   lengths=info["lengths"], content_hash=rec.content_hash,
-                  details={k: info[k] for k in ("state_dim", "action_dim", "tactile_dim",
-                                                 "cameras", "fps", "features") if k in info},
+                  details={**{k: info[k] for k in ("state_dim", "action_dim", "tactile_dim",
+                                                   "cameras", "fps", "features") if k in info},
+                           "inspection": inspection},
                   created_by_id=actor.id if actor else None)
     session.add(row)
     commit(session)

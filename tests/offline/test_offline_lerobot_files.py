@@ -144,3 +144,101 @@ def test_older_lerobot_versions_are_refused_with_the_way_to_convert(tmp_path: Pa
     (copy / "meta/info.json").write_text(json.dumps(info))
     with pytest.raises(DatasetError, match="LeRobot v2.1 dataset.*convert_dataset_v21_to_v30"):
         open_dataset(copy)
+
+
+def test_inspect_describes_storage_decoders_and_stats(tmp_path: Path) -> None:
+    from app.offline.inspection import inspect_dataset
+
+    report = inspect_dataset(VIDEOS)
+    assert (report["format"], report["version"], report["fps"]) == ("lerobot-v3", "v3.0", 30)
+    assert (report["episodes"], report["frames"], report["frames_per_episode"]) == (
+        4,
+        173,
+        [30, 60],
+    )
+    assert report["tasks"] == ["insert the peg", "twist the cap"]
+    features = {f["name"]: f for f in report["features"]}
+    assert features[TOP] | {"decoder": "?"} == {
+        "name": TOP,
+        "shape": [96, 128, 3],
+        "dtype": "video",
+        "storage": "video",
+        "codec": "av1",
+        "pix_fmt": "yuv420p",
+        "decoder": "?",
+    }
+    assert features["observation.tactile"]["storage"] == "column"
+    assert list(report["decoders"]) == ["video"] and "PyAV" in report["decoders"]["video"]
+    assert report["stats"]["observation.state"] == [
+        "count",
+        "max",
+        "mean",
+        "min",
+        "q01",
+        "q10",
+        "q50",
+        "q90",
+        "q99",
+        "std",
+    ]
+    assert report["content_hash"] == open_dataset(VIDEOS).record.content_hash
+    assert inspect_dataset(IMAGES)["decoders"].keys() == {"image"}
+
+
+def test_inspect_names_what_is_missing(tmp_path: Path) -> None:
+    from app.offline.inspection import format_inspection, inspect_dataset
+
+    copy = shutil.copytree(VIDEOS, tmp_path / "copy")
+    shutil.rmtree(copy / "videos")
+    report = inspect_dataset(copy)
+    assert list(report["missing"]) == [TOP] and report["decoders"] == {}
+    text = format_inspection(report)
+    assert "observation.images.top" in text and "MISSING: declared as video" in text
+
+
+@pytest.mark.slow
+def test_a_lerobot_video_dataset_inspects_trains_and_evaluates_from_the_cli(tmp_path: Path) -> None:
+    import typer
+    from typer.testing import CliRunner
+
+    from app.offline import cli as offline_cli
+
+    app = typer.Typer()
+    offline_cli.register(app)
+    runner = CliRunner()
+    shown = runner.invoke(app, ["dataset", "inspect", str(VIDEOS)])
+    assert shown.exit_code == 0, shown.output
+    assert "(lerobot-v3, v3.0)" in shown.output and "video (av1, yuv420p" in shown.output
+    data = json.loads(runner.invoke(app, ["dataset", "inspect", str(VIDEOS), "--json"]).output)
+    assert data["episodes"] == 4
+    args = [
+        "--dataset",
+        str(VIDEOS),
+        "--steps",
+        "2",
+        "--out",
+        str(tmp_path / "ck"),
+        "--episodes",
+        "0-2",
+    ]
+    trained = runner.invoke(app, ["train", "--policy", "act-tactile", "--batch-size", "8", *args])
+    assert trained.exit_code == 0, trained.output
+    spec = json.loads((tmp_path / "ck/config.json").read_text())
+    assert [(c["name"], c["height"], c["width"]) for c in spec["io"]["cameras"]] == [
+        ("top", 96, 128)
+    ]
+    result = runner.invoke(
+        app,
+        [
+            "evaluate",
+            "--checkpoint",
+            str(tmp_path / "ck"),
+            "--dataset",
+            str(VIDEOS),
+            "--json",
+            str(tmp_path / "r.json"),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["episodes"] == [3] and report["metrics"]["action_l1"] > 0
