@@ -42,35 +42,49 @@ def decoders() -> dict[str, str]:
     }
 
 
-def decode_images(values: Any, shape: list[int], key: str) -> np.ndarray:
-    """A ``struct<bytes, path>`` column -> (rows, H, W, C) uint8, decoded with Pillow."""
+def decode_images(
+    values: Any, shape: list[int], key: str, rows: np.ndarray | None = None
+) -> np.ndarray:
+    """Rows of a ``struct<bytes, path>`` column -> (rows, H, W, C) uint8, decoded with Pillow.
+
+    The column's encoded bytes are read in place, one picture at a time: nothing is copied
+    but the decoded pixels.
+    """
     import pyarrow as pa
 
-    array = values.combine_chunks() if isinstance(values, pa.ChunkedArray) else values
-    if not pa.types.is_struct(array.type) or array.type.get_field_index("bytes") < 0:
+    chunks = values.chunks if isinstance(values, pa.ChunkedArray) else [values]
+    if (
+        not chunks
+        or not pa.types.is_struct(chunks[0].type)
+        or chunks[0].type.get_field_index("bytes") < 0
+    ):
+        kind = chunks[0].type if chunks else "empty"
         raise DatasetError(
-            f"{key} is declared as image but its column is {array.type}, not struct<bytes, path>"
+            f"{key} is declared as image but its column is {kind}, not struct<bytes, path>"
         )
-    blobs = array.field("bytes")
-    out = np.empty((len(blobs), *shape), np.uint8)
-    for row, blob in enumerate(blobs):
-        data = blob.as_py()
+    blobs = [chunk.flatten()[chunks[0].type.get_field_index("bytes")] for chunk in chunks]
+    starts = np.cumsum([0, *(len(c) for c in chunks)])
+    wanted = np.arange(starts[-1]) if rows is None else np.asarray(rows)
+    out = np.empty((len(wanted), *shape), np.uint8)
+    for at, row in enumerate(wanted):
+        chunk = int(np.searchsorted(starts, row, side="right")) - 1
+        data = blobs[chunk][int(row - starts[chunk])].as_buffer()
         if data is None:
             raise DatasetError(
                 f"{key}: frame {row} has no embedded image bytes (only a path); "
                 "re-save the dataset with its images embedded in the parquet files"
             )
-        out[row] = decode_image(data, shape, key)
+        out[at] = decode_image(data, shape, key)
     return out
 
 
-def decode_image(data: bytes, shape: list[int], key: str) -> np.ndarray:
+def decode_image(data: Any, shape: list[int], key: str) -> np.ndarray:
     """One encoded picture -> (H, W, C) uint8; its size is checked before decoding."""
     from PIL import Image, UnidentifiedImageError
 
     height, width, channels = shape
     try:
-        with Image.open(io.BytesIO(data)) as image:
+        with Image.open(io.BytesIO(memoryview(data))) as image:
             if image.size != (width, height):
                 raise DatasetError(
                     f"{key}: an image is {image.size[0]}x{image.size[1]}, "

@@ -43,6 +43,7 @@ from app.offline.errors import DatasetError, MissingColumnsError
 CAMERA_DTYPES = ("image", "video")
 PATH_FIELDS = {"video_key", "chunk_index", "file_index", "episode_index"}
 VIDEO_COLUMNS = ("chunk_index", "file_index", "from_timestamp")
+IMAGE_BATCH = 128  # encoded pictures read at a time
 
 
 def storage(feature: dict[str, Any]) -> str:
@@ -228,7 +229,8 @@ class LeRobotDataset:
 
         require(self.record, cameras=cameras, tactile=tactile)
         keys = {name: self.cameras[name] for name in cameras}
-        in_columns = [k for k in keys.values() if k not in self.videos]
+        images = [k for k in keys.values() if storage(self.features[k]) == "image"]
+        in_columns = [k for k in keys.values() if k not in self.videos and k not in images]
         numeric = [STATE, ACTION, *(self.tactile_keys if tactile else [])]
         wanted = list(episodes)
         # Whole files with plain column reads: much faster than pyarrow's row filters.
@@ -239,14 +241,17 @@ class LeRobotDataset:
             else []
         )
         columns = ["episode_index", "frame_index", *times, *numeric, *in_columns]
-        table = pa.concat_tables([self._read(path, columns) for path in files])
+        tables = [self._read(path, columns) for path in files]
+        table = pa.concat_tables(tables)
         episode_index = table.column("episode_index").to_numpy()
         rows = np.flatnonzero(np.isin(episode_index, wanted))
         frame_index = table.column("frame_index").to_numpy()[rows]
         order = rows[np.lexsort((frame_index, episode_index[rows]))]
         arrays = {key: _column_array(table.column(key), self._shape(key))[order] for key in numeric}
         for key in in_columns:
-            arrays[key] = self._camera_column(table.column(key).take(pa.array(order)), key)
+            arrays[key] = _column_array(table.column(key), self._shape(key))[order]
+        for key in images:
+            arrays[key] = self._image_frames(key, files, [len(t) for t in tables], order)
         bounds = np.searchsorted(episode_index[order], [[e, e + 1] for e in wanted], side="left")
         spans = dict(zip(wanted, (slice(lo, hi) for lo, hi in bounds), strict=True))
         for key in keys.values():
@@ -254,11 +259,29 @@ class LeRobotDataset:
                 arrays[key] = self._video_frames(key, table, order, spans)
         return [self._episode(e, arrays, spans[e], tactile, keys) for e in wanted]
 
-    def _camera_column(self, column: Any, key: str) -> np.ndarray:
-        """An image or raw-pixel camera column (rows already chosen) -> (rows, H, W, C) uint8."""
-        if storage(self.features[key]) == "image":
-            return decode_images(column, self._shape(key), key)
-        return _column_array(column, self._shape(key))
+    def _image_frames(
+        self, key: str, files: list[Path], sizes: list[int], order: np.ndarray
+    ) -> np.ndarray:
+        """The chosen rows of an image camera, decoded file by file, batch by batch.
+
+        Pictures are decoded a batch at a time; pyarrow still buffers a row group (in lerobot's
+        files, one episode) of encoded pictures, about twice or three times their size.
+        """
+        import pyarrow.parquet as pq
+
+        out = np.empty((len(order), *self._shape(key)), np.uint8)
+        starts = np.cumsum([0, *sizes])
+        for path, low, high in zip(files, starts[:-1], starts[1:], strict=True):
+            at = np.flatnonzero((order >= low) & (order < high))
+            first = 0
+            with pq.ParquetFile(path, buffer_size=1 << 20, pre_buffer=False) as handle:
+                for batch in handle.iter_batches(batch_size=IMAGE_BATCH, columns=[key]):
+                    inside = at[(order[at] >= low + first) & (order[at] < low + first + len(batch))]
+                    if len(inside):
+                        rows = order[inside] - low - first
+                        out[inside] = decode_images(batch.column(0), self._shape(key), key, rows)
+                    first += len(batch)
+        return out
 
     def _video_frames(
         self, key: str, table: Any, order: np.ndarray, spans: dict[int, slice]
