@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from app.offline.arrow_columns import column_array
 from app.offline.cameras import decode_images, decode_video
 from app.offline.datasets import (
     ACTION,
@@ -247,9 +248,9 @@ class LeRobotDataset:
         rows = np.flatnonzero(np.isin(episode_index, wanted))
         frame_index = table.column("frame_index").to_numpy()[rows]
         order = rows[np.lexsort((frame_index, episode_index[rows]))]
-        arrays = {key: _column_array(table.column(key), self._shape(key))[order] for key in numeric}
+        arrays = {key: column_array(table.column(key), self._shape(key))[order] for key in numeric}
         for key in in_columns:
-            arrays[key] = _column_array(table.column(key), self._shape(key))[order]
+            arrays[key] = column_array(table.column(key), self._shape(key))[order]
         for key in images:
             arrays[key] = self._image_frames(key, files, [len(t) for t in tables], order)
         bounds = np.searchsorted(episode_index[order], [[e, e + 1] for e in wanted], side="left")
@@ -378,54 +379,6 @@ def _episodes_table(root: Path, columns: list[str]) -> Any:
         except (OSError, ValueError) as error:
             raise DatasetError(f"{path.relative_to(root)} cannot be read: {error}") from None
     return pa.concat_tables(tables)
-
-
-def _column_array(column: Any, shape: list[int]) -> np.ndarray:
-    """A (possibly nested) list column -> (rows, *shape) numpy array, without Python loops."""
-    import pyarrow as pa
-
-    array = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
-    rows = len(array)
-    if pa.types.is_fixed_size_binary(array.type) or pa.types.is_binary(array.type):
-        return _binary_array(array, shape)
-    while (
-        pa.types.is_list(array.type)
-        or pa.types.is_fixed_size_list(array.type)
-        or pa.types.is_large_list(array.type)
-    ):
-        array = array.flatten()
-    if pa.types.is_struct(array.type):
-        raise DatasetError(
-            f"a column holds {array.type}, but meta/info.json declares plain values of shape {shape}"
-        )
-    values = array.to_numpy(zero_copy_only=False)
-    per_row = int(np.prod(shape))
-    if values.size != rows * per_row:
-        raise DatasetError(
-            f"column {column!r:.40} has {values.size} values, expected {rows}x{shape}"
-        )
-    dtype = np.uint8 if values.dtype == np.uint8 else np.float32
-    return values.astype(dtype, copy=False).reshape(rows, *shape)
-
-
-def _binary_array(array: Any, shape: list[int]) -> np.ndarray:
-    """One binary value of raw uint8 pixels per row -> (rows, *shape), read in place."""
-    import pyarrow as pa
-
-    per_row, rows = int(np.prod(shape)), len(array)
-    if pa.types.is_fixed_size_binary(array.type):
-        sizes = np.array([array.type.byte_width])
-        start, stop = array.offset * per_row, (array.offset + rows) * per_row
-        data = array.buffers()[1]
-    else:
-        offsets = np.frombuffer(array.buffers()[1], np.int32)[
-            array.offset : array.offset + rows + 1
-        ]
-        sizes = np.diff(offsets)
-        start, stop, data = int(offsets[0]), int(offsets[-1]), array.buffers()[2]
-    if np.any(sizes != per_row):
-        raise DatasetError(f"binary pixel values are not all {per_row} bytes (shape {shape})")
-    return np.frombuffer(data, np.uint8)[start:stop].reshape(rows, *shape)
 
 
 __all__ = ["LeRobotDataset", "camera_key", "camera_name", "frame_shape", "storage"]

@@ -242,3 +242,38 @@ def test_a_lerobot_video_dataset_inspects_trains_and_evaluates_from_the_cli(tmp_
     assert result.exit_code == 0, result.output
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["episodes"] == [3] and report["metrics"]["action_l1"] > 0
+
+
+def _replace_pictures(root: Path, encode) -> None:
+    """Rewrite the image column's bytes with ``encode(bytes) -> bytes | None``."""
+    import pyarrow as pa
+
+    path = root / "data/chunk-000/file-000.parquet"
+    table = pq.read_table(path)
+    column = table.column(TOP).combine_chunks()
+    blobs = [encode(b) for b in column.field("bytes").to_pylist()]
+    images = pa.StructArray.from_arrays(
+        [pa.array(blobs, pa.binary()), column.field("path")], ["bytes", "path"]
+    )
+    at = table.schema.get_field_index(TOP)
+    pq.write_table(table.set_column(at, TOP, images), path)
+
+
+def test_jpeg_pictures_are_read_and_path_only_pictures_refused(tmp_path: Path, expected) -> None:
+    import io
+
+    from PIL import Image
+
+    def jpeg(data: bytes) -> bytes:
+        buffer = io.BytesIO()
+        Image.open(io.BytesIO(data)).save(buffer, format="JPEG", quality=95)
+        return buffer.getvalue()
+
+    copy = shutil.copytree(IMAGES, tmp_path / "jpeg")
+    _replace_pictures(copy, jpeg)
+    frames = open_dataset(copy).load([2], ["top"])[0].images["top"]
+    assert np.abs(frames.astype(int) - expected[2]["images"]).mean() < 4
+    bare = shutil.copytree(IMAGES, tmp_path / "bare")
+    _replace_pictures(bare, lambda data: None)
+    with pytest.raises(DatasetError, match="no embedded image bytes"):
+        open_dataset(bare).load([0], ["top"])
