@@ -5,7 +5,8 @@ The fixtures under ``fixtures/`` were written once by lerobot 0.6.1 and 0.4.4 wi
 says exactly how): four episodes of 30, 45, 60 and 38 frames at 30 fps, ``observation.state``
 (14), ``action`` (14), ``observation.tactile`` (60) and one 96 x 128 camera, stored as PNG
 images (``use_videos=False``) or as an AV1 video (``use_videos=True``, lerobot's default).
-``expected.npz`` holds what was given to ``add_frame``.
+``expected.npz`` holds what was given to ``add_frame``; ``lerobot_decoded_frames.json`` the
+hashes of the video frames as lerobot 0.6.1 itself decodes them (``check_with_lerobot.py``).
 """
 
 from __future__ import annotations
@@ -72,6 +73,17 @@ def test_each_video_frame_is_the_one_recorded_at_its_time(root: Path, expected: 
         after = np.abs(decoded[:-1] - truth[1:]).mean(axis=(1, 2, 3))
         assert own.max() < 8
         assert np.all(own[1:] < before) and np.all(own[:-1] < after)
+
+
+def test_video_frames_are_decoded_exactly_as_lerobot_decodes_them() -> None:
+    """``lerobot_decoded_frames.json``: lerobot 0.6.1's own reader (PyAV backend) on the fixture."""
+    import hashlib
+
+    reference = json.loads((FIXTURES / "lerobot_decoded_frames.json").read_text())
+    source = open_dataset(VIDEOS)
+    frames = np.concatenate([e.images["top"] for e in source.load([0, 1, 2, 3], ["top"])])
+    ours = [hashlib.sha256(f.tobytes()).hexdigest()[:16] for f in frames]
+    assert ours == reference["sha256"][TOP], f"differs from {reference['decoded_by']}"
 
 
 def test_a_missing_video_file_is_named_not_a_crash(tmp_path: Path) -> None:
