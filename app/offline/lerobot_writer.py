@@ -55,17 +55,24 @@ def feature_stats(values: np.ndarray) -> dict[str, list]:
     return {**{k: v.tolist() for k, v in stats.items()}, "count": [len(values)]}
 
 
-def image_stats(frames: np.ndarray) -> dict[str, list]:
-    """The same over every pixel of (frames, H, W, C) uint8, per channel, scaled to [0, 1].
+def pixel_histogram(frames: np.ndarray) -> np.ndarray:
+    """(frames, H, W, C) uint8 -> (C, 256) counts of each level per channel."""
+    channels = frames.shape[-1]
+    counts = [
+        np.bincount(np.ascontiguousarray(frames[..., c]).reshape(-1), minlength=256)
+        for c in range(channels)
+    ]
+    return np.stack(counts)
 
-    Counted exactly from each channel's histogram of the 256 levels; a quantile q is the
-    lowest level whose cumulative share reaches q. Values are shaped (C, 1, 1), as lerobot
-    shapes image statistics.
+
+def image_stats(counts: np.ndarray, frames: int) -> dict[str, list]:
+    """The same statistics over every pixel, per channel, scaled to [0, 1], from the histogram.
+
+    Exact from each channel's counts of the 256 levels (histograms of episodes add up); a
+    quantile q is the lowest level whose cumulative share reaches q. Values are shaped
+    (C, 1, 1), as lerobot shapes image statistics; ``count`` is the number of frames.
     """
     levels = np.arange(256) / 255.0
-    counts = np.stack(
-        [np.bincount(frames[..., c].ravel(), minlength=256) for c in range(frames.shape[-1])]
-    )
     total = counts.sum(axis=1, keepdims=True)
     mean = (counts * levels).sum(axis=1) / total[:, 0]
     seen = counts > 0
@@ -78,7 +85,7 @@ def image_stats(frames: np.ndarray) -> dict[str, list]:
     }
     for name, q in QUANTILES.items():
         stats[name] = levels[(cumulative >= q - 1e-12).argmax(axis=1)]
-    return {**{k: v.reshape(-1, 1, 1).tolist() for k, v in stats.items()}, "count": [len(frames)]}
+    return {**{k: v.reshape(-1, 1, 1).tolist() for k, v in stats.items()}, "count": [frames]}
 
 
 def _column(values: np.ndarray, dtype: Any = pa.float32()) -> pa.Array:
@@ -194,8 +201,9 @@ def _all_stats(
     """``feature_stats`` of every feature of some demonstrations, cameras and indices included."""
     stats = {key: feature_stats(_frames(demos, attr)) for key, attr in VALUES}
     for cam in demos[0].images:
-        frames = np.concatenate([d.images[cam] for d in demos])
-        stats[f"observation.images.{cam}"] = image_stats(frames)
+        counts = sum(pixel_histogram(d.images[cam]) for d in demos)
+        frames = sum(len(d.images[cam]) for d in demos)
+        stats[f"observation.images.{cam}"] = image_stats(counts, frames)
     lengths = [len(d.state) for d in demos]
     frame_index = np.concatenate([np.arange(n) for n in lengths])
     indices = {
