@@ -170,11 +170,12 @@ class LeRobotDataset:
             chunk, file, start = (
                 table.column(f"videos/{key}/{c}")[rows[episode]].as_py() for c in VIDEO_COLUMNS
             )
+            if chunk is None or file is None or start is None:
+                raise MissingColumnsError(f"meta/episodes gives no video for episode {episode}")
             path = self._video_path(key, int(chunk), int(file))
             if not path.is_file():
-                raise MissingColumnsError(
-                    f"declared as video but {path.relative_to(self.root)} is missing"
-                )
+                shown = path.relative_to(self.root.resolve())
+                raise MissingColumnsError(f"declared as video but {shown} is missing")
             located[episode] = (path, float(start))
         return located
 
@@ -351,10 +352,20 @@ def _read_info(root: Path) -> dict[str, Any]:
             f"{root} is a LeRobot {version or 'unversioned'} dataset; this reader needs v3.x: "
             "convert it with lerobot's convert_dataset_v21_to_v30"
         )
-    bad = [k for k, f in info["features"].items() if not isinstance(f, dict) or "dtype" not in f]
+    bad = [k for k, f in info["features"].items() if not _well_formed(f)]
     if bad:
-        raise DatasetError(f"{root}/meta/info.json: features {bad} have no dtype")
+        raise DatasetError(
+            f"{root}/meta/info.json: features {bad} need a dtype and a shape (a list of sizes)"
+        )
     return info
+
+
+def _well_formed(feature: Any) -> bool:
+    """A feature entry with a dtype string and a shape of non-negative integers."""
+    if not isinstance(feature, dict) or not isinstance(feature.get("dtype"), str):
+        return False
+    shape = feature.get("shape", [1])
+    return isinstance(shape, list) and all(isinstance(v, int) and v >= 0 for v in shape)
 
 
 def _episodes_table(root: Path, columns: list[str]) -> Any:

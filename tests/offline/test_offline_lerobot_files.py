@@ -289,3 +289,18 @@ def test_jpeg_pictures_are_read_and_path_only_pictures_refused(tmp_path: Path, e
     _replace_pictures(bare, lambda data: None)
     with pytest.raises(DatasetError, match="no embedded image bytes"):
         open_dataset(bare).load([0], ["top"])
+
+
+def test_malformed_metadata_is_a_dataset_error(tmp_path: Path) -> None:
+    copy = shutil.copytree(VIDEOS, tmp_path / "copy")
+    info = json.loads((copy / "meta/info.json").read_text())
+    info["features"]["action"]["shape"] = "fourteen"
+    (copy / "meta/info.json").write_text(json.dumps(info))
+    with pytest.raises(DatasetError, match=r"features \['action'\] need a dtype and a shape"):
+        open_dataset(copy)
+    shutil.copy(VIDEOS / "meta/info.json", copy / "meta/info.json")
+    path = copy / "meta/episodes/chunk-000/file-000.parquet"
+    table = pq.read_table(path).to_pandas()
+    table[f"videos/{TOP}/file_index"] = [0, 0, None, 0]
+    table.to_parquet(path)
+    assert open_dataset(copy).record.missing == {TOP: "meta/episodes gives no video for episode 2"}
