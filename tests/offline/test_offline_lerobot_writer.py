@@ -130,3 +130,22 @@ def test_video_cameras_read_back_close_to_the_pictures(tmp_path: Path) -> None:
         for cam in ("top", "wrist"):
             error = np.abs(a.images[cam].astype(int) - b.images[cam].astype(int)).mean()
             assert error < 6, (cam, error)
+
+
+@pytest.mark.parametrize("codec", ["libx264", "libsvtav1"])
+def test_frames_in_the_middle_of_a_video_are_found_by_time(tmp_path: Path, codec: str) -> None:
+    from app.offline.cameras import decode_video, encode_video, probe_video
+
+    frames = np.zeros((90, 64, 96, 3), np.uint8)
+    for t in range(90):  # a bar moving right, green rising: every frame differs
+        frames[t, :, t : t + 6] = 255
+        frames[t, :, :, 1] = 2 * t
+    path = tmp_path / "camera.mp4"
+    encode_video(path, iter(frames), 30, codec=codec)
+    assert probe_video(path)["codec"] == {"libx264": "h264", "libsvtav1": "av1"}[codec]
+    times = np.arange(37, 71) / 30  # an episode starting mid-file, between key frames
+    out = np.empty((len(times), 64, 96, 3), np.uint8)
+    decode_video(path, times, 30, out, "camera")
+    own = np.abs(out.astype(int) - frames[37:71]).mean(axis=(1, 2, 3))
+    before = np.abs(out[1:].astype(int) - frames[37:70]).mean(axis=(1, 2, 3))
+    assert own.max() < 8 and np.all(own[1:] < before)
