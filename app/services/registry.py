@@ -182,6 +182,10 @@ def register_dataset(session: Session, *, settings: Settings, data: DatasetRegis
         rec, inspection = source.record, describe(source)
     except OfflineError as exc:
         raise InvalidData(f"cannot read the dataset at {path}: {exc}", code="bad_dataset") from None
+    except ImportError as exc:
+        raise InvalidData(f"this server cannot read datasets: {exc.name or exc} is not installed; "
+                          "install the offline extra (pip install 'vitaceval[offline]') and restart it",
+                          code="offline_extra_missing") from None
     name = data.name or path.name
     if session.exec(select(Dataset).where(Dataset.name == name)).first() is not None:
         raise Conflict(f"a dataset named {name!r} exists; choose another name")

@@ -22,7 +22,8 @@ import httpx
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-OFFLINE = ("torch", "safetensors", "h5py", "pyarrow")
+OFFLINE = ("torch", "safetensors", "h5py", "pyarrow", "av", "pillow")
+MODULES = OFFLINE + ("pil",)  # Pillow is imported as PIL
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +47,7 @@ def light_venv(tmp_path_factory, wheel) -> Path:
         name = entry.name.lower()
         if name.startswith(("__editable__", "vitaceval", "_virtualenv")) or name.endswith(".pth"):
             continue
-        if any(re.match(rf"{pkg}([-_.].*)?$", name) for pkg in OFFLINE):
+        if any(re.match(rf"{pkg}([-_.].*)?$", name) for pkg in MODULES):
             continue
         (farm / entry.name).symlink_to(entry)
     py = base / "venv" / "bin" / "python"
