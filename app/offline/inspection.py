@@ -36,7 +36,8 @@ def describe(source: Any) -> dict[str, Any]:
         "content_hash": record.content_hash,
         "missing": dict(record.missing),
     }
-    details = _hdf5(source) if isinstance(source, ActHdf5Dataset) else _lerobot(source)
+    hdf5 = isinstance(source, ActHdf5Dataset) or getattr(source, "is_hdf5", False)
+    details = _hdf5(source) if hdf5 else _lerobot(source)
     return {**base, **details}
 
 

@@ -43,9 +43,11 @@ def _names(file: h5py.File) -> list[str]:
 class ViTacFormerDataset:
     """A directory of official ViTacFormer episodes; episode N is the N-th file in official order."""
 
+    is_hdf5 = True  # described like ACT's files: every array of the first episode
+
     def __init__(self, root: Path) -> None:
         self.root = root
-        self.paths = vitacformer_episodes(root)
+        self.paths = dict(enumerate(vitacformer_episodes(root)))
         self.record = self._record()
 
     def _record(self) -> DatasetRecord:
@@ -53,7 +55,7 @@ class ViTacFormerDataset:
         import h5py
 
         lengths = {}
-        for index, path in enumerate(self.paths):
+        for index, path in self.paths.items():
             with h5py.File(path, "r") as file:
                 lengths[index] = episode_length(file, STATE_KEYS[0])
         with h5py.File(self.paths[0], "r") as file:
@@ -65,7 +67,7 @@ class ViTacFormerDataset:
             format="vitacformer-hdf5",
             episodes=sorted(lengths),
             lengths=lengths,
-            content_hash=sha256_files(self.root, self.paths),
+            content_hash=sha256_files(self.root, self.paths.values()),
             state_dim=sum(GROUP_SIZES),
             action_dim=sum(GROUP_SIZES) if all(k in names for k in ACTION_KEYS) else 0,
             tactile_dim=3 * len(tactile),
