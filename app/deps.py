@@ -32,6 +32,15 @@ def get_session(request: Request) -> Iterator[Session]:
         yield session
 
 
+def get_secret(request: Request) -> str:
+    """The app's signing key (read once per process): it keys the blind codes."""
+    state = request.app.state
+    value = getattr(state, "secret", None)
+    if value is None:
+        value = state.secret = state.settings.secret()
+    return value
+
+
 def get_cache(request: Request) -> ResultCache:
     """The app's result cache."""
     return request.app.state.cache
@@ -40,6 +49,7 @@ def get_cache(request: Request) -> ResultCache:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
 CacheDep = Annotated[ResultCache, Depends(get_cache)]
+SecretDep = Annotated[str, Depends(get_secret)]
 
 
 def get_optional_user(request: Request, session: SessionDep) -> User | None:

@@ -163,10 +163,11 @@ def export_trials(
     policy: Annotated[str | None, typer.Option(help="Only this policy.")] = None,
 ) -> None:
     """Export stored trials as the tidy CSV."""
-    from app.services import imports
+    from app.services import campaigns, imports
 
     with _session(get_settings()) as session, _errors():
-        text = imports.export_trials_csv(session, benchmark=benchmark, task=task, policy=policy)
+        text = imports.export_trials_csv(session, benchmark=benchmark, task=task, policy=policy,
+                                         viewer=campaigns.OPERATOR)
     if output is None:
         sys.stdout.write(text)
     else:

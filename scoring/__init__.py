@@ -19,9 +19,22 @@ from ._errors import (
     TrialDataError,
     UnknownNameError,
 )
-from ._export import FORMATS, ExportOptions, export, latex_escape
+from ._export import ExportOptions, latex_escape
+from ._registry import (
+    FORMAT_SPECS,
+    FORMATS,
+    TABLE_SPECS,
+    TABLES,
+    FormatSpec,
+    TableSpec,
+    build_table,
+    export,
+    format_for_extension,
+    format_spec,
+    table_spec,
+)
 from ._rubric import MAX_SCORE, Benchmark, Criterion, Penalty, Policy, Stage, Task
-from ._scores import CellSummary, Rate, summarize, trial_results
+from ._scores import CellSummary, Rate, stage_funnel, summarize, trial_results
 from ._stats import (
     PowerResult,
     bootstrap_mean_ci,
@@ -34,10 +47,8 @@ from ._stats import (
     wilson_interval,
 )
 from ._tables import (
-    TABLES,
     Table,
     ablation,
-    build_table,
     leaderboard,
     long_horizon,
     success_matrix,
@@ -49,14 +60,17 @@ __all__ = [
     "BUILTIN_BENCHMARKS",
     "DEFAULT_BENCHMARK",
     "FORMATS",
+    "FORMAT_SPECS",
     "MAX_SCORE",
     "TABLES",
+    "TABLE_SPECS",
     "AuditFinding",
     "Benchmark",
     "BenchmarkError",
     "CellSummary",
     "Criterion",
     "ExportOptions",
+    "FormatSpec",
     "Penalty",
     "Policy",
     "PowerResult",
@@ -66,6 +80,7 @@ __all__ = [
     "ScoringError",
     "Stage",
     "Table",
+    "TableSpec",
     "Task",
     "TaskScores",
     "TrialDataError",
@@ -79,6 +94,8 @@ __all__ = [
     "compare_rates",
     "exact_test_pvalue",
     "export",
+    "format_for_extension",
+    "format_spec",
     "holm_adjust",
     "latex_escape",
     "leaderboard",
@@ -90,8 +107,10 @@ __all__ = [
     "power_exact",
     "read_trials_csv",
     "sample_size",
+    "stage_funnel",
     "success_matrix",
     "summarize",
+    "table_spec",
     "task_detail",
     "trial_results",
     "wilson_interval",

@@ -12,7 +12,6 @@ import pandas as pd
 from ._errors import UnknownNameError
 from ._tables import Column, Table
 
-FORMATS = ("csv", "latex", "md", "json")
 HIGHLIGHTS = ("bold", "paper", "none")
 _LATEX_SPECIAL = {
     "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
@@ -45,21 +44,10 @@ class ExportOptions:
     comment: bool = True
 
 
-def export(table: Table, fmt: str, **options) -> str:
-    """The table in ``fmt`` (csv, latex, md, json); see :class:`ExportOptions` for options."""
-    opts = ExportOptions(**options)
+def check_options(opts: ExportOptions) -> None:
+    """Refuse an unknown highlight style before anything is rendered."""
     if opts.highlight not in HIGHLIGHTS:
         raise UnknownNameError("highlight", opts.highlight, list(HIGHLIGHTS))
-    if fmt == "json":
-        return json.dumps({"rows": table.rows, "meta": table.meta}, indent=2, ensure_ascii=False,
-                          allow_nan=False) + "\n"
-    if fmt == "csv":
-        return _csv(table, opts)
-    if fmt == "latex":
-        return _latex(table, opts)
-    if fmt == "md":
-        return _markdown(table, opts)
-    raise UnknownNameError("format", fmt, list(FORMATS))
 
 
 def display_frame(table: Table, opts: ExportOptions) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -108,8 +96,16 @@ def provenance_comment(table: Table) -> str:
 # --- formats ---------------------------------------------------------------------------------
 
 
-def _csv(table: Table, opts: ExportOptions) -> str:
-    frame = table.frame.copy()
+def render_json(table: Table, opts: ExportOptions) -> str:
+    """``{"rows": [...], "meta": {...}}``, unrounded."""
+    return json.dumps({"rows": table.rows, "meta": table.meta}, indent=2, ensure_ascii=False,
+                      allow_nan=False) + "\n"
+
+
+def render_csv(table: Table, opts: ExportOptions) -> str:
+    """The table's frame; counts (``n``, ``k``, ``*:n``, ``*:k``) are whole numbers even where
+    a cell is missing."""
+    frame = _whole_counts(table.frame.copy())
     if not opts.ci:
         frame = frame[[c for c in frame.columns if "ci_low" not in c and "ci_high" not in c]]
     if opts.digits is not None:
@@ -120,7 +116,8 @@ def _csv(table: Table, opts: ExportOptions) -> str:
     return (f"# {provenance_comment(table)}\n" if opts.comment else "") + body
 
 
-def _latex(table: Table, opts: ExportOptions) -> str:
+def render_latex(table: Table, opts: ExportOptions) -> str:
+    """booktabs LaTeX through pandas' Styler, best cells highlighted."""
     text, best = display_frame(table, opts)
     styler = text.style.hide(axis="index").format(escape="latex").format_index(
         escape="latex", axis=1)
@@ -139,7 +136,8 @@ def _latex(table: Table, opts: ExportOptions) -> str:
     return head + body
 
 
-def _markdown(table: Table, opts: ExportOptions) -> str:
+def render_markdown(table: Table, opts: ExportOptions) -> str:
+    """A Markdown table (best cells in bold)."""
     text, best = display_frame(table, opts)
     text = text.map(lambda s: s.replace("|", "\\|"))
     text.columns = [c.replace("|", "\\|") for c in text.columns]
@@ -152,6 +150,14 @@ def _markdown(table: Table, opts: ExportOptions) -> str:
 
 
 # --- cells -----------------------------------------------------------------------------------
+
+
+def _whole_counts(frame: pd.DataFrame) -> pd.DataFrame:
+    for c in frame.columns:
+        if str(c).split(":")[-1] in ("n", "k", "interventions") and \
+                pd.api.types.is_float_dtype(frame[c]):
+            frame[c] = frame[c].astype("Int64")
+    return frame
 
 
 def _row_header(table: Table) -> str:

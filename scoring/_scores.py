@@ -182,3 +182,29 @@ def _num(x: float) -> float | None:
     """JSON has no NaN: missing numbers become null."""
     x = float(x)
     return None if np.isnan(x) else x
+
+
+def stage_funnel(trials: TrialSet, task: str) -> pd.DataFrame:
+    """Share of each policy's trials of ``task`` that reached each stage.
+
+    A trial reached stage i when its effective score there is ≥ 1; ``share = k / n`` with k
+    such trials of the policy's n. Columns: ``policy``, ``stage`` (1-based), ``name``,
+    ``share``, ``k``, ``n`` (whole numbers); empty when the task has no trials.
+    """
+    columns = ["policy", "stage", "name", "share", "k", "n"]
+    if task not in trials.blocks:
+        return pd.DataFrame(columns=columns)
+    per_trial = trial_results(trials)
+    per_trial = per_trial[per_trial["task"] == task]
+    stages = trials.benchmark.task(task).stages
+    reached = per_trial[[f"s{i + 1}" for i in range(len(stages))]].ge(1)
+    reached.columns = range(1, len(stages) + 1)
+    k = reached.groupby(per_trial["policy"], sort=False).sum()
+    n = per_trial.groupby("policy", sort=False).size()
+    long = k.stack().rename("k").reset_index()
+    long.columns = ["policy", "stage", "k"]
+    long["k"] = long["k"].astype(int)
+    long["n"] = long["policy"].map(n).astype(int)
+    long["share"] = long["k"] / long["n"]
+    long["name"] = long["stage"].map(lambda i: stages[i - 1].name)
+    return long[columns]

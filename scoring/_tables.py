@@ -1,4 +1,5 @@
-"""The paper's tables, built once from trial data and rendered by :mod:`scoring._export`.
+"""The paper's tables, built once from trial data and rendered by :mod:`scoring._export`;
+:mod:`scoring._registry` names them.
 
 Every builder returns a :class:`Table`: ``cells`` (one :class:`CellSummary` per task × policy
 with table-specific ``extra`` keys), ``frame`` (a numeric DataFrame whose columns each
@@ -14,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pandas as pd
 
-from ._errors import ScoringError, UnknownNameError
+from ._errors import ScoringError
 from ._rubric import Benchmark, Task
 from ._scores import CellSummary, interval_methods, summarize
 from ._stats import (
@@ -29,7 +30,6 @@ from ._stats import (
 )
 from ._trials import TrialSet
 
-TABLES = ("success-matrix", "task-detail", "long-horizon", "ablation")
 ALPHA = 0.05
 
 
@@ -62,25 +62,6 @@ class Table:
     def rows(self) -> list[dict]:
         """JSON-ready rows, one per (task, policy) cell, unrounded."""
         return [c.to_dict() for c in self.cells]
-
-
-def build_table(
-    name: str, trials: TrialSet, *, task: str | None = None, tasks: Sequence[str] | None = None,
-    policies: Sequence[str] | None = None, reference: str | None = None,
-    criterion: str = "success", intervals: bool = True, confidence: float = CONFIDENCE,
-    n_resamples: int = N_RESAMPLES, seed: int = 0,
-) -> Table:
-    """Build one of :data:`TABLES` from validated trials."""
-    opts = dict(intervals=intervals, confidence=confidence, n_resamples=n_resamples, seed=seed)
-    if name == "success-matrix":
-        return success_matrix(trials, tasks=tasks, policies=policies, criterion=criterion, **opts)
-    if name == "task-detail":
-        return task_detail(trials, task=_one_task(trials, task, "short"), policies=policies, **opts)
-    if name == "long-horizon":
-        return long_horizon(trials, task=_one_task(trials, task, "long"), policies=policies, **opts)
-    if name == "ablation":
-        return ablation(trials, reference=reference, tasks=tasks, criterion=criterion, **opts)
-    raise UnknownNameError("table", name, list(TABLES))
 
 
 def success_matrix(

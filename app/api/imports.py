@@ -68,12 +68,13 @@ async def import_trials(
 
 @router.get("/exports/trials", response_class=Response,
             responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}}})
-def export_trials(session: SessionDep, cache: CacheDep, _: Reader,
+def export_trials(session: SessionDep, cache: CacheDep, user: Reader,
                   benchmark: OptionalSlug = None, task: OptionalSlug = None,
                   policy: PolicyName = None):
-    """Stored trials as the tidy CSV; importing it elsewhere gives the same rows back."""
+    """Stored trials as the tidy CSV; importing it elsewhere gives the same rows back.
+    Tasks with an open blind campaign are left out for graders and viewers."""
     body = imports.export_trials_csv(session, benchmark=benchmark, task=task, policy=policy,
-                                     cache=cache)
+                                     cache=cache, viewer=user)
     return Response(content=body, media_type="text/csv; charset=utf-8",
                     headers={"Content-Disposition": 'attachment; filename="trials.csv"'})
 

@@ -61,10 +61,11 @@ def task_history(slug: SlugPath, session: SessionDep, _: Reader):
 
 @router.get("/{slug}/leaderboard", responses={200: {"content": {"application/json": {}}}})
 def leaderboard(
-    slug: SlugPath, session: SessionDep, cache: CacheDep, _: Reader,
+    slug: SlugPath, session: SessionDep, cache: CacheDep, user: Reader,
     criterion: Annotated[str | None, Query(pattern=SLUG_PATTERN)] = None,
 ):
     """Policies ranked on one task: n, HNS with its BCa interval, success k/n with its Wilson
-    interval, and whether each is tied with the best (Holm-adjusted exact test)."""
-    out = results.leaderboard(session, task=slug, criterion=criterion, cache=cache)
+    interval, and whether each is tied with the best (Holm-adjusted exact test). 403 for
+    graders and viewers while a blind campaign of the task is open."""
+    out = results.leaderboard(session, task=slug, criterion=criterion, cache=cache, viewer=user)
     return Response(content=out.body, media_type=out.media_type)

@@ -53,8 +53,11 @@ class CampaignUpdate(SQLModel):
 class CampaignPublic(CampaignBase):
     id: int
     task: str
-    policy: str | None = Field(description="Hidden (null) from graders in a blind campaign.")
-    checkpoint_id: int | None
+    policy: str | None = Field(description="Null for graders and viewers while the campaign "
+                                           "is blind and open.")
+    code: str | None = Field(default=None, description="A blind campaign's code: graders see "
+                                                       "'Policy {code}'.")
+    checkpoint_id: int | None = Field(description="Null while the policy is hidden.")
     n_trials: int
     version: int
     created_at: datetime

@@ -24,7 +24,7 @@ from app.pages._common import checked_id, form_values
 from app.pages._deps import PageAdmin, PageUser
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import benchmarks, history, pages_support, policies, tasks, users
+from app.services import benchmarks, history, policies, results, tasks, users
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
@@ -33,8 +33,8 @@ router = APIRouter(route_class=PageRoute, include_in_schema=False)
 def admin_home(request: Request, session: SessionDep, user: PageAdmin):
     """Where the admin pages start."""
     return render(request, "admin/index.html", {
-        "n_tasks": len(pages_support.task_rows(session)),
-        "n_policies": len(pages_support.policy_choices(session)),
+        "n_tasks": len(results.task_rows(session, viewer=user)),
+        "n_policies": len(policies.policy_choices(session)),
         "n_users": users.list_users(session, limit=1)[1],
     })
 
@@ -242,7 +242,7 @@ def _tasks_page(request, session, *, values: dict, error: str | None = None,
                 status_code: int = 200):
     bench_rows, _ = benchmarks.list_benchmarks(session, limit=100)
     return render(request, "admin/tasks.html", {
-        "tasks": pages_support.task_rows(session), "benchmarks": bench_rows, "values": values,
+        "tasks": results.task_rows(session, viewer=request.state.user), "benchmarks": bench_rows, "values": values,
         "error": error}, status_code=status_code)
 
 

@@ -16,7 +16,7 @@ from app.pages._deps import PageReader, PageResearcher
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import campaigns as campaign_service
-from app.services import pages_support, trials
+from app.services import grading, planning, policies, results, trials
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 Rate = Annotated[float, Query(ge=0, le=1)]
@@ -28,8 +28,9 @@ def campaign_list(request: Request, session: SessionDep, user: PageReader,
                   status: str = "open", task: str | None = None):
     """Campaigns with their progress; open ones first."""
     chosen = status if status in ("open", "frozen", "all") else "open"
-    rows = pages_support.campaign_rows(session, viewer=user, secret=secret(request),
-                                       status=None if chosen == "all" else chosen, task=task)
+    rows, _ = campaign_service.campaign_rows(session, viewer=user, secret=secret(request),
+                                             status=None if chosen == "all" else chosen,
+                                             task=task)
     return render(request, "campaigns/list.html", {"rows": rows, "status": chosen, "task": task})
 
 
@@ -37,7 +38,7 @@ def campaign_list(request: Request, session: SessionDep, user: PageReader,
 def planner(_: PageReader, p_a: Rate = 0.9, p_b: Rate = 0.5,
             n: Annotated[int, Query(ge=1, le=100_000)] = 10):
     """The power planner: power at n trials per arm and the n that 80% power needs."""
-    return JSONResponse(pages_support.power_plan(p_a=p_a, p_b=p_b, n=n).to_dict())
+    return JSONResponse(planning.power_plan(p_a=p_a, p_b=p_b, n=n).to_dict())
 
 
 @router.get("/campaigns/new")
@@ -80,15 +81,15 @@ async def create_campaign(request: Request, session: SessionDep, user: PageResea
 def campaign_page(request: Request, campaign_id: int, session: SessionDep, user: PageReader,
                   offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0):
     """Progress, the trials so far (HNS and criteria from the server) and freeze / reopen."""
-    row = pages_support.campaign_row(session, campaign_id=checked_id(campaign_id),
-                                     viewer=user, secret=secret(request))
+    row = campaign_service.campaign_row(session, campaign_id=checked_id(campaign_id),
+                                        viewer=user, secret=secret(request))
     items, total = trials.list_trials(session, viewer=user, campaign_id=row.id, offset=offset,
                                       limit=PAGE)
-    outcomes = pages_support.trial_outcomes(session, task_slug=row.task, items=items,
-                                            cache=cache(request))
+    outcomes = grading.trial_outcomes(session, task_slug=row.task, items=items, viewer=user,
+                                      cache=cache(request))
     return render(request, "campaigns/detail.html", {
         "c": row, "outcomes": outcomes, "total": total, "offset": offset, "page": PAGE,
-        "criteria": list(outcomes[0].criteria) if outcomes else [],
+        "criteria": list(outcomes[0].criteria or {}) if outcomes else [],
     })
 
 
@@ -112,11 +113,11 @@ def _form(request: Request, session, *, values: dict, p_a: float = 0.9, p_b: flo
           n: int | None = None, plan: bool = False, error: str | None = None,
           status_code: int = 200):
     n = n or _int(str(values.get("planned_trials") or 10), "planned trials", default=10)
-    tasks = pages_support.task_rows(session)
+    tasks = results.task_rows(session, viewer=request.state.user)
     return render(request, "campaigns/new.html", {
-        "values": values, "tasks": tasks, "policies": pages_support.policy_choices(session),
+        "values": values, "tasks": tasks, "policies": policies.policy_choices(session),
         "error": error, "p_a": p_a, "p_b": p_b, "n": n,
-        "plan": pages_support.power_plan(p_a=p_a, p_b=p_b, n=n) if plan else None,
+        "plan": planning.power_plan(p_a=p_a, p_b=p_b, n=n) if plan else None,
     }, status_code=status_code)
 
 

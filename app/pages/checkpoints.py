@@ -22,7 +22,7 @@ from app.pages._common import cache, checked_id, form_values, secret
 from app.pages._deps import PageReader, PageResearcher
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import checkpoint_pages, jobs, pages_support, registry
+from app.services import checkpoints, jobs, policies, registry, results
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 _CHUNK = 1024 * 1024
@@ -33,7 +33,7 @@ MAX_EPISODES = 100_000
 def checkpoint_list(request: Request, session: SessionDep, user: PageReader):
     """Registered checkpoints per policy: aliases, format, inspection, size, sha256."""
     return render(request, "checkpoints/list.html",
-                  {"groups": checkpoint_pages.checkpoint_groups(session)})
+                  {"groups": checkpoints.checkpoint_groups(session)})
 
 
 @router.get("/checkpoints/new")
@@ -124,7 +124,7 @@ async def launch_evaluation(request: Request, checkpoint_id: int, session: Sessi
                                 dataset_id=_int(values["dataset_id"], "dataset") or 0,
                                 episodes=_episodes(values["episodes"]),
                                 allow_training_episodes=values["allow_training_episodes"])
-        checkpoint_pages.refuse_training_episodes(session, data=data)
+        checkpoints.refuse_training_episodes(session, data=data)
         job = jobs.enqueue_evaluation(session, settings=request.app.state.settings, data=data,
                                       actor=user)
     except (AppError, ValidationError) as exc:
@@ -181,16 +181,16 @@ def _detail(request: Request, session: Session, user: User | None, checkpoint_id
     ckpt = registry.get_checkpoint_file(session, checkpoint_id=checkpoint_id)
     job_rows = jobs.list_jobs(session, checkpoint_id=checkpoint_id, kind="evaluate")
     chosen = next((j for j in job_rows if j.id == job and j.result), None) \
-        or checkpoint_pages.latest_report(job_rows)
+        or checkpoints.latest_report(job_rows)
     datasets = registry.list_datasets(session)
     return render(request, "checkpoints/detail.html", {
         "ck": ckpt, "jobs": job_rows, "datasets": datasets,
         "dataset_names": {d.id: d.name for d in datasets},
-        "linked": checkpoint_pages.linked_results(session, checkpoint_id=checkpoint_id,
+        "linked": checkpoints.linked_results(session, checkpoint_id=checkpoint_id,
                                                   viewer=user, secret=secret(request),
                                                   cache=cache(request)),
         **_report_view(chosen, episode), "values": values or {},
-        "budget_ms": checkpoint_pages.LATENCY_BUDGET_MS, **errors,
+        "budget_ms": checkpoints.LATENCY_BUDGET_MS, **errors,
     }, status_code=status_code)
 
 
@@ -199,8 +199,8 @@ def _report_view(job, episode: int | None) -> dict[str, Any]:
     if job is None:
         return {"report_job": None}
     report = job.result
-    pairs = checkpoint_pages.metric_pairs(report)
-    trace = checkpoint_pages.trace_of(report, episode)
+    pairs = checkpoints.metric_pairs(report)
+    trace = checkpoints.trace_of(report, episode)
     figures = {}
     if trace is not None:
         ep = trace["episode"]
@@ -212,15 +212,15 @@ def _report_view(job, episode: int | None) -> dict[str, Any]:
             charts.trace_frame(trace, "action"), y_title="action (joint units)",
             title=f"Episode {ep}: recorded vs predicted action (first chunk step)"))
     return {"report_job": job, "report": report, "pairs": pairs,
-            "verdict": checkpoint_pages.verdict(pairs), "trace": trace, "figures": figures,
+            "verdict": checkpoints.verdict(pairs), "trace": trace, "figures": figures,
             "trace_episodes": [t["episode"] for t in report.get("traces") or []]}
 
 
 def _new_form(request: Request, session: Session, *, values: dict, status_code: int = 200,
               **errors: str):
     return render(request, "checkpoints/new.html", {
-        "values": values, "policies": pages_support.policy_choices(session),
-        "tasks": pages_support.task_rows(session),
+        "values": values, "policies": policies.policy_choices(session),
+        "tasks": results.task_rows(session, viewer=request.state.user),
         "roots": [str(r) for r in request.app.state.settings.allowed_roots()],
         "max_bytes": request.app.state.settings.max_checkpoint_bytes, **errors,
     }, status_code=status_code)
@@ -251,7 +251,7 @@ def _weights_name(files: list[UploadFile]) -> str:
 def _policy(session: Session, policy_id: str) -> tuple[str, str]:
     """(policy name, benchmark name) of the policy chosen in a form."""
     pid = _int(policy_id, "policy")
-    for p in pages_support.policy_choices(session):
+    for p in policies.policy_choices(session):
         if p["id"] == pid:
             return p["name"], p["benchmark"]
     raise InvalidData("choose the policy this checkpoint belongs to")

@@ -17,7 +17,7 @@ from app.pages._common import cache, checked_id, secret
 from app.pages._deps import PageGrader
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import pages_support, trials
+from app.services import grading, trials
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 _DETAILS = ("initial_condition", "video_url", "notes", "station")
@@ -27,8 +27,8 @@ _DETAILS = ("initial_condition", "video_url", "notes", "station")
 def grade_form(request: Request, campaign_id: int, session: SessionDep, user: PageGrader,
                saved: int | None = None):
     """The grading form for the next trial of a campaign."""
-    ctx = pages_support.grading_context(session, campaign_id=checked_id(campaign_id), viewer=user,
-                                        secret=secret(request))
+    ctx = grading.grading_context(session, campaign_id=checked_id(campaign_id), viewer=user,
+                                  secret=secret(request))
     saved_uuid = _saved_uuid(session, saved, campaign_id, user)
     return _form_page(request, ctx, values={}, client_uuid=str(uuid.uuid4()),
                       saved_uuid=saved_uuid)
@@ -40,8 +40,8 @@ async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
     """Store a graded trial (retrying with the same form is safe: the client UUID dedupes)."""
     campaign_id = checked_id(campaign_id)
     form = await request.form()
-    ctx = pages_support.grading_context(session, campaign_id=campaign_id, viewer=user,
-                                        secret=secret(request))
+    ctx = grading.grading_context(session, campaign_id=campaign_id, viewer=user,
+                                  secret=secret(request))
     values = _values(form, len(ctx.task.stages))
     client_uuid = _uuid(form.get("client_uuid"))
     errors = _missing(values, ctx)
@@ -58,8 +58,8 @@ async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
     if errors:
         return _form_page(request, ctx, values=values, client_uuid=client_uuid, errors=errors,
                           status_code=422)
-    outcome = pages_support.trial_outcomes(session, task_slug=ctx.task.slug, items=[trial],
-                                           cache=cache(request))[0]
+    outcome = grading.trial_outcomes(session, task_slug=ctx.task.slug, items=[trial],
+                                     viewer=user, cache=cache(request))[0]
     verb = "saved" if created else "was already saved"
     return redirect(request, f"/campaigns/{campaign_id}/grade?saved={trial.id}",
                     flash=f"Trial {trial.index} {verb}. {_summary(outcome)}")
@@ -69,8 +69,8 @@ async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
 def edit_form(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
     """A stored trial in the grading form, with its history; saving asks for a reason."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
-    ctx = pages_support.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
-                                        secret=secret(request))
+    ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
+                                  secret=secret(request))
     return _edit_page(request, session, ctx, trial, values=_trial_values(trial))
 
 
@@ -78,8 +78,8 @@ def edit_form(request: Request, trial_id: int, session: SessionDep, user: PageGr
 async def save_edit(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
     """Save an edit of a trial; the reason goes into its history."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
-    ctx = pages_support.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
-                                        secret=secret(request))
+    ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
+                                  secret=secret(request))
     form = await request.form()
     values = _values(form, len(ctx.task.stages))
     values["reason"] = str(form.get("reason", "")).strip()
@@ -178,6 +178,8 @@ def _details(values: dict) -> dict[str, str]:
 
 
 def _summary(outcome) -> str:
+    if outcome.hns is None:
+        return "Its numbers are shown once the blind campaign is frozen."
     marks = " · ".join(f"{name} {'✓' if ok else '✗'}" for name, ok in outcome.criteria.items())
     return f"HNS {outcome.hns:.2f} · {marks}"
 

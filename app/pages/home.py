@@ -10,7 +10,7 @@ from app.pages._common import secret
 from app.pages._deps import PageGrader, PageReader
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import pages_support
+from app.services import campaigns, results
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
@@ -18,22 +18,24 @@ router = APIRouter(route_class=PageRoute, include_in_schema=False)
 @router.get("/")
 def home(request: Request, session: SessionDep, user: PageReader):
     """Tasks with their trial counts, and the campaigns that are open."""
-    tasks = pages_support.task_rows(session)
-    open_rows = pages_support.campaign_rows(session, viewer=user, secret=secret(request),
-                                            status="open")
+    tasks = results.task_rows(session, viewer=user)
+    open_rows, _ = campaigns.campaign_rows(session, viewer=user, secret=secret(request),
+                                           status="open")
     return render(request, "home/index.html", {
         "tasks": tasks,
         "running": [r for r in open_rows if r.remaining > 0],
         "complete": [r for r in open_rows if r.remaining == 0],
-        "n_trials": sum(t.n_trials for t in tasks),
+        "n_trials": sum(t.n_trials for t in tasks if t.n_trials is not None),
+        "n_withheld": sum(t.n_trials is None for t in tasks),
     })
 
 
 @router.get("/grade")
 def queue(request: Request, session: SessionDep, user: PageGrader):
     """Open campaigns with trials left, by task: where a grader picks up the next trial."""
-    rows = [r for r in pages_support.campaign_rows(session, viewer=user, secret=secret(request),
-                                                   status="open") if r.remaining > 0]
+    rows, _ = campaigns.campaign_rows(session, viewer=user, secret=secret(request),
+                                      status="open")
+    rows = [r for r in rows if r.remaining > 0]
     by_task: dict[str, list] = {}
     for r in sorted(rows, key=lambda r: (r.task_name, r.id)):
         by_task.setdefault(r.task, []).append(r)
@@ -45,7 +47,7 @@ def grade_next(request: Request, session: SessionDep, user: PageGrader, task: st
     """The open campaign of ``task`` furthest behind its plan (blind A/B runs interleave)."""
     if not SLUG_RE.match(task):
         return redirect(request, "/grade", flash="Choose a task first.", kind="info")
-    row = pages_support.next_campaign(session, task=task, viewer=user, secret=secret(request))
+    row = campaigns.next_campaign(session, task=task, viewer=user, secret=secret(request))
     if row is None:
         return redirect(request, "/grade", kind="info",
                         flash="No open campaign of this task has trials left to run.")

@@ -1,13 +1,12 @@
 """The paper's tables in the browser: comparison (success matrix), ablation, long-horizon.
 
-One table, many renderers: each page asks ``results.table`` (the service behind
-``/api/v1/tables``) for the JSON to draw and the LaTeX to preview; downloads are the very
-bytes the API returns for the same parameters.
+One table, many renderers: each page asks ``results.table_object`` (the service behind
+``/api/v1/tables``) for the table and draws it; the LaTeX preview and the downloads are
+rendered by the formats of ``scoring``'s registry, byte for byte what the API returns.
 """
 
 from __future__ import annotations
 
-import json
 import re
 from typing import Annotated, Literal
 
@@ -21,12 +20,11 @@ from app.pages._common import cache
 from app.pages._deps import PageReader
 from app.pages._render import query, render
 from app.pages._route import PageRoute
-from app.services import pages_support, results
+from app.services import results
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
-EXTENSIONS = {"csv": "csv", "tex": "latex", "md": "md", "json": "json"}
 Names = Annotated[list[str] | None, Query(max_length=100)]
-TableName = Literal["success-matrix", "task-detail", "long-horizon", "ablation"]
+TableName = Literal[scoring.TABLES]  # type: ignore[valid-type]
 _SAFE = re.compile(r"[^a-z0-9_-]+")
 
 
@@ -39,17 +37,19 @@ def split(values: list[str] | None) -> list[str] | None:
 
 
 @router.get("/tables/{name}.{ext}")
-def download(request: Request, name: TableName, ext: str, session: SessionDep, _: PageReader,
-             task: str | None = None, tasks: Names = None, policies: Names = None,
-             reference: str | None = None, criterion: str = "success",
+def download(request: Request, name: TableName, ext: str, session: SessionDep,
+             user: PageReader, task: str | None = None, tasks: Names = None,
+             policies: Names = None, reference: str | None = None, criterion: str = "success",
              benchmark: str | None = None):
     """A table as a file: byte for byte what ``GET /api/v1/tables/{name}`` returns."""
-    if ext not in EXTENSIONS:
-        raise AppError(f"unknown format '.{ext}'; use .csv, .tex, .md or .json",
-                       code="unknown_format")
-    out = results.table(session, name=name, benchmark=benchmark, task=task, tasks=split(tasks),
-                        policies=split(policies), reference=reference, criterion=criterion,
-                        fmt=EXTENSIONS[ext], cache=cache(request))
+    try:
+        spec = scoring.format_for_extension(ext)
+    except scoring.UnknownNameError:
+        known = ", ".join(f".{s.extension}" for s in scoring.FORMAT_SPECS)
+        raise AppError(f"unknown format '.{ext}'; use {known}", code="unknown_format") from None
+    out = results.table(session, name=name, fmt=spec.name, cache=cache(request), viewer=user,
+                        benchmark=benchmark, task=task, tasks=split(tasks),
+                        policies=split(policies), reference=reference, criterion=criterion)
     stem = "-".join(_SAFE.sub("", part) for part in (name, task or reference or "") if part)
     return Response(content=out.body, media_type=out.media_type, headers={
         "Content-Disposition": f'attachment; filename="{stem}.{ext}"',
@@ -69,13 +69,13 @@ def comparison(request: Request, session: SessionDep, user: PageReader,
                tasks: Names = None, policies: Names = None, criterion: str = "success",
                benchmark: str | None = None):
     """Choose tasks and policies; see the success matrix (the seed paper's main table)."""
-    choices = pages_support.table_choices(session, benchmark=benchmark)
+    choices = results.table_choices(session, benchmark=benchmark)
     chosen_tasks, chosen_policies = split(tasks), split(policies)
     params = dict(tasks=chosen_tasks, policies=chosen_policies, criterion=criterion,
                   benchmark=choices["benchmark"])
-    view, error = _table(request, session, "success-matrix", **params)
-    matrix = pages_support.matrix_rows(view["rows"], criterion=criterion,
-                                       order=choices["policy_names"]) if view else None
+    view, error = _table(request, session, user, "success-matrix", **params)
+    matrix = results.matrix_rows(view["rows"], criterion=criterion,
+                                 order=choices["policy_names"]) if view else None
     return render(request, "tables/comparison.html", {
         "choices": choices, "chosen_tasks": chosen_tasks or [], "criterion": criterion,
         "chosen_policies": chosen_policies or [], "view": view, "matrix": matrix,
@@ -88,11 +88,12 @@ def ablation(request: Request, session: SessionDep, user: PageReader,
              reference: str | None = None, tasks: Names = None, criterion: str = "success",
              benchmark: str | None = None):
     """A reference policy against its ablations: Δ success and Δ HNS with intervals, a chart."""
-    choices = pages_support.table_choices(session, benchmark=benchmark)
+    choices = results.table_choices(session, benchmark=benchmark)
     reference = reference or (choices["references"][0] if choices["references"] else None)
     params = dict(reference=reference, tasks=split(tasks), criterion=criterion,
                   benchmark=choices["benchmark"])
-    view, error = _table(request, session, "ablation", **params) if reference else (None, None)
+    view, error = (_table(request, session, user, "ablation", **params) if reference
+                   else (None, None))
     figure = None
     if view and view["rows"]:
         frame = charts.ablation_frame(view["rows"], criterion)
@@ -108,15 +109,16 @@ def ablation(request: Request, session: SessionDep, user: PageReader,
 def long_horizon(request: Request, session: SessionDep, user: PageReader,
                  task: str | None = None, benchmark: str | None = None):
     """Per-stage means, overall HNS and both success criteria of a long-horizon task."""
-    choices = pages_support.table_choices(session, benchmark=benchmark)
+    choices = results.table_choices(session, benchmark=benchmark)
     long_tasks = choices["long_tasks"]
     task = task or (long_tasks[0]["slug"] if long_tasks else None)
     params = dict(task=task, benchmark=choices["benchmark"])
-    view, error = _table(request, session, "long-horizon", **params) if task else (None, None)
+    view, error = (_table(request, session, user, "long-horizon", **params) if task
+                   else (None, None))
     figures = {}
     if view and view["rows"]:
         stage_names = next((t["stages"] for t in long_tasks if t["slug"] == task), [])
-        funnel = pages_support.stage_funnel(session, task=task, cache=cache(request))
+        funnel = results.stage_funnel(session, task=task, cache=cache(request), viewer=user)
         figures["funnel"] = charts.to_json(charts.funnel_chart(funnel))
         frame = charts.leaderboard_frame(view["rows"], None)
         figures["stages"] = charts.to_json(charts.stage_heatmap(frame, stage_names))
@@ -127,13 +129,13 @@ def long_horizon(request: Request, session: SessionDep, user: PageReader,
     })
 
 
-def _table(request: Request, session, name: str, **params) -> tuple[dict | None, str | None]:
-    """The table's JSON (rows, meta) and LaTeX, or the message saying why it cannot be built."""
+def _table(request: Request, session, user, name: str,
+           **params) -> tuple[dict | None, str | None]:
+    """The table's rows, meta and LaTeX preview, or the message saying why it cannot be built."""
     try:
-        body = results.table(session, name=name, fmt="json", cache=cache(request), **params)
-        latex = results.table(session, name=name, fmt="latex", cache=cache(request), **params)
+        built = results.table_object(session, name=name, cache=cache(request), viewer=user,
+                                     **params)
     except (AppError, scoring.ScoringError) as exc:
         return None, getattr(exc, "message", None) or str(exc)
-    view = json.loads(body.body)
-    view["latex"] = latex.body.decode("utf-8")
-    return view, None
+    return {"rows": built.rows, "meta": built.meta,
+            "latex": scoring.export(built, "latex")}, None

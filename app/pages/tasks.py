@@ -10,7 +10,7 @@ from app.pages._common import cache, cached, secret
 from app.pages._deps import PageReader
 from app.pages._render import query, render
 from app.pages._route import PageRoute
-from app.services import pages_support, tasks
+from app.services import campaigns, results, tasks
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
@@ -22,34 +22,34 @@ def task_page(request: Request, slug: str, session: SessionDep, user: PageReader
     task = tasks.get_task(session, slug=slug)
     names = [c.name for c in task.criteria]
     chosen = criterion if criterion in names else names[0]
-    if pages_support.results_hidden(session, task=slug, viewer=user):
+    if campaigns.sight(session, user).withholds(task.id):
         view = {"rows": [], "meta": {}, "figures": {}, "hidden": True}
     else:
-        key = ("pages:task-view", *pages_support.data_version(session, task=slug), slug, chosen)
-        view = cached(request, key, lambda: _view(request, session, task, chosen))
+        key = ("pages:task-view", *results.data_version(session, task=slug), slug, chosen)
+        view = cached(request, key, lambda: _view(request, session, task, chosen, user))
     return render(request, "tasks/task.html", {
         "task": task, **view, "criterion": chosen,
         "table_name": "long-horizon" if task.horizon == "long" else "task-detail",
         "table_query": query(task=slug),
-        "campaigns": pages_support.campaign_rows(session, viewer=user, secret=secret(request),
-                                                 task=slug, limit=50),
+        "campaigns": campaigns.campaign_rows(session, viewer=user, secret=secret(request),
+                                             task=slug, limit=50)[0],
     })
 
 
-def _view(request: Request, session, task, criterion: str) -> dict:
+def _view(request: Request, session, task, criterion: str, user) -> dict:
     """The leaderboard and the charts' JSON: what the page needs from the numbers."""
-    board = pages_support.leaderboard_data(session, task=task.slug, criterion=criterion,
-                                           cache=cache(request))
-    rows = board["rows"]
+    board = results.leaderboard_body(session, task=task.slug, criterion=criterion,
+                                     cache=cache(request), viewer=user)
+    # drawn already: the page need not keep thousands of points (a copy: the board is cached)
+    rows = [{k: v for k, v in r.items() if k != "hns_values"} for r in board["rows"]]
     figures = {}
     if rows:
-        frame = charts.leaderboard_frame(rows, criterion)
+        frame = charts.leaderboard_frame(board["rows"], criterion)
         figures["hns"] = charts.to_json(charts.hns_chart(frame))
         figures["stages"] = charts.to_json(
             charts.stage_heatmap(frame, [s.name for s in task.stages]))
         if task.horizon == "long":
-            funnel = pages_support.stage_funnel(session, task=task.slug, cache=cache(request))
+            funnel = results.stage_funnel(session, task=task.slug, cache=cache(request),
+                                          viewer=user)
             figures["funnel"] = charts.to_json(charts.funnel_chart(funnel))
-    for r in rows:
-        r.pop("hns_values", None)  # drawn already; the page need not keep thousands of them
     return {"rows": rows, "meta": board.get("meta", {}), "figures": figures}

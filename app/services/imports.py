@@ -5,6 +5,10 @@ problem with its line), the service checks names and trial numbers against the d
 and everything is written in one transaction. Each (task, policy) goes into that pair's
 newest open campaign, or a new one. Trial numbers become campaign indices, so exporting
 what was imported gives the same rows back.
+
+A grader imports only trials they graded (an empty ``grader`` becomes them) and never into a
+task with an open blind campaign (``campaigns.refuse_blind_import``); a researcher may
+import anyone's. An export leaves out the tasks whose results are withheld from the reader.
 """
 
 from __future__ import annotations
@@ -21,9 +25,10 @@ from sqlalchemy import select
 from sqlmodel import Session
 
 import scoring
-from app.errors import Conflict, InvalidData
+from app.errors import Conflict, Forbidden, InvalidData
 from app.models import Benchmark, Campaign, ImportBatch, Policy, StageScore, Task, Trial, User
 from app.models._types import SLUG_RE, check_name, utcnow
+from app.services import campaigns
 from app.services._base import commit, lock_benchmark
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
@@ -56,7 +61,7 @@ def import_trials(
     bench = _target_benchmark(session, csv_text, rows, benchmark)
     rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache)
     trials = _validate(csv_text, rows, rubric, source)
-    frame = trials.to_frame()
+    frame = _graded_by(trials.to_frame(), actor)
     known = {p.name for p in rubric.policies}
     new_policies = sorted(set(frame["policy"].unique()) - known)
     if new_policies and not create_policies:
@@ -72,6 +77,9 @@ def import_trials(
     _check_texts(frame)
     task_ids = dict(session.execute(select(Task.slug, Task.id).where(
         Task.benchmark_id == bench.id, Task.deleted_at.is_(None))).all())
+    campaigns.refuse_blind_import(
+        session, task_ids=[task_ids[t] for t in frame["task"].unique() if t in task_ids],
+        actor=actor)
     lock_benchmark(session, bench.id,
                    task_ids=[task_ids[t] for t in frame["task"].unique() if t in task_ids])
     policy_ids = _ensure_policies(session, bench.id, new_policies)
@@ -80,20 +88,21 @@ def import_trials(
                         actor=actor.username if actor else "cli")
     session.add(batch)
     session.flush()
-    campaigns = _target_campaigns(session, frame, task_ids, policy_ids, actor)
-    n_trials, n_scores = _insert(session, frame, campaigns, batch, actor)
+    targets = _target_campaigns(session, frame, task_ids, policy_ids, actor)
+    n_trials, n_scores = _insert(session, frame, targets, batch, actor)
     batch.n_trials, batch.n_scores = n_trials, n_scores
     commit(session)
     return ImportReport(import_id=batch.id, benchmark=bench.name, trials=n_trials,
-                        stage_scores=n_scores, campaigns=sorted(set(campaigns.values())),
+                        stage_scores=n_scores, campaigns=sorted(set(targets.values())),
                         created_policies=new_policies)
 
 
 def export_trials_csv(
     session: Session, *, benchmark: str | None = None, task: str | None = None,
-    policy: str | None = None, cache: ResultCache | None = None,
+    policy: str | None = None, cache: ResultCache | None = None, viewer: User | None,
 ) -> str:
-    """Stored trials in the tidy CSV format (what ``import_trials`` reads back unchanged)."""
+    """Stored trials in the tidy CSV format (what ``import_trials`` reads back unchanged),
+    less the tasks whose results are withheld from ``viewer``."""
     if task:
         row = session.execute(select(Task).where(Task.slug == task,
                                                  Task.deleted_at.is_(None))).scalar_one_or_none()
@@ -105,6 +114,10 @@ def export_trials_csv(
     rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache)
     task_ids = [session.execute(select(Task.id).where(Task.slug == task)).scalar_one()] \
         if task else None
+    seen = campaigns.sight(session, viewer)
+    if seen.withheld_tasks:
+        every = session.execute(select(Task.id).where(Task.benchmark_id == bench.id)).scalars()
+        task_ids = seen.visible_tasks(task_ids if task_ids is not None else every)
     policy_ids = None
     if policy:
         pid = session.execute(select(Policy.id).where(
@@ -141,6 +154,19 @@ def _target_benchmark(session: Session, csv_text: str | None, rows: list[dict] |
                           "benchmark at a time and say which with benchmark=NAME",
                           code="several_benchmarks")
     return session.get(Benchmark, ids.pop())
+
+
+def _graded_by(frame: pd.DataFrame, actor: User | None) -> pd.DataFrame:
+    """A grader's rows are theirs: an empty grader becomes them, another name is refused."""
+    if actor is None or campaigns.sees_everything(actor):
+        return frame
+    others = sorted(set(frame["grader"]) - {"", actor.username})
+    if others:
+        raise Forbidden(f"you import only trials you graded, as {actor.username}; these rows "
+                        f"name {', '.join(repr(g) for g in others[:5])} (a researcher can "
+                        "import trials graded by others)", code="not_your_trial")
+    frame["grader"] = actor.username
+    return frame
 
 
 def _task_names(csv_text: str | None, rows: list[dict] | None) -> set[str]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from sqlalchemy import func
 from sqlmodel import Session, select
 
@@ -216,3 +218,19 @@ def _public(session: Session, row: Policy) -> PolicyPublic:
         ablation_of=_name_of(session, row.ablation_of_id), version=row.version,
         created_at=row.created_at, updated_at=row.updated_at, deleted_at=row.deleted_at,
     )
+
+
+def policy_choices(session: Session) -> list[dict[str, Any]]:
+    """Policies with their benchmark, role and checkpoints, for forms."""
+    rows = session.exec(select(Policy, Benchmark)
+                        .join(Benchmark, Benchmark.id == Policy.benchmark_id)
+                        .where(Policy.deleted_at.is_(None), Benchmark.deleted_at.is_(None))
+                        .order_by(Benchmark.id, Policy.id)).all()
+    ckpts: dict[int, list[Checkpoint]] = {}
+    for c in session.exec(select(Checkpoint).where(Checkpoint.deleted_at.is_(None))
+                          .order_by(Checkpoint.id)).all():
+        ckpts.setdefault(c.policy_id, []).append(c)
+    return [{"id": p.id, "name": p.name, "role": p.role, "benchmark": b.name,
+             "benchmark_title": b.title,
+             "checkpoints": [{"id": c.id, "name": c.name} for c in ckpts.get(p.id, [])]}
+            for p, b in rows]

@@ -11,22 +11,25 @@ import itertools
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
+from sqlalchemy import func
 from sqlmodel import Session, select
 
 import scoring
-from app.errors import InvalidData
-from app.models import Benchmark, Policy, Task
+from app.errors import Forbidden, InvalidData
+from app.models import Benchmark, Campaign, Policy, Stage, Task, Trial, User
+from app.services import campaigns
+from app.services import policies as policies_service
+from app.services import tasks as tasks_service
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
 from app.services.benchmarks import default_benchmark
 from app.services.tasks import get_task_row
 
-MEDIA_TYPES = {"json": "application/json", "csv": "text/csv; charset=utf-8",
-               "latex": "application/x-latex; charset=utf-8",
-               "md": "text/markdown; charset=utf-8"}
+MEDIA_TYPES = {spec.name: spec.media_type for spec in scoring.FORMAT_SPECS}
 
 _SCORES_SQL = """
 SELECT c.task_id, c.policy_id, tr.campaign_id, tr."index", s.stage, s.score, s.intervention{text}
@@ -131,16 +134,21 @@ def load_trials(
     return trials, version, after == version
 
 
-def leaderboard(
+def leaderboard_body(
     session: Session, *, task: str, criterion: str | None = None, seed: int = 0,
-    cache: ResultCache | None = None,
-) -> Rendered:
-    """One task's leaderboard as JSON: rows (policy, role, n, HNS and CI, success, ties), meta."""
+    cache: ResultCache | None = None, viewer: User | None,
+) -> dict[str, Any]:
+    """One task's leaderboard: rows (policy, role, n, HNS and CI, success, ties) and meta.
+
+    403 while ``viewer`` may not see the task's results (the blind rule, ``campaigns``).
+    The dict is shared through the cache: copy before changing it.
+    """
     row = get_task_row(session, slug=task)
+    campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
     version = _task_version(session, row.id)
     key = ("leaderboard", row.id, version, criterion, seed)
 
-    def compute() -> tuple[Rendered, bool]:
+    def compute() -> tuple[dict[str, Any], bool]:
         trials, _, _ = load_trials(session, benchmark_id=row.benchmark_id, task_ids=[row.id],
                                    cache=cache)
         v = _task_version(session, row.id)
@@ -151,31 +159,44 @@ def leaderboard(
             table = scoring.leaderboard(trials, task=task, criterion=criterion, seed=seed)
             body = {"task": task, "criterion": table.meta.get("criterion"), "rows": table.rows,
                     "meta": table.meta}
-        return Rendered(_json(body), MEDIA_TYPES["json"]), v == version
+        return body, v == version
 
     return _cached(cache, key, compute)
 
 
-def table(
+def leaderboard(
+    session: Session, *, task: str, criterion: str | None = None, seed: int = 0,
+    cache: ResultCache | None = None, viewer: User | None,
+) -> Rendered:
+    """:func:`leaderboard_body` as JSON bytes."""
+    body = leaderboard_body(session, task=task, criterion=criterion, seed=seed, cache=cache,
+                            viewer=viewer)
+    return Rendered(_json(body), MEDIA_TYPES["json"])
+
+
+def table_object(
     session: Session, *, name: str, benchmark: str | None = None, task: str | None = None,
     tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
-    reference: str | None = None, criterion: str = "success", fmt: str = "json",
-    seed: int = 0, cache: ResultCache | None = None,
-) -> Rendered:
-    """One of ``scoring.TABLES`` rendered as json (``{"rows", "meta"}``), csv, latex or md."""
-    if name not in scoring.TABLES:
-        raise scoring.UnknownNameError("table", name, list(scoring.TABLES))
-    if fmt not in scoring.FORMATS:
-        raise scoring.UnknownNameError("format", fmt, list(scoring.FORMATS))
+    reference: str | None = None, criterion: str = "success", seed: int = 0,
+    cache: ResultCache | None = None, viewer: User | None,
+) -> scoring.Table:
+    """One of the scoring library's tables over the trials ``viewer`` may see.
+
+    Tasks whose results are withheld from ``viewer`` (the blind rule) are left out: asked
+    for by name (``task``, or every one of ``tasks``) they give 403.
+    """
+    scoring.table_spec(name)
     anchor = task or (tasks[0] if tasks else None)
     benchmark_id = (get_task_row(session, slug=anchor).benchmark_id if anchor
                     else default_benchmark(session, name=benchmark).id)
+    visible, tasks = _visible_tasks(session, benchmark_id, task, tasks, viewer)
     version = _version(session, benchmark_id)
     key = ("table", benchmark_id, version, name, task, tuple(tasks or ()),
-           tuple(policies or ()), reference, criterion, seed)
+           tuple(policies or ()), reference, criterion, seed, visible)
 
     def build() -> tuple[scoring.Table, bool]:
-        trials, v, stable = load_trials(session, benchmark_id=benchmark_id, cache=cache)
+        trials, v, stable = load_trials(session, benchmark_id=benchmark_id, task_ids=visible,
+                                        cache=cache)
         if trials is None:
             raise InvalidData("there are no trials yet; record or import some first",
                               code="no_trials")
@@ -184,12 +205,36 @@ def table(
                                     reference=reference, criterion=criterion, seed=seed)
         return built, stable and v == version
 
-    def render() -> tuple[Rendered, bool]:
-        built = _cached(cache, key, build)
-        body = scoring.export(built, fmt).encode("utf-8")
-        return Rendered(body, MEDIA_TYPES[fmt]), True
+    return _cached(cache, key, build)
 
-    return _cached(cache, (*key, fmt), render)
+
+def table(
+    session: Session, *, name: str, fmt: str = "json", options: dict[str, Any] | None = None,
+    cache: ResultCache | None = None, viewer: User | None, **params: Any,
+) -> Rendered:
+    """:func:`table_object` rendered in one of the scoring library's formats, with its export
+    options (ci, digits, truncate, highlight, caption)."""
+    spec = scoring.format_spec(fmt)
+    built = table_object(session, name=name, cache=cache, viewer=viewer, **params)
+    body = scoring.export(built, spec.name, **(options or {})).encode("utf-8")
+    return Rendered(body, spec.media_type)
+
+
+def _visible_tasks(
+    session: Session, benchmark_id: int, task: str | None, tasks: Sequence[str] | None,
+    viewer: User | None,
+) -> tuple[tuple[int, ...] | None, list[str] | None]:
+    """The task ids ``viewer`` may see (None: all) and the named tasks left to show."""
+    seen = campaigns.sight(session, viewer)
+    if not seen.withheld_tasks:
+        return None, list(tasks) if tasks else None
+    ids = dict(session.execute(select(Task.slug, Task.id).where(
+        Task.benchmark_id == benchmark_id)).all())
+    named = ([task] if task else []) + list(tasks or [])
+    shown = [t for t in (tasks or []) if t not in ids or not seen.withholds(ids[t])]
+    if named and (task and seen.withholds(ids.get(task, 0)) or (tasks and not shown)):
+        raise Forbidden(campaigns.WITHHELD, code="results_withheld")
+    return tuple(sorted(seen.visible_tasks(ids.values()))), shown or None
 
 
 def _check_policies(trials: scoring.TrialSet, policies: Sequence[str] | None) -> None:
@@ -223,3 +268,121 @@ def _cached(cache: ResultCache | None, key: tuple, compute):
 def _json(body: dict) -> bytes:
     return json.dumps(body, ensure_ascii=False, allow_nan=False,
                       separators=(",", ":")).encode("utf-8")
+
+
+# --- what the pages draw from the same numbers ---------------------------------------------
+
+
+@dataclass(frozen=True)
+class TaskRow:
+    """One task with its counts (None while its results are withheld from the viewer)."""
+
+    slug: str
+    name: str
+    horizon: str
+    benchmark: str
+    n_stages: int
+    n_trials: int | None
+    n_policies: int | None
+
+
+def task_rows(session: Session, *, viewer: User | None) -> list[TaskRow]:
+    """Every task with how many trials and policies it has, in creation order."""
+    seen = campaigns.sight(session, viewer)
+    tasks = session.exec(select(Task, Benchmark).join(Benchmark, Benchmark.id == Task.benchmark_id)
+                         .where(Task.deleted_at.is_(None), Benchmark.deleted_at.is_(None))
+                         .order_by(Benchmark.id, Task.id)).all()
+    stats = _task_stats(session)
+    stages = _stage_counts(session)
+    out = []
+    for t, b in tasks:
+        n, p = (None, None) if seen.withholds(t.id) else stats.get(t.id, (0, 0))
+        out.append(TaskRow(slug=t.slug, name=t.name, horizon=t.horizon, benchmark=b.name,
+                           n_stages=stages.get(t.id, 0), n_trials=n, n_policies=p))
+    return out
+
+
+def _task_stats(session: Session) -> dict[int, tuple[int, int]]:
+    rows = session.exec(
+        select(Campaign.task_id, func.count(Trial.id),
+               func.count(func.distinct(Campaign.policy_id)))
+        .join(Trial, Trial.campaign_id == Campaign.id)
+        .join(Policy, Policy.id == Campaign.policy_id)
+        .where(Trial.deleted_at.is_(None), Campaign.deleted_at.is_(None),
+               Policy.deleted_at.is_(None))
+        .group_by(Campaign.task_id)).all()
+    return {tid: (int(n), int(p)) for tid, n, p in rows}
+
+
+def _stage_counts(session: Session) -> dict[int, int]:
+    rows = session.exec(select(Stage.task_id, func.count(Stage.id))
+                        .where(Stage.deleted_at.is_(None)).group_by(Stage.task_id)).all()
+    return {tid: int(n) for tid, n in rows}
+
+
+def stage_funnel(session: Session, *, task: str, cache: ResultCache | None,
+                 viewer: User | None) -> pd.DataFrame:
+    """``scoring.stage_funnel`` of a task's stored trials (403 while withheld from ``viewer``);
+    cached per benchmark data version like every result."""
+    row = get_task_row(session, slug=task)
+    campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
+    version = _version(session, row.benchmark_id)
+
+    def compute() -> tuple[pd.DataFrame, bool]:
+        loaded, v, stable = load_trials(session, benchmark_id=row.benchmark_id,
+                                        task_ids=[row.id], cache=cache)
+        if loaded is None:
+            return pd.DataFrame(columns=["policy", "stage", "name", "share", "k", "n"]), stable
+        return scoring.stage_funnel(loaded, task), stable and v == version
+
+    return _cached(cache, ("funnel", row.benchmark_id, version, task), compute)
+
+
+def data_version(session: Session, *, task: str) -> tuple[int, int]:
+    """(benchmark id, data version) of a task: part of every cache key for its numbers."""
+    row = get_task_row(session, slug=task)
+    return row.benchmark_id, _version(session, row.benchmark_id)
+
+
+def matrix_rows(rows: list[dict[str, Any]], *, criterion: str,
+                order: list[str]) -> dict[str, Any]:
+    """Success-matrix cells laid out policies × tasks, in benchmark order."""
+    task_order: list[str] = []
+    by: dict[str, dict[str, dict]] = {}
+    for r in rows:
+        if r["task"] not in task_order:
+            task_order.append(r["task"])
+        by.setdefault(r["policy"], {})[r["task"]] = {
+            **r["success"][criterion], "best": r.get("best"),
+            "tied_with_best": r.get("tied_with_best"), "p_adj": r.get("p_adj")}
+    policies = [p for p in order if p in by] + sorted(set(by) - set(order))
+    return {"tasks": task_order, "rows": [{"policy": p, "cells": by[p]} for p in policies]}
+
+
+def table_choices(session: Session, *, benchmark: str | None) -> dict[str, Any]:
+    """What the table pages offer to choose from: tasks, policies, criteria, references."""
+    benches = session.exec(select(Benchmark).where(Benchmark.deleted_at.is_(None))
+                           .order_by(Benchmark.id)).all()
+    bench = next((b for b in benches if b.name == benchmark), benches[0] if benches else None)
+    if bench is None:
+        return {"benchmark": None, "benchmarks": [], "tasks": [], "policies": [],
+                "task_names": {}, "policy_names": [], "criteria": [], "references": [],
+                "long_tasks": []}
+    task_list, _ = tasks_service.list_tasks(session, benchmark=bench.name, limit=1000)
+    policy_list, _ = policies_service.list_policies(session, benchmark=bench.name, limit=1000)
+    tasks_out = [{"slug": t.slug, "name": t.name, "horizon": t.horizon,
+                  "criteria": [c.name for c in t.criteria], "stages": [s.name for s in t.stages]}
+                 for t in task_list]
+    criteria: list[str] = []
+    for t in tasks_out:
+        criteria += [c for c in t["criteria"] if c not in criteria]
+    ablated = [p.ablation_of for p in policy_list if p.ablation_of]
+    return {
+        "benchmark": bench.name, "benchmarks": [b.name for b in benches], "tasks": tasks_out,
+        "task_names": {t["slug"]: t["name"] for t in tasks_out},
+        "policies": [{"name": p.name, "role": p.role, "ablation_of": p.ablation_of}
+                     for p in policy_list],
+        "policy_names": [p.name for p in policy_list], "criteria": criteria,
+        "references": [p.name for p in policy_list if p.name in ablated],
+        "long_tasks": [t for t in tasks_out if t["horizon"] == "long"],
+    }

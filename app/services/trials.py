@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from sqlalchemy import func, insert
 from sqlmodel import Session, select
 
-from app.errors import Conflict, InvalidData, NotFound
+from app.errors import Conflict, Forbidden, InvalidData, NotFound
 from app.models import (
     Campaign,
     HistoryEntry,
@@ -31,7 +31,7 @@ from app.models import (
 )
 from app.models._types import utcnow
 from app.services._base import check_version, commit, jsonable, lock_benchmark, record
-from app.services.campaigns import sees_policy
+from app.services.campaigns import Sight, sees_everything, sight
 
 _TRIAL_FIELDS = ("index", "grader", "started_at", "ended_at", "initial_condition", "station",
                  "video_url", "notes")
@@ -47,6 +47,7 @@ class _Context:
 def create_trial(session: Session, *, data: TrialCreate, actor: User | None
                  ) -> tuple[TrialPublic, bool]:
     """Record a trial with one score per stage; returns (trial, created?)."""
+    grader = grader_of_new_trial(data.grader, actor)
     uuid = str(data.client_uuid) if data.client_uuid else None
     if uuid and (existing := _by_uuid(session, uuid)) is not None:
         return get_trial(session, trial_id=existing, viewer=actor), False
@@ -67,7 +68,7 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
     now = utcnow()
     trial = Trial(
         campaign_id=ctx.campaign.id, index=index, client_uuid=uuid,
-        grader=data.grader or (actor.username if actor else ""), started_at=data.started_at,
+        grader=grader, started_at=data.started_at,
         ended_at=data.ended_at, initial_condition=data.initial_condition, station=data.station,
         video_url=data.video_url, notes=data.notes, created_by_id=actor.id if actor else None,
         created_at=now, updated_at=now,
@@ -81,7 +82,30 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
     commit(session)
     scores = [StageScorePublic(stage=i, score=s.score, intervention=s.intervention,
                                rationale=s.rationale) for i, s in enumerate(data.scores, 1)]
-    return _public(trial, ctx, scores, viewer=actor), True
+    return _public(trial, ctx, scores, sight(session, actor)), True
+
+
+def grader_of_new_trial(grader: str | None, actor: User | None) -> str:
+    """Who graded a new trial: the signed-in user; a researcher may record for someone else
+    (the trial's history then shows both)."""
+    if actor is None or sees_everything(actor):
+        return grader or (actor.username if actor else "")
+    if grader and grader != actor.username:
+        raise Forbidden(f"you record trials as yourself ({actor.username}); a researcher can "
+                        "record a trial for someone else", code="not_your_trial")
+    return actor.username
+
+
+def check_owner(trial: Trial, data_reason: str, actor: User | None) -> None:
+    """A grader changes only trials they graded, and says why."""
+    if actor is None or sees_everything(actor):
+        return
+    if trial.grader != actor.username:
+        raise Forbidden(f"trial {trial.id} was graded by someone else; only its grader or a "
+                        "researcher can change it", code="not_your_trial")
+    if not data_reason.strip():
+        raise InvalidData("say why you change this trial (reason): it is kept in its history",
+                          code="reason_required")
 
 
 def get_trial(session: Session, *, trial_id: int, viewer: User | None,
@@ -91,14 +115,16 @@ def get_trial(session: Session, *, trial_id: int, viewer: User | None,
     if trial is None or (trial.deleted_at is not None and not include_deleted):
         raise NotFound(f"no trial with id {trial_id}")
     ctx = _context(session, trial.campaign_id, include_deleted=True)
-    return _public(trial, ctx, _scores(session, [trial.id])[trial.id], viewer=viewer)
+    return _public(trial, ctx, _scores(session, [trial.id])[trial.id], sight(session, viewer))
 
 
 def list_trials(
     session: Session, *, viewer: User | None, campaign_id: int | None = None,
     task: str | None = None, policy_id: int | None = None, offset: int = 0, limit: int = 100,
 ) -> tuple[list[TrialPublic], int]:
-    """Trials (not deleted), filtered, by campaign then index."""
+    """Trials (not deleted), filtered, by campaign then index; a filter by policy skips the
+    campaigns whose policy is hidden from ``viewer``."""
+    seen = sight(session, viewer)
     stmt = (select(Trial).join(Campaign, Campaign.id == Trial.campaign_id)
             .where(Trial.deleted_at.is_(None), Campaign.deleted_at.is_(None)))
     if campaign_id is not None:
@@ -106,7 +132,8 @@ def list_trials(
     if task:
         stmt = stmt.join(Task, Task.id == Campaign.task_id).where(Task.slug == task)
     if policy_id is not None:
-        stmt = stmt.where(Campaign.policy_id == policy_id)
+        stmt = stmt.where(Campaign.policy_id == policy_id,
+                          Campaign.id.not_in(list(seen.hidden_campaigns)))
     total = session.exec(select(func.count()).select_from(stmt.subquery())).one()
     rows = list(session.exec(stmt.order_by(Trial.campaign_id, Trial.index)
                              .offset(offset).limit(limit)).all())
@@ -116,7 +143,7 @@ def list_trials(
     for t in rows:
         if t.campaign_id not in contexts:
             contexts[t.campaign_id] = _context(session, t.campaign_id, include_deleted=True)
-        out.append(_public(t, contexts[t.campaign_id], scores[t.id], viewer=viewer))
+        out.append(_public(t, contexts[t.campaign_id], scores[t.id], seen))
     return out, int(total)
 
 
@@ -132,6 +159,9 @@ def update_trial(
     check_version(trial, data.version if data.version is not None else if_match, what="trial")
     ctx = _context(session, trial.campaign_id)
     _ensure_open(ctx.campaign)
+    check_owner(trial, data.reason, actor)
+    if data.grader is not None and data.grader != trial.grader:
+        grader_of_new_trial(data.grader, actor)  # a grader cannot hand a trial to another
     fields = data.model_dump(exclude_unset=True, include=set(_TRIAL_FIELDS))
     fields = {k: v for k, v in fields.items() if v is not None or k in ("started_at", "ended_at")}
     if fields.get("index", trial.index) != trial.index:
@@ -159,9 +189,10 @@ def delete_trial(session: Session, *, trial_id: int, if_match: int | None, actor
     benchmark_id, task_id = _benchmark_of_campaign(session, campaign_id, include_deleted=True)
     lock_benchmark(session, benchmark_id, task_ids=[task_id])
     trial = session.get(Trial, trial_id, populate_existing=True)
-    if if_match is not None:
+    if if_match is not None or (actor is not None and not sees_everything(actor)):
         check_version(trial, if_match, what="trial")
     _ensure_open(session.get(Campaign, trial.campaign_id))
+    check_owner(trial, reason, actor)
     trial.deleted_at = utcnow()
     trial.version += 1
     record(session, entity="trial", entity_id=trial.id, action="delete", changes={},
@@ -179,6 +210,8 @@ def trial_history(session: Session, *, trial_id: int) -> list[HistoryPublic]:
     if trial.import_id:
         batch = session.get(ImportBatch, trial.import_id)
         origin = {"import_id": batch.id, "source": batch.source}
+    if creator is not None and trial.grader != creator.username:
+        origin["grader"] = trial.grader  # recorded by a researcher for someone else
     first = HistoryPublic(
         id=None, entity="trial", entity_id=trial.id, action="create", changes=origin,
         actor=creator.username if creator else "cli", reason="", changed_at=trial.created_at,
@@ -308,11 +341,11 @@ def _scores(session: Session, trial_ids: list[int]) -> dict[int, list[StageScore
     return out
 
 
-def _public(trial: Trial, ctx: _Context, scores: list[StageScorePublic], *,
-            viewer: User | None) -> TrialPublic:
+def _public(trial: Trial, ctx: _Context, scores: list[StageScorePublic],
+            seen: Sight) -> TrialPublic:
     return TrialPublic(
         id=trial.id, campaign_id=trial.campaign_id, index=trial.index, task=ctx.task.slug,
-        policy=ctx.policy.name if sees_policy(viewer, ctx.campaign) else None,
+        policy=None if seen.hides(ctx.campaign.id) else ctx.policy.name,
         client_uuid=trial.client_uuid, grader=trial.grader, started_at=trial.started_at,
         ended_at=trial.ended_at, initial_condition=trial.initial_condition,
         station=trial.station, video_url=trial.video_url, notes=trial.notes, scores=scores,

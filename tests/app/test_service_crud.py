@@ -66,9 +66,11 @@ def test_edit_needs_a_version_and_accepts_if_match(client, grader, campaign):
     url = f"{API}/trials/{trial['id']}"
     r = client.patch(url, headers=grader, json={"notes": "x"})
     assert r.status_code == 428 and "If-Match" in r.json()["error"]["message"]
-    r = client.patch(url, headers={**grader, "If-Match": '"1"'}, json={"notes": "x"})
+    r = client.patch(url, headers={**grader, "If-Match": '"1"'},
+                     json={"notes": "x", "reason": "typo"})
     assert r.status_code == 200 and r.headers["etag"] == '"2"'
-    r = client.patch(url, headers={**grader, "If-Match": '"1"'}, json={"notes": "y"})
+    r = client.patch(url, headers={**grader, "If-Match": '"1"'},
+                     json={"notes": "y", "reason": "typo"})
     assert r.status_code == 409
 
 
@@ -91,7 +93,8 @@ def test_every_score_change_is_kept_in_the_history(client, grader, campaign, db)
 
 def test_soft_delete_hides_but_keeps(client, grader, campaign, db):
     trial = post_trial(client, grader, campaign["id"], 3, 3)
-    r = client.delete(f"{API}/trials/{trial['id']}?reason=wrong%20policy", headers=grader)
+    r = client.delete(f"{API}/trials/{trial['id']}?reason=wrong%20policy",
+                      headers={**grader, "If-Match": '"1"'})
     assert r.status_code == 204
     assert client.get(f"{API}/trials/{trial['id']}", headers=grader).status_code == 404
     assert client.get(f"{API}/trials", headers=grader).json()["total"] == 0

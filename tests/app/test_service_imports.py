@@ -15,23 +15,23 @@ def count(db, table: str) -> int:
     return db.exec(text(f"SELECT count(*) FROM {table}")).one()[0]
 
 
-def test_paper_csv_round_trips_byte_for_byte(paper_csv, client, grader, rubric):
+def test_paper_csv_round_trips_byte_for_byte(paper_csv, client, researcher, rubric):
     original = paper_csv.read_text(encoding="utf-8")
-    r = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=original)
+    r = client.post(f"{API}/imports/trials", headers={**researcher, **CSV}, content=original)
     assert r.status_code == 201, r.text
     assert r.json()["trials"] == 350 and r.json()["stage_scores"] == 970
-    exported = client.get(f"{API}/exports/trials", headers=grader)
+    exported = client.get(f"{API}/exports/trials", headers=researcher)
     assert exported.status_code == 200
     assert exported.headers["content-type"].startswith("text/csv")
     assert exported.text == original
 
 
-def test_multipart_upload_and_filtered_export(paper_csv, client, grader, rubric):
+def test_multipart_upload_and_filtered_export(paper_csv, client, researcher, rubric):
     original = paper_csv.read_bytes()
-    r = client.post(f"{API}/imports/trials", headers=grader,
+    r = client.post(f"{API}/imports/trials", headers=researcher,
                     files={"file": ("paper.csv", original, "text/csv")})
     assert r.status_code == 201, r.text
-    part = client.get(f"{API}/exports/trials?task=vase_wipe&policy=ACT", headers=grader).text
+    part = client.get(f"{API}/exports/trials?task=vase_wipe&policy=ACT", headers=researcher).text
     frame = pd.read_csv(io.StringIO(part))
     assert set(frame["task"]) == {"vase_wipe"} and set(frame["policy"]) == {"ACT"}
     full = pd.read_csv(io.BytesIO(original), keep_default_na=False)
@@ -39,14 +39,14 @@ def test_multipart_upload_and_filtered_export(paper_csv, client, grader, rubric)
     pd.testing.assert_frame_equal(pd.read_csv(io.StringIO(part), keep_default_na=False), want)
 
 
-def test_json_rows_import(client, grader, rubric, db):
+def test_json_rows_import(client, researcher, rubric, db):
     rows = [{"task": "cap_twist", "policy": "ACT", "trial": t, "stage": s, "score": 2,
              "intervention": s == 2, "grader": "sam", "notes": f"t{t}s{s}"}
             for t in (1, 2) for s in (1, 2)]
-    r = client.post(f"{API}/imports/trials", headers=grader, json={"rows": rows})
+    r = client.post(f"{API}/imports/trials", headers=researcher, json={"rows": rows})
     assert r.status_code == 201, r.text
     assert (r.json()["trials"], count(db, "stage_score")) == (2, 4)
-    back = pd.read_csv(io.StringIO(client.get(f"{API}/exports/trials", headers=grader).text))
+    back = pd.read_csv(io.StringIO(client.get(f"{API}/exports/trials", headers=researcher).text))
     assert list(back["notes"]) == ["t1s1", "t1s2", "t2s1", "t2s2"]
     assert list(back["intervention"]) == [False, True, False, True]
 
@@ -84,11 +84,11 @@ def test_unknown_policy_is_an_error_unless_asked_to_create(client, grader, resea
     assert "Octo" in names
 
 
-def test_importing_the_same_trials_twice_is_a_conflict(paper_csv, client, grader, rubric, db):
+def test_importing_the_same_trials_twice_is_a_conflict(paper_csv, client, researcher, rubric, db):
     body = paper_csv.read_text()
-    assert client.post(f"{API}/imports/trials", headers={**grader, **CSV},
+    assert client.post(f"{API}/imports/trials", headers={**researcher, **CSV},
                        content=body).status_code == 201
-    r = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=body)
+    r = client.post(f"{API}/imports/trials", headers={**researcher, **CSV}, content=body)
     assert r.status_code == 409 and r.json()["error"]["code"] == "duplicate_trial_index"
     assert len(r.json()["error"]["details"]["problems"]) == 200
     assert count(db, "trial") == 350

@@ -1,4 +1,4 @@
-"""What the checkpoint pages need: checkpoints by policy, the real-robot results of the
+"""Checkpoints as people read them: checkpoints by policy, the real-robot results of the
 campaigns linked to a checkpoint (from ``scoring``), and offline reports laid out for reading.
 
 Real-robot numbers come from ``scoring.leaderboard`` over the trials of the linked campaigns;
@@ -16,10 +16,10 @@ from sqlmodel import Session, select
 import scoring
 from app.errors import InvalidData
 from app.models import Campaign, CheckpointFilePublic, EvaluationCreate, JobPublic, Task, User
-from app.services import registry, results
+from app.services import campaigns, registry, results
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
-from app.services.pages_support import CampaignRow, campaign_rows, results_hidden
+from app.services.campaigns import CampaignRow
 from app.services.policies import get_checkpoint
 
 LATENCY_BUDGET_MS = 100.0  # one action chunk per 10 Hz control step
@@ -39,7 +39,7 @@ class LinkedTask:
 
     ``row`` is the scoring library's leaderboard row over those campaigns' trials (n, hns,
     hns_ci_low/high, success per criterion with k, n, rate, ci_low/high), or None when there
-    are no trials yet; ``hidden`` when a grader may not see it (a blind campaign is open).
+    are no trials yet; ``hidden`` while the task's results are withheld from the viewer.
     """
 
     task: str
@@ -78,11 +78,13 @@ def checkpoint_groups(session: Session) -> list[PolicyGroup]:
 
 def linked_results(session: Session, *, checkpoint_id: int, viewer: User | None, secret: str,
                    cache: ResultCache | None = None) -> list[LinkedTask]:
-    """Per task, the campaigns that evaluated this checkpoint and their scored trials."""
+    """Per task, the campaigns that evaluated this checkpoint and their scored trials (a
+    campaign whose policy is hidden from ``viewer`` is not linked to it)."""
     ckpt = get_checkpoint(session, checkpoint_id=checkpoint_id)
-    camps = session.exec(select(Campaign).where(
+    seen = campaigns.sight(session, viewer)
+    camps = [c for c in session.exec(select(Campaign).where(
         Campaign.checkpoint_id == checkpoint_id, Campaign.deleted_at.is_(None))
-        .order_by(Campaign.id)).all()
+        .order_by(Campaign.id)).all() if not seen.hides(c.id)]
     by_task: dict[int, list[int]] = {}
     for c in camps:
         by_task.setdefault(c.task_id, []).append(c.id)
@@ -91,13 +93,14 @@ def linked_results(session: Session, *, checkpoint_id: int, viewer: User | None,
         task = session.get(Task, task_id)
         if task is None or task.deleted_at is not None:
             continue
-        hidden = results_hidden(session, task=task.slug, viewer=viewer)
+        hidden = seen.withholds(task.id)
         row, meta = (None, {}) if hidden else _scored(session, task, ids, ckpt.policy_id, cache)
         bench, _ = scoring_benchmark(session, benchmark_id=task.benchmark_id, cache=cache)
         out.append(LinkedTask(
             task=task.slug, task_name=task.name,
             criteria=[c.name for c in bench.task(task.slug).criteria],
-            campaigns=campaign_rows(session, viewer=viewer, secret=secret, campaign_ids=ids),
+            campaigns=campaigns.campaign_rows(session, viewer=viewer, secret=secret,
+                                              campaign_ids=ids)[0],
             row=row, hidden=hidden, meta=meta))
     return out
 
