@@ -1,8 +1,9 @@
 """Grading: what the grading form shows (the campaign, its rubric, the next trial number, the
 last trials) and what the scoring library makes of each stored trial.
 
-Numbers computed from the trials of a campaign whose policy is hidden from the viewer (blind
-and open, see ``campaigns``) are left out: a grader sees the scores they typed, not an HNS.
+Numbers computed from the trials of a task whose results are withheld from the viewer (one of
+its blind campaigns is open, see ``campaigns``) are left out: a grader sees the scores they
+typed, not an HNS.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def grading_context(session: Session, *, campaign_id: int, viewer: User | None, 
 def trial_outcomes(session: Session, *, task_slug: str, items: list[TrialPublic],
                    viewer: User | None, cache: ResultCache | None = None) -> list[TrialOutcome]:
     """Effective scores, HNS and criteria of stored trials, computed by the scoring library
-    (left out for trials of a campaign hidden from ``viewer``)."""
+    (left out while the task's results are withheld from ``viewer``)."""
     if not items:
         return []
     seen = campaigns.sight(session, viewer)
@@ -77,7 +78,7 @@ def trial_outcomes(session: Session, *, task_slug: str, items: list[TrialPublic]
     task = bench.task(task_slug)
     out = []
     for t in items:
-        if seen.hides(t.campaign_id):
+        if seen.withholds(row.id):
             out.append(TrialOutcome(trial=t, effective=None, hns=None, criteria=None))
             continue
         raw = [s.score for s in t.scores]

@@ -122,13 +122,16 @@ def list_trials(
     session: Session, *, viewer: User | None, campaign_id: int | None = None,
     task: str | None = None, policy_id: int | None = None, offset: int = 0, limit: int = 100,
 ) -> tuple[list[TrialPublic], int]:
-    """Trials (not deleted), filtered, by campaign then index; a filter by policy skips the
-    campaigns whose policy is hidden from ``viewer``."""
+    """Trials (not deleted), filtered, by campaign then index. For ``viewer`` a filter by
+    policy skips the campaigns whose policy is hidden from them, and a task whose results are
+    withheld from them is listed only campaign by campaign."""
     seen = sight(session, viewer)
     stmt = (select(Trial).join(Campaign, Campaign.id == Trial.campaign_id)
             .where(Trial.deleted_at.is_(None), Campaign.deleted_at.is_(None)))
     if campaign_id is not None:
         stmt = stmt.where(Trial.campaign_id == campaign_id)
+    elif seen.withheld_tasks:
+        stmt = stmt.where(Campaign.task_id.not_in(list(seen.withheld_tasks)))
     if task:
         stmt = stmt.join(Task, Task.id == Campaign.task_id).where(Task.slug == task)
     if policy_id is not None:

@@ -106,6 +106,20 @@ def database_url(request, tmp_path, sqlite_template) -> Iterator[str]:
 
 
 @pytest.fixture
+def second_database_url(database_url, request, tmp_path, sqlite_template) -> Iterator[str]:
+    """Another fresh database of the same kind as ``database_url`` (two-world tests)."""
+    if database_url.startswith("sqlite"):
+        path = tmp_path / "db2" / "vitaceval.sqlite"
+        path.parent.mkdir()
+        shutil.copy(sqlite_template, path)
+        yield f"sqlite:///{path}"
+        return
+    name = create_pg_database(request.getfixturevalue("pg_template"))
+    yield pg_url(name)
+    drop_pg_database(name)
+
+
+@pytest.fixture
 def settings(database_url, tmp_path) -> Settings:
     """Settings for one test (own data dir, fixed secret, small upload limit)."""
     return Settings(data_dir=tmp_path / "data", database_url=database_url,
