@@ -1,5 +1,7 @@
 """Domain errors. Each carries its HTTP status and a code; one handler in ``app.main`` renders
-them as ``{"error": {"code", "message", "details"}}``. Services raise these, never HTTPException.
+them as ``{"error": {"code", "message", "details"}}`` (pages show them in the page). Services
+raise these, never HTTPException; :func:`to_app_error` is the one mapping of any other
+exception (validation, HTTP, scoring, database) to one of them.
 
     AppError                    400 bad_request
     ├── Unauthenticated         401 not_authenticated
@@ -16,6 +18,16 @@ them as ``{"error": {"code", "message", "details"}}``. Services raise these, nev
 from __future__ import annotations
 
 from typing import Any
+
+from fastapi.exceptions import RequestValidationError
+from sqlalchemy.exc import IntegrityError, OperationalError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+import scoring
+
+_HTTP_CODES = {400: "bad_request", 401: "not_authenticated", 403: "forbidden", 404: "not_found",
+               405: "method_not_allowed", 406: "not_acceptable", 413: "payload_too_large",
+               415: "unsupported_media_type", 422: "invalid"}
 
 
 class AppError(Exception):
@@ -79,3 +91,54 @@ class PreconditionRequired(AppError):
 def error_payload(exc: AppError) -> dict[str, Any]:
     """The one JSON shape of every error response."""
     return {"error": {"code": exc.code, "message": exc.message, "details": exc.details}}
+
+
+def to_app_error(exc: Exception) -> AppError:
+    """Map any exception to the domain error (with status and code) that describes it."""
+    if isinstance(exc, AppError):
+        return exc
+    if isinstance(exc, RequestValidationError):
+        return _validation_error(exc)
+    if isinstance(exc, StarletteHTTPException):
+        error = AppError(str(exc.detail), code=_HTTP_CODES.get(exc.status_code, "http_error"))
+        error.status_code = exc.status_code
+        return error
+    if isinstance(exc, scoring.TrialDataError):
+        shown = "; ".join(str(p) for p in exc.problems[:3])
+        more = f" (and {exc.total - 3} more)" if exc.total > 3 else ""
+        return InvalidData(f"{exc.total} problem(s) in {exc.source}: {shown}{more}",
+                           code="invalid_trials", details={
+            "problems": [{"line": p.line, "field": p.field, "message": p.message}
+                         for p in exc.problems],
+            "total": exc.total, "source": exc.source})
+    if isinstance(exc, scoring.UnknownNameError):
+        return NotFound(str(exc), code="unknown_name",
+                        details={"kind": exc.kind, "name": exc.name, "known": exc.known})
+    if isinstance(exc, scoring.BenchmarkError):
+        return InvalidData(str(exc), code="invalid_rubric", details={"key": exc.key})
+    if isinstance(exc, scoring.ScoringError):
+        return InvalidData(str(exc), code="cannot_compute")
+    if isinstance(exc, IntegrityError):
+        return Conflict("this conflicts with something stored at the same time; retry",
+                        code="conflict")
+    if isinstance(exc, OperationalError) and "locked" in str(exc.orig).lower():
+        error = AppError("the database is busy; retry in a moment", code="busy")
+        error.status_code = 503
+        return error
+    error = AppError("internal error; the server log has the details", code="internal")
+    error.status_code = 500
+    return error
+
+
+def _validation_error(exc: RequestValidationError) -> AppError:
+    problems = []
+    for e in exc.errors():
+        loc = [str(x) for x in e.get("loc", ())]
+        problems.append({"loc": loc, "message": e.get("msg", ""), "type": e.get("type", "")})
+    first = problems[0] if problems else {"loc": [], "message": "invalid request"}
+    where = ".".join(first["loc"]) or "request"
+    more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+    return InvalidData(f"{where}: {first['message']}{more}", code="invalid_request",
+                       details={"problems": problems})
+
+

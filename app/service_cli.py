@@ -227,8 +227,7 @@ def _session(settings: Settings) -> Iterator[Session]:
 def _errors() -> Iterator[None]:
     """Print a domain or scoring error the way the API would word it, and exit 1."""
     import scoring
-    from app.errors import AppError
-    from app.main import to_app_error
+    from app.errors import AppError, to_app_error
 
     try:
         yield

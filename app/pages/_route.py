@@ -8,7 +8,7 @@ from urllib.parse import quote
 from fastapi import Request, Response
 from fastapi.routing import APIRoute
 
-from app.errors import AppError, Unauthenticated
+from app.errors import Unauthenticated, to_app_error
 from app.pages._render import redirect, render
 
 log = logging.getLogger("vitaceval.pages")
@@ -35,9 +35,7 @@ class PageRoute(APIRoute):
 
 def error_page(request: Request, exc: Exception) -> Response:
     """The page for an exception: sign-in redirect for 401, a message page otherwise."""
-    from app.main import to_app_error  # the one mapping of exceptions to domain errors
-
-    error = exc if isinstance(exc, AppError) else to_app_error(exc)
+    error = to_app_error(exc)
     if isinstance(error, Unauthenticated) or error.status_code == 401:
         target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
         return redirect(request, f"/login?next={quote(target, safe='')}",

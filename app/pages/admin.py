@@ -62,7 +62,6 @@ async def create_task(request: Request, session: SessionDep, user: PageAdmin):
             penalties=_penalty_lines(values["penalties"]))
         task = tasks.create_task(session, data=data, actor=user)
     except (ValidationError, AppError) as exc:
-        session.rollback()
         return _tasks_page(request, session, values=values, error=_message(exc),
                            status_code=422)
     return redirect(request, f"/tasks/{task.slug}", flash=f"Task “{task.name}” created.")
@@ -96,7 +95,6 @@ async def task_save(request: Request, slug: str, session: SessionDep, user: Page
             reason=str(form.get("reason", "")).strip())
         tasks.update_task(session, slug=slug, data=data, if_match=None, actor=user)
     except (ValidationError, AppError, ValueError) as exc:
-        session.rollback()
         return _task_page(request, session, tasks.get_task(session, slug=slug),
                           error=_message(exc), form=form, status_code=422)
     return redirect(request, f"/admin/tasks/{slug}",
@@ -125,7 +123,6 @@ async def policy_create(request: Request, session: SessionDep, user: PageAdmin):
                             uses_touch=values["uses_touch"], description=values["description"])
         policies.create_policy(session, data=data, actor=user)
     except (ValidationError, AppError) as exc:
-        session.rollback()
         return _policies_page(request, session, values=values, error=_message(exc),
                               status_code=422)
     return redirect(request, "/admin/policies", flash=f"Policy “{values['name']}” created.")
@@ -148,7 +145,6 @@ async def policy_update(request: Request, policy_id: int, session: SessionDep,
         row = policies.update_policy(session, policy_id=checked_id(policy_id), data=data,
                                      if_match=None, actor=user)
     except (ValidationError, AppError, ValueError) as exc:
-        session.rollback()
         return _policies_page(request, session, values={}, error=_message(exc),
                               status_code=422)
     return redirect(request, "/admin/policies", flash=f"Policy “{row.name}” saved.")
@@ -173,7 +169,6 @@ async def user_create(request: Request, session: SessionDep, user: PageAdmin):
                           role=values["role"] or "viewer", password=str(form.get("password", "")))
         users.create_user(session, data=data, actor=user)
     except (ValidationError, AppError) as exc:
-        session.rollback()
         return _users_page(request, session, values=values, error=_message(exc),
                            status_code=422)
     return redirect(request, "/admin/users", flash=f"User “{values['username']}” created.")
@@ -192,7 +187,6 @@ async def user_update(request: Request, username: str, session: SessionDep, user
                               data=UserUpdate(role=str(form.get("role", "")) or None))
             message = f"User “{username}” is now {form.get('role')}."
     except (ValidationError, AppError) as exc:
-        session.rollback()
         return _users_page(request, session, values={}, error=_message(exc), status_code=422)
     return redirect(request, "/admin/users", flash=message)
 
@@ -221,7 +215,6 @@ async def token_create(request: Request, session: SessionDep, user: PageUser):
         created = users.create_token(session, user=owner, name=data.name,
                                      expires_in_days=data.expires_in_days)
     except (ValidationError, AppError, ValueError) as exc:
-        session.rollback()
         return _tokens_page(request, session, user, error=_message(exc), status_code=422)
     return _tokens_page(request, session, user, created=created)
 

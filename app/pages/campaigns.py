@@ -71,7 +71,6 @@ async def create_campaign(request: Request, session: SessionDep, user: PageResea
     except ValidationError as exc:
         return _form(request, session, values=values, error=_message(exc), status_code=422)
     except AppError as exc:
-        session.rollback()
         return _form(request, session, values=values, error=exc.message,
                      status_code=exc.status_code)
     return redirect(request, f"/campaigns/{row.id}", flash=f"Campaign “{row.name}” is open.")

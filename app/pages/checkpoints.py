@@ -59,7 +59,6 @@ async def upload(request: Request, session: SessionDep, user: PageResearcher):
             task=values["task"] or None,
             aliases=_aliases(values["aliases"]), actor=user)
     except AppError as exc:
-        session.rollback()
         return _new_form(request, session, values=values, upload_error=exc.message,
                          status_code=exc.status_code)
     return redirect(request, f"/checkpoints/{row.checkpoint_id}",
@@ -80,7 +79,6 @@ async def register(request: Request, session: SessionDep, user: PageResearcher):
         row = registry.register_path(session, settings=request.app.state.settings, data=data,
                                      actor=user)
     except (AppError, ValidationError) as exc:
-        session.rollback()
         message, status = _error(exc)
         return _new_form(request, session, values=values, register_error=message,
                          status_code=status)
@@ -106,7 +104,6 @@ async def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
         registry.set_aliases(session, checkpoint_id=checked_id(checkpoint_id),
                              aliases=_aliases(raw), actor=user)
     except AppError as exc:
-        session.rollback()
         return _detail(request, session, user, checkpoint_id, alias_error=exc.message,
                        values={"aliases": raw}, status_code=exc.status_code)
     return redirect(request, f"/checkpoints/{checkpoint_id}", flash="Aliases saved.")
@@ -128,7 +125,6 @@ async def launch_evaluation(request: Request, checkpoint_id: int, session: Sessi
         job = jobs.enqueue_evaluation(session, settings=request.app.state.settings, data=data,
                                       actor=user)
     except (AppError, ValidationError) as exc:
-        session.rollback()
         message, status = _error(exc)
         return _detail(request, session, user, checkpoint_id, eval_error=message,
                        values=values, status_code=status)
@@ -144,7 +140,6 @@ async def cancel(request: Request, job_id: int, session: SessionDep, user: PageR
     try:
         jobs.cancel_job(session, job_id=job.id)
     except AppError as exc:
-        session.rollback()
         return redirect(request, back, flash=exc.message, kind="error")
     return redirect(request, back, flash=f"Evaluation {job.id}: cancel requested.")
 
@@ -165,7 +160,6 @@ async def register_dataset(request: Request, session: SessionDep, user: PageRese
         row = registry.register_dataset(session, settings=request.app.state.settings,
                                         data=data, actor=user)
     except (AppError, ValidationError) as exc:
-        session.rollback()
         message, status = _error(exc)
         return _datasets(request, session, values=values, error=message, status_code=status)
     return redirect(request, "/datasets",

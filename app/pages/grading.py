@@ -53,7 +53,6 @@ async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
         except ValidationError as exc:
             errors = [_validation_message(exc)]
         except AppError as exc:
-            session.rollback()
             errors = [exc.message]
     if errors:
         return _form_page(request, ctx, values=values, client_uuid=client_uuid, errors=errors,
@@ -95,7 +94,6 @@ async def save_edit(request: Request, trial_id: int, session: SessionDep, user: 
         except ValidationError as exc:
             errors = [_validation_message(exc)]
         except AppError as exc:
-            session.rollback()
             errors = [exc.message]
             if exc.code == "stale_version":
                 errors = ["Someone changed this trial after you opened it. Your edit is "

@@ -1,9 +1,12 @@
-"""Helpers every service uses: the one commit, version checks, history records, pagination."""
+"""Helpers every service uses: the unit of work and its one commit, version checks, history
+records, pagination."""
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import datetime
 from typing import Any, TypeVar
 
@@ -16,7 +19,37 @@ from app.models import Benchmark, HistoryEntry, Task, User
 from app.models._types import utcnow
 
 T = TypeVar("T", bound=SQLModel)
+F = TypeVar("F", bound=Callable)
 MAX_PAGE = 1000
+
+
+def unit_of_work(func: F) -> F:
+    """A service function that writes owns its transaction: it commits (``commit``) or, when
+    it raises, everything it did is rolled back before the error reaches the router."""
+
+    def rollback(args, kwargs) -> None:
+        session = kwargs.get("session", args[0] if args else None)
+        if isinstance(session, Session):
+            session.rollback()
+
+    if inspect.iscoroutinefunction(func):
+        @functools.wraps(func)
+        async def run_async(*args, **kwargs):
+            try:
+                return await func(*args, **kwargs)
+            except BaseException:
+                rollback(args, kwargs)
+                raise
+        return run_async  # type: ignore[return-value]
+
+    @functools.wraps(func)
+    def run(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except BaseException:
+            rollback(args, kwargs)
+            raise
+    return run  # type: ignore[return-value]
 
 
 def commit(session: Session) -> None:

@@ -21,9 +21,10 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
-from app.services._base import apply_changes, check_version, commit, paginate, record
+from app.services._base import apply_changes, check_version, commit, paginate, record, unit_of_work
 
 
+@unit_of_work
 def create_benchmark(session: Session, *, data: BenchmarkCreate, actor: User | None) -> Benchmark:
     """A new, empty benchmark."""
     _ensure_free_name(session, data.name)
@@ -63,6 +64,7 @@ def default_benchmark(session: Session, *, name: str | None) -> Benchmark:
     raise InvalidData("there are several benchmarks; say which one with benchmark=NAME")
 
 
+@unit_of_work
 def update_benchmark(
     session: Session, *, name: str, data: BenchmarkUpdate, if_match: int | None,
     actor: User | None,
@@ -84,6 +86,7 @@ def update_benchmark(
     return bench
 
 
+@unit_of_work
 def delete_benchmark(session: Session, *, name: str, actor: User | None,
                      reason: str = "") -> Benchmark:
     """Soft-delete a benchmark (its tasks, policies and trials stay in the database)."""
@@ -96,6 +99,7 @@ def delete_benchmark(session: Session, *, name: str, actor: User | None,
     return bench
 
 
+@unit_of_work
 def load_benchmark_document(
     session: Session, *, document: dict[str, Any] | str, actor: User | None,
 ) -> Benchmark:

@@ -42,7 +42,14 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
-from app.services._base import apply_changes, check_version, commit, lock_benchmark, record
+from app.services._base import (
+    apply_changes,
+    check_version,
+    commit,
+    lock_benchmark,
+    record,
+    unit_of_work,
+)
 from app.services.history import entity_history
 from app.services.policies import get_checkpoint, policy_by_name
 from app.services.tasks import get_task_row
@@ -266,6 +273,7 @@ def default_name(*, policy: str, task: str, blind: bool) -> str:
     return f"Blind campaign on {task}" if blind else f"{policy} on {task}"
 
 
+@unit_of_work
 def create_campaign(session: Session, *, data: CampaignCreate, actor: User | None) -> Campaign:
     """A new open campaign of ``data.policy`` on ``data.task``."""
     task = get_task_row(session, slug=data.task)
@@ -291,6 +299,7 @@ def get_campaign(session: Session, *, campaign_id: int) -> Campaign:
     return row
 
 
+@unit_of_work
 def update_campaign(
     session: Session, *, campaign_id: int, data: CampaignUpdate, if_match: int | None,
     actor: User | None,
@@ -320,6 +329,7 @@ def update_campaign(
     return row
 
 
+@unit_of_work
 def delete_campaign(session: Session, *, campaign_id: int, actor: User | None,
                     reason: str = "") -> None:
     """Soft-delete a campaign: its trials leave every table; nothing is lost."""

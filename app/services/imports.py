@@ -29,7 +29,7 @@ from app.errors import Conflict, Forbidden, InvalidData
 from app.models import Benchmark, Campaign, ImportBatch, Policy, StageScore, Task, Trial, User
 from app.models._types import SLUG_RE, check_name, utcnow
 from app.services import campaigns
-from app.services._base import commit, lock_benchmark
+from app.services._base import commit, lock_benchmark, unit_of_work
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
 from app.services.benchmarks import default_benchmark
@@ -50,6 +50,7 @@ class ImportReport:
     created_policies: list[str] = field(default_factory=list)
 
 
+@unit_of_work
 def import_trials(
     session: Session, *, csv_text: str | None = None, rows: list[dict[str, Any]] | None = None,
     source: str = "<upload>", benchmark: str | None = None, create_policies: bool = False,

@@ -19,11 +19,12 @@ from app.errors import Conflict, InvalidData, NotFound
 from app.models import EvaluationCreate, Job, JobPublic, User
 from app.models._types import utcnow
 from app.models.evaluation import FINISHED
-from app.services._base import commit
+from app.services._base import commit, unit_of_work
 from app.services.registry import apply_inspection, artifact, get_dataset
 from app.settings import Settings
 
 
+@unit_of_work
 def enqueue_evaluation(session: Session, *, settings: Settings, data: EvaluationCreate,
                        actor: User | None) -> JobPublic:
     """Queue an offline evaluation of a registered checkpoint on a registered dataset."""
@@ -77,6 +78,7 @@ def list_jobs(session: Session, *, checkpoint_id: int | None = None, kind: str |
     return [public(j) for j in rows]
 
 
+@unit_of_work
 def cancel_job(session: Session, *, job_id: int) -> JobPublic:
     """Cancel a queued job at once; ask a running one's worker to stop it."""
     job = get_job(session, job_id=job_id)

@@ -21,10 +21,18 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
-from app.services._base import apply_changes, check_version, commit, lock_benchmark, record
+from app.services._base import (
+    apply_changes,
+    check_version,
+    commit,
+    lock_benchmark,
+    record,
+    unit_of_work,
+)
 from app.services.benchmarks import get_benchmark
 
 
+@unit_of_work
 def create_policy(session: Session, *, data: PolicyCreate, actor: User | None) -> PolicyPublic:
     """A new policy of a benchmark."""
     bench = get_benchmark(session, name=data.benchmark)
@@ -76,6 +84,7 @@ def policy_by_name(session: Session, *, benchmark_id: int, name: str) -> Policy:
     return row
 
 
+@unit_of_work
 def update_policy(
     session: Session, *, policy_id: int, data: PolicyUpdate, if_match: int | None,
     actor: User | None,
@@ -105,6 +114,7 @@ def update_policy(
     return get_policy(session, policy_id=policy_id)
 
 
+@unit_of_work
 def delete_policy(session: Session, *, policy_id: int, actor: User | None,
                   reason: str = "") -> None:
     """Soft-delete a policy: its trials leave every table; nothing is lost."""
@@ -121,6 +131,7 @@ def delete_policy(session: Session, *, policy_id: int, actor: User | None,
     commit(session)
 
 
+@unit_of_work
 def create_checkpoint(session: Session, *, data: CheckpointCreate,
                       actor: User | None) -> Checkpoint:
     """Record a checkpoint of a policy (metadata only)."""
@@ -151,6 +162,7 @@ def get_checkpoint(session: Session, *, checkpoint_id: int) -> Checkpoint:
     return row
 
 
+@unit_of_work
 def update_checkpoint(session: Session, *, checkpoint_id: int, data: CheckpointUpdate,
                       if_match: int | None, actor: User | None) -> Checkpoint:
     """Edit a checkpoint's metadata."""
@@ -169,6 +181,7 @@ def update_checkpoint(session: Session, *, checkpoint_id: int, data: CheckpointU
     return row
 
 
+@unit_of_work
 def delete_checkpoint(session: Session, *, checkpoint_id: int, actor: User | None) -> None:
     """Soft-delete a checkpoint."""
     row = get_checkpoint(session, checkpoint_id=checkpoint_id)

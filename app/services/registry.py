@@ -32,7 +32,7 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
-from app.services._base import commit, record
+from app.services._base import commit, record, unit_of_work
 from app.services.benchmarks import get_benchmark
 from app.services.policies import policy_by_name
 from app.settings import Settings
@@ -55,6 +55,7 @@ def check_filename(name: str) -> str:
     return base
 
 
+@unit_of_work
 async def store_upload(
     session: Session, *, settings: Settings, files: list[tuple[str, AsyncIterator[bytes]]],
     policy: str, benchmark: str, name: str | None, task: str | None, aliases: list[str],
@@ -94,6 +95,7 @@ async def store_upload(
         shutil.rmtree(staging, ignore_errors=True)
 
 
+@unit_of_work
 def register_path(session: Session, *, settings: Settings, data: CheckpointRegister,
                   actor: User | None) -> CheckpointFilePublic:
     """Register a checkpoint already on shared storage; it must lie under an allowed root."""
@@ -137,6 +139,7 @@ def list_checkpoint_files(session: Session, *, policy_id: int | None = None,
     return [c for c in out if alias is None or alias in c.aliases]
 
 
+@unit_of_work
 def set_aliases(session: Session, *, checkpoint_id: int, aliases: list[str],
                 actor: User | None) -> CheckpointFilePublic:
     """Give a checkpoint its aliases ("paper", "best"); an alias names one checkpoint per policy."""
@@ -169,6 +172,7 @@ def apply_inspection(session: Session, *, checkpoint_id: int, result: dict | Non
     session.add(art)
 
 
+@unit_of_work
 def register_dataset(session: Session, *, settings: Settings, data: DatasetRegister,
                      actor: User | None) -> DatasetPublic:
     """Register a held-out dataset folder (LeRobot v3 or ACT hdf5): episodes and content hash."""

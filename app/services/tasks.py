@@ -27,7 +27,7 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
-from app.services._base import check_version, commit, jsonable, lock_benchmark, record
+from app.services._base import check_version, commit, jsonable, lock_benchmark, record, unit_of_work
 from app.services._rubric import (
     criterion_rows,
     penalty_rows,
@@ -40,6 +40,7 @@ from app.services.benchmarks import add_task_rows, get_benchmark
 _TEXT_FIELDS = ("name", "horizon", "description")
 
 
+@unit_of_work
 def create_task(session: Session, *, data: TaskCreate, actor: User | None) -> TaskPublic:
     """A new task with its rubric (validated by the scoring library)."""
     bench = get_benchmark(session, name=data.benchmark)
@@ -86,6 +87,7 @@ def list_tasks(
     return _public(session, list(rows)), int(total)
 
 
+@unit_of_work
 def update_task(
     session: Session, *, slug: str, data: TaskUpdate, if_match: int | None, actor: User | None,
 ) -> TaskPublic:
@@ -119,6 +121,7 @@ def update_task(
     return get_task(session, slug=slug)
 
 
+@unit_of_work
 def delete_task(session: Session, *, slug: str, actor: User | None, reason: str = "") -> None:
     """Soft-delete a task: it and its trials disappear from lists and tables, nothing is lost."""
     task_id, benchmark_id = _ids(session, slug)

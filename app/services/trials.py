@@ -30,7 +30,7 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
-from app.services._base import check_version, commit, jsonable, lock_benchmark, record
+from app.services._base import check_version, commit, jsonable, lock_benchmark, record, unit_of_work
 from app.services.campaigns import Sight, sees_everything, sight
 
 _TRIAL_FIELDS = ("index", "grader", "started_at", "ended_at", "initial_condition", "station",
@@ -44,6 +44,7 @@ class _Context:
     policy: Policy
 
 
+@unit_of_work
 def create_trial(session: Session, *, data: TrialCreate, actor: User | None
                  ) -> tuple[TrialPublic, bool]:
     """Record a trial with one score per stage; returns (trial, created?)."""
@@ -150,6 +151,7 @@ def list_trials(
     return out, int(total)
 
 
+@unit_of_work
 def update_trial(
     session: Session, *, trial_id: int, data: TrialUpdate, if_match: int | None,
     actor: User | None,
@@ -185,6 +187,7 @@ def update_trial(
     return get_trial(session, trial_id=trial_id, viewer=actor)
 
 
+@unit_of_work
 def delete_trial(session: Session, *, trial_id: int, if_match: int | None, actor: User | None,
                  reason: str = "") -> None:
     """Soft-delete a trial: it leaves every table but stays in the database and its history."""

@@ -19,9 +19,10 @@ from app.models import (
     UserUpdate,
 )
 from app.models._types import USERNAME_PATTERN, utcnow
-from app.services._base import apply_changes, commit, paginate, record
+from app.services._base import apply_changes, commit, paginate, record, unit_of_work
 
 
+@unit_of_work
 def create_user(
     session: Session, *, data: UserCreate | None = None, username: str = "",
     role: Role = Role.viewer, password: str | None = None, actor: User | None = None,
@@ -56,6 +57,7 @@ def list_users(session: Session, *, offset: int = 0, limit: int = 100) -> tuple[
     return paginate(session, stmt, offset=offset, limit=limit)
 
 
+@unit_of_work
 def update_user(session: Session, *, username: str, data: UserUpdate, actor: User | None) -> User:
     """Change a user's name, role, password or active flag (recorded without the password)."""
     user = get_user(session, username=username)
@@ -80,6 +82,7 @@ def update_user(session: Session, *, username: str, data: UserUpdate, actor: Use
     return user
 
 
+@unit_of_work
 def set_password(session: Session, *, username: str, password: str) -> User:
     """Set a user's password (the CLI and the demo use this)."""
     user = get_user(session, username=username)
@@ -89,6 +92,7 @@ def set_password(session: Session, *, username: str, password: str) -> User:
     return user
 
 
+@unit_of_work
 def deactivate_user(session: Session, *, username: str, actor: User | None) -> User:
     """Soft-delete a user: they can no longer sign in; what they did stays attributed."""
     user = get_user(session, username=username)
@@ -138,6 +142,7 @@ def user_for_token(session: Session, *, token: str) -> User | None:
     return user
 
 
+@unit_of_work
 def create_token(
     session: Session, *, user: User, name: str = "api", expires_in_days: int | None = None,
 ) -> ApiTokenCreated:
@@ -159,6 +164,7 @@ def list_tokens(session: Session, *, user: User) -> list[ApiTokenPublic]:
     return [_token_public(r, user) for r in rows]
 
 
+@unit_of_work
 def revoke_token(session: Session, *, token_id: int, actor: User) -> ApiTokenPublic:
     """Revoke one of your tokens (admins: anyone's)."""
     row = session.get(ApiToken, token_id)
