@@ -1,8 +1,11 @@
 """FastAPI dependencies as ``Annotated`` aliases: the session, settings, cache and who is asking.
 
-Credentials: ``Authorization: Bearer <token>`` or the signed session cookie. No or bad
-credentials give 401, a role that is too low 403. A cookie-authenticated request that changes
-something must carry the session's CSRF token in ``X-CSRF-Token``.
+One identity stack for the API and the pages: ``Authorization: Bearer <token>`` or the
+session cookie (read in :func:`current_session_user` only), and one set of role guards
+(``Reader``, ``CurrentUser``, ``GraderUser``, ``ResearcherUser``, ``AdminUser``). No or bad
+credentials give 401 (pages redirect to sign in), a role that is too low 403. A
+cookie-authenticated request that changes something must carry the session's CSRF token in
+``X-CSRF-Token`` or, for a form, in the hidden ``csrf_token`` field.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from app.models import Role, User
 from app.services import users
 from app.services._cache import ResultCache
 from app.settings import Settings
+
+_FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
 
 
 def get_settings(request: Request) -> Settings:
@@ -52,31 +57,61 @@ CacheDep = Annotated[ResultCache, Depends(get_cache)]
 SecretDep = Annotated[str, Depends(get_secret)]
 
 
-def get_optional_user(request: Request, session: SessionDep) -> User | None:
-    """The signed-in user, or None for an anonymous request."""
+def bearer_user(request: Request, session: Session) -> User | None:
+    """The owner of the request's bearer token; None without an Authorization header."""
     header = request.headers.get("authorization")
-    if header is not None:
-        scheme, _, token = header.partition(" ")
-        if scheme.lower() != "bearer" or not token.strip():
-            raise Unauthenticated("use 'Authorization: Bearer <token>' (create a token with "
-                                  "`vitaceval token create USER`)")
-        user = users.user_for_token(session, token=token.strip())
-        if user is None:
-            raise Unauthenticated("this API token is unknown, revoked or expired")
-        return user
-    signer: auth.SessionSigner = request.app.state.signer
-    data = signer.load(request.cookies.get(auth.SESSION_COOKIE))
+    if header is None:
+        return None
+    scheme, _, token = header.partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        raise Unauthenticated("use 'Authorization: Bearer <token>' (create a token with "
+                              "`vitaceval token create USER`)")
+    user = users.user_for_token(session, token=token.strip())
+    if user is None:
+        raise Unauthenticated("this API token is unknown, revoked or expired")
+    return user
+
+
+def current_session_user(request: Request, session: Session) -> tuple[User, str] | None:
+    """The user of the session cookie and the session's CSRF token; None when the cookie is
+    missing, tampered with, expired, or its password changed since. (The one place that reads
+    the cookie.)"""
+    data = request.app.state.signer.load(request.cookies.get(auth.SESSION_COOKIE))
     if data is None:
         return None
     user = users.user_by_id(session, user_id=data.user_id)
     if user is None or auth.password_fingerprint(user.password_hash) != data.fingerprint:
         return None
-    if request.method in auth.UNSAFE_METHODS and not auth.same_token(
-        request.headers.get(auth.CSRF_HEADER), data.csrf
-    ):
-        raise Forbidden("missing or wrong CSRF token: send the session's token in X-CSRF-Token",
-                        code="csrf_failed")
-    request.state.csrf_token = data.csrf
+    return user, data.csrf
+
+
+async def _sent_csrf(request: Request) -> str | None:
+    """The CSRF token a request carries: the X-CSRF-Token header, or a form's hidden field."""
+    sent = request.headers.get(auth.CSRF_HEADER)
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if sent is None and ctype in _FORM_TYPES:
+        field = (await request.form()).get(auth.CSRF_FIELD)
+        sent = field if isinstance(field, str) else None
+    return sent
+
+
+async def get_optional_user(request: Request, session: SessionDep) -> User | None:
+    """Who is asking, for the API and the pages alike: a bearer token, or the session cookie
+    (then an unsafe request must carry the session's CSRF token); None when anonymous."""
+    request.state.user, request.state.csrf_token = None, ""
+    user = bearer_user(request, session)
+    if user is None:
+        found = current_session_user(request, session)
+        if found is None:
+            return None
+        user, csrf = found
+        if request.method in auth.UNSAFE_METHODS and not auth.same_token(
+                await _sent_csrf(request), csrf):
+            raise Forbidden("This form's security token is missing or out of date, so it was "
+                            "not accepted. Reload the page and send it again (a script sends "
+                            "the session's token in X-CSRF-Token).", code="csrf_failed")
+        request.state.csrf_token = csrf
+    request.state.user = user
     return user
 
 
@@ -104,12 +139,13 @@ Reader = Annotated[User | None, Depends(get_reader)]
 
 
 def require_role(role: Role):
-    """A dependency that lets through users of ``role`` or above (403 otherwise)."""
+    """A guard that lets through signed-in users of ``role`` or above (403 otherwise)."""
 
     def dependency(user: CurrentUser) -> User:
         if Role(user.role).rank < role.rank:
-            raise Forbidden(f"this needs the {role.value} role or above; you are "
-                            f"{Role(user.role).value}")
+            raise Forbidden(f"this needs the {role.value} role or above; you are signed in as "
+                            f"{user.username} ({Role(user.role).value}). Ask an admin if you "
+                            "need more access.")
         return user
 
     return dependency

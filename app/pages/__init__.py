@@ -2,7 +2,7 @@
 
 Routers stay thin: each page calls services (``app.services``) and renders a template from
 ``templates/``; every number comes from the scoring library. Errors are shown in the page
-(``_route.PageRoute``); every form post carries the session's CSRF token (``_deps``).
+(``_route.PageRoute``); who is asking comes from ``app.deps`` (the same identity stack as the API).
 """
 
 from fastapi import APIRouter

@@ -8,19 +8,15 @@ from typing import Any
 from fastapi import Request
 from starlette.datastructures import UploadFile
 
+from app.deps import get_secret
 from app.errors import NotFound
 from app.models._types import MAX_ID
 from app.services._cache import ResultCache
 
 
 def secret(request: Request) -> str:
-    """The app's signing key (read once per process)."""
-    state = request.app.state
-    value = getattr(state, "pages_secret", None)
-    if value is None:
-        value = state.settings.secret()
-        state.pages_secret = value
-    return value
+    """The app's signing key (read once per process): it keys the blind codes."""
+    return get_secret(request)
 
 
 def cache(request: Request) -> ResultCache | None:

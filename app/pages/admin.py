@@ -8,7 +8,7 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 from starlette.datastructures import FormData
 
-from app.deps import SessionDep
+from app.deps import AdminUser, OptionalUser, SessionDep
 from app.errors import AppError, InvalidData, Unauthenticated
 from app.models import (
     ApiTokenCreate,
@@ -21,7 +21,6 @@ from app.models import (
     UserUpdate,
 )
 from app.pages._common import checked_id, form_values
-from app.pages._deps import PageAdmin, PageUser
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import benchmarks, history, policies, results, tasks, users
@@ -30,7 +29,7 @@ router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
 
 @router.get("/admin")
-def admin_home(request: Request, session: SessionDep, user: PageAdmin):
+def admin_home(request: Request, session: SessionDep, user: AdminUser):
     """Where the admin pages start."""
     return render(request, "admin/index.html", {
         "n_tasks": len(results.task_rows(session, viewer=user)),
@@ -43,13 +42,13 @@ def admin_home(request: Request, session: SessionDep, user: PageAdmin):
 
 
 @router.get("/admin/tasks")
-def task_list(request: Request, session: SessionDep, user: PageAdmin):
+def task_list(request: Request, session: SessionDep, user: AdminUser):
     """Tasks, and a form for a new one."""
     return _tasks_page(request, session, values={})
 
 
 @router.post("/admin/tasks")
-async def create_task(request: Request, session: SessionDep, user: PageAdmin):
+async def create_task(request: Request, session: SessionDep, user: AdminUser):
     """Create a task from the form's lines (validated by the scoring library)."""
     form = await request.form()
     values = form_values(form, "benchmark", "slug", "name", "horizon", "description", "stages",
@@ -68,14 +67,14 @@ async def create_task(request: Request, session: SessionDep, user: PageAdmin):
 
 
 @router.get("/admin/tasks/{slug}")
-def task_edit(request: Request, slug: str, session: SessionDep, user: PageAdmin):
+def task_edit(request: Request, slug: str, session: SessionDep, user: AdminUser):
     """The rubric editor: weights, level descriptions, criteria, penalties."""
     task = tasks.get_task(session, slug=slug)
     return _task_page(request, session, task)
 
 
 @router.post("/admin/tasks/{slug}")
-async def task_save(request: Request, slug: str, session: SessionDep, user: PageAdmin):
+async def task_save(request: Request, slug: str, session: SessionDep, user: AdminUser):
     """Save the rubric; every number that depends on it recomputes."""
     task = tasks.get_task(session, slug=slug)
     form = await request.form()
@@ -105,13 +104,13 @@ async def task_save(request: Request, slug: str, session: SessionDep, user: Page
 
 
 @router.get("/admin/policies")
-def policy_list(request: Request, session: SessionDep, user: PageAdmin):
+def policy_list(request: Request, session: SessionDep, user: AdminUser):
     """Policies and a form for a new one."""
     return _policies_page(request, session, values={})
 
 
 @router.post("/admin/policies")
-async def policy_create(request: Request, session: SessionDep, user: PageAdmin):
+async def policy_create(request: Request, session: SessionDep, user: AdminUser):
     """Create a policy."""
     form = await request.form()
     values = form_values(form, "benchmark", "name", "family", "role", "ablation_of", "description")
@@ -130,7 +129,7 @@ async def policy_create(request: Request, session: SessionDep, user: PageAdmin):
 
 @router.post("/admin/policies/{policy_id}")
 async def policy_update(request: Request, policy_id: int, session: SessionDep,
-                        user: PageAdmin):
+                        user: AdminUser):
     """Change a policy's role, what it ablates, family or description."""
     form = await request.form()
     try:
@@ -154,13 +153,13 @@ async def policy_update(request: Request, policy_id: int, session: SessionDep,
 
 
 @router.get("/admin/users")
-def user_list(request: Request, session: SessionDep, user: PageAdmin):
+def user_list(request: Request, session: SessionDep, user: AdminUser):
     """Accounts, their roles, and a form for a new one."""
     return _users_page(request, session, values={})
 
 
 @router.post("/admin/users")
-async def user_create(request: Request, session: SessionDep, user: PageAdmin):
+async def user_create(request: Request, session: SessionDep, user: AdminUser):
     """Create an account."""
     form = await request.form()
     values = form_values(form, "username", "full_name", "role")
@@ -175,7 +174,7 @@ async def user_create(request: Request, session: SessionDep, user: PageAdmin):
 
 
 @router.post("/admin/users/{username}")
-async def user_update(request: Request, username: str, session: SessionDep, user: PageAdmin):
+async def user_update(request: Request, username: str, session: SessionDep, user: AdminUser):
     """Change a user's role, or deactivate the account."""
     form = await request.form()
     try:
@@ -195,13 +194,13 @@ async def user_update(request: Request, username: str, session: SessionDep, user
 
 
 @router.get("/tokens")
-def token_list(request: Request, session: SessionDep, user: PageUser):
+def token_list(request: Request, session: SessionDep, user: OptionalUser):
     """Your API tokens; admins may create one for another user."""
     return _tokens_page(request, session, user)
 
 
 @router.post("/tokens")
-async def token_create(request: Request, session: SessionDep, user: PageUser):
+async def token_create(request: Request, session: SessionDep, user: OptionalUser):
     """A new token, shown once on the page that follows."""
     if user is None:
         raise Unauthenticated("sign in first")
@@ -220,7 +219,7 @@ async def token_create(request: Request, session: SessionDep, user: PageUser):
 
 
 @router.post("/tokens/{token_id}/revoke")
-def token_revoke(request: Request, token_id: int, session: SessionDep, user: PageUser):
+def token_revoke(request: Request, token_id: int, session: SessionDep, user: OptionalUser):
     """Revoke a token."""
     if user is None:
         raise Unauthenticated("sign in first")

@@ -8,8 +8,7 @@ from fastapi import APIRouter, Form, Request
 from fastapi.responses import Response
 
 from app import auth
-from app.deps import SessionDep
-from app.pages._deps import PageUser
+from app.deps import OptionalUser, SessionDep
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import users
@@ -38,7 +37,7 @@ def _login_form(request: Request, *, next_url: str, error: str | None = None,
 
 
 @router.get("/login", include_in_schema=False)
-def login_page(request: Request, user: PageUser, next: str | None = None):
+def login_page(request: Request, user: OptionalUser, next: str | None = None):
     """The sign-in form (already signed in: straight on)."""
     if user is not None:
         return redirect(request, safe_next(next))
@@ -76,7 +75,7 @@ def login(
 
 
 @router.post("/logout", include_in_schema=False)
-def logout(request: Request, user: PageUser):
+def logout(request: Request, user: OptionalUser):
     """End the session (the form carries the CSRF token like every other)."""
     response = redirect(request, "/login", flash="You are signed out." if user else None,
                         kind="info")

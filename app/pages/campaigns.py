@@ -8,11 +8,10 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
-from app.deps import SessionDep
+from app.deps import Reader, ResearcherUser, SessionDep
 from app.errors import AppError, InvalidData
 from app.models import CampaignCreate, CampaignUpdate
 from app.pages._common import cache, checked_id, secret
-from app.pages._deps import PageReader, PageResearcher
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import campaigns as campaign_service
@@ -24,7 +23,7 @@ PAGE = 100
 
 
 @router.get("/campaigns")
-def campaign_list(request: Request, session: SessionDep, user: PageReader,
+def campaign_list(request: Request, session: SessionDep, user: Reader,
                   status: str = "open", task: str | None = None):
     """Campaigns with their progress; open ones first."""
     chosen = status if status in ("open", "frozen", "all") else "open"
@@ -35,14 +34,14 @@ def campaign_list(request: Request, session: SessionDep, user: PageReader,
 
 
 @router.get("/campaigns/planner.json")
-def planner(_: PageReader, p_a: Rate = 0.9, p_b: Rate = 0.5,
+def planner(_: Reader, p_a: Rate = 0.9, p_b: Rate = 0.5,
             n: Annotated[int, Query(ge=1, le=100_000)] = 10):
     """The power planner: power at n trials per arm and the n that 80% power needs."""
     return JSONResponse(planning.power_plan(p_a=p_a, p_b=p_b, n=n).to_dict())
 
 
 @router.get("/campaigns/new")
-def new_campaign(request: Request, session: SessionDep, user: PageResearcher,
+def new_campaign(request: Request, session: SessionDep, user: ResearcherUser,
                  task: str | None = None, policy: str | None = None, p_a: Rate = 0.9,
                  p_b: Rate = 0.5, n: Annotated[int, Query(ge=1, le=100_000)] = 10,
                  plan: bool = False):
@@ -52,7 +51,7 @@ def new_campaign(request: Request, session: SessionDep, user: PageResearcher,
 
 
 @router.post("/campaigns/new")
-async def create_campaign(request: Request, session: SessionDep, user: PageResearcher):
+async def create_campaign(request: Request, session: SessionDep, user: ResearcherUser):
     """Create the campaign; a refused form comes back filled in with the reason."""
     form = await request.form()
     values = {
@@ -77,7 +76,7 @@ async def create_campaign(request: Request, session: SessionDep, user: PageResea
 
 
 @router.get("/campaigns/{campaign_id}")
-def campaign_page(request: Request, campaign_id: int, session: SessionDep, user: PageReader,
+def campaign_page(request: Request, campaign_id: int, session: SessionDep, user: Reader,
                   offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0):
     """Progress, the trials so far (HNS and criteria from the server) and freeze / reopen."""
     row = campaign_service.campaign_row(session, campaign_id=checked_id(campaign_id),
@@ -94,7 +93,7 @@ def campaign_page(request: Request, campaign_id: int, session: SessionDep, user:
 
 @router.post("/campaigns/{campaign_id}/status")
 async def set_status(request: Request, campaign_id: int, session: SessionDep,
-                     user: PageResearcher):
+                     user: ResearcherUser):
     """Freeze (no more trials or edits) or reopen a campaign."""
     form = await request.form()
     status = str(form.get("status", ""))

@@ -15,11 +15,10 @@ from sqlmodel import Session
 from starlette.datastructures import UploadFile
 
 from app import charts
-from app.deps import SessionDep
+from app.deps import Reader, ResearcherUser, SessionDep
 from app.errors import AppError, InvalidData
 from app.models import CheckpointRegister, DatasetRegister, EvaluationCreate, User
 from app.pages._common import cache, checked_id, form_values, secret
-from app.pages._deps import PageReader, PageResearcher
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import checkpoints, jobs, policies, registry, results
@@ -30,20 +29,20 @@ MAX_EPISODES = 100_000
 
 
 @router.get("/checkpoints")
-def checkpoint_list(request: Request, session: SessionDep, user: PageReader):
+def checkpoint_list(request: Request, session: SessionDep, user: Reader):
     """Registered checkpoints per policy: aliases, format, inspection, size, sha256."""
     return render(request, "checkpoints/list.html",
                   {"groups": checkpoints.checkpoint_groups(session)})
 
 
 @router.get("/checkpoints/new")
-def new_checkpoint(request: Request, session: SessionDep, user: PageResearcher):
+def new_checkpoint(request: Request, session: SessionDep, user: ResearcherUser):
     """The upload form and the register-by-path form."""
     return _new_form(request, session, values={})
 
 
 @router.post("/checkpoints/upload")
-async def upload(request: Request, session: SessionDep, user: PageResearcher):
+async def upload(request: Request, session: SessionDep, user: ResearcherUser):
     """Stream the chosen files into the store (the API's service) and open the new checkpoint."""
     form = await request.form()
     values = form_values(form, "policy_id", "name", "task", "aliases")
@@ -67,7 +66,7 @@ async def upload(request: Request, session: SessionDep, user: PageResearcher):
 
 
 @router.post("/checkpoints/register")
-async def register(request: Request, session: SessionDep, user: PageResearcher):
+async def register(request: Request, session: SessionDep, user: ResearcherUser):
     """Register a checkpoint already on shared storage, by its absolute path."""
     form = await request.form()
     values = form_values(form, "policy_id", "name", "task", "aliases", "path", "notes")
@@ -87,7 +86,7 @@ async def register(request: Request, session: SessionDep, user: PageResearcher):
 
 
 @router.get("/checkpoints/{checkpoint_id}")
-def checkpoint_page(request: Request, checkpoint_id: int, session: SessionDep, user: PageReader,
+def checkpoint_page(request: Request, checkpoint_id: int, session: SessionDep, user: Reader,
                     job: Annotated[int | None, Query(ge=1)] = None,
                     episode: Annotated[int | None, Query(ge=0)] = None):
     """Metadata, real-robot results, offline evaluations and their traces, together."""
@@ -96,7 +95,7 @@ def checkpoint_page(request: Request, checkpoint_id: int, session: SessionDep, u
 
 @router.post("/checkpoints/{checkpoint_id}/aliases")
 async def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
-                      user: PageResearcher):
+                      user: ResearcherUser):
     """Replace the checkpoint's aliases ("paper", "best")."""
     form = await request.form()
     raw = str(form.get("aliases", ""))
@@ -111,7 +110,7 @@ async def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
 
 @router.post("/checkpoints/{checkpoint_id}/evaluations")
 async def launch_evaluation(request: Request, checkpoint_id: int, session: SessionDep,
-                            user: PageResearcher):
+                            user: ResearcherUser):
     """Queue an offline evaluation on a dataset; the page follows its progress."""
     form = await request.form()
     values = form_values(form, "dataset_id", "episodes")
@@ -133,7 +132,7 @@ async def launch_evaluation(request: Request, checkpoint_id: int, session: Sessi
 
 
 @router.post("/evaluations/{job_id}/cancel")
-async def cancel(request: Request, job_id: int, session: SessionDep, user: PageResearcher):
+async def cancel(request: Request, job_id: int, session: SessionDep, user: ResearcherUser):
     """Cancel a queued or running evaluation."""
     job = jobs.get_job(session, job_id=checked_id(job_id))
     back = f"/checkpoints/{job.checkpoint_id}#evaluations"
@@ -145,13 +144,13 @@ async def cancel(request: Request, job_id: int, session: SessionDep, user: PageR
 
 
 @router.get("/datasets")
-def dataset_list(request: Request, session: SessionDep, user: PageReader):
+def dataset_list(request: Request, session: SessionDep, user: Reader):
     """Held-out datasets and, for researchers, the form to register one."""
     return _datasets(request, session, values={})
 
 
 @router.post("/datasets")
-async def register_dataset(request: Request, session: SessionDep, user: PageResearcher):
+async def register_dataset(request: Request, session: SessionDep, user: ResearcherUser):
     """Register a dataset folder (LeRobot v3 or ACT hdf5) under a storage root."""
     form = await request.form()
     values = form_values(form, "path", "name")

@@ -9,12 +9,11 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 from starlette.datastructures import FormData
 
-from app.deps import SessionDep
+from app.deps import GraderUser, SessionDep
 from app.errors import AppError
 from app.models import StageScoreBase, TrialCreate, TrialUpdate
 from app.models._types import MAX_ID
 from app.pages._common import cache, checked_id, secret
-from app.pages._deps import PageGrader
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import grading, trials
@@ -24,7 +23,7 @@ _DETAILS = ("initial_condition", "video_url", "notes", "station")
 
 
 @router.get("/campaigns/{campaign_id}/grade")
-def grade_form(request: Request, campaign_id: int, session: SessionDep, user: PageGrader,
+def grade_form(request: Request, campaign_id: int, session: SessionDep, user: GraderUser,
                saved: int | None = None):
     """The grading form for the next trial of a campaign."""
     ctx = grading.grading_context(session, campaign_id=checked_id(campaign_id), viewer=user,
@@ -36,7 +35,7 @@ def grade_form(request: Request, campaign_id: int, session: SessionDep, user: Pa
 
 @router.post("/campaigns/{campaign_id}/trials")
 async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
-                       user: PageGrader):
+                       user: GraderUser):
     """Store a graded trial (retrying with the same form is safe: the client UUID dedupes)."""
     campaign_id = checked_id(campaign_id)
     form = await request.form()
@@ -65,7 +64,7 @@ async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
 
 
 @router.get("/trials/{trial_id}/edit")
-def edit_form(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
+def edit_form(request: Request, trial_id: int, session: SessionDep, user: GraderUser):
     """A stored trial in the grading form, with its history; saving asks for a reason."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
     ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
@@ -74,7 +73,7 @@ def edit_form(request: Request, trial_id: int, session: SessionDep, user: PageGr
 
 
 @router.post("/trials/{trial_id}/edit")
-async def save_edit(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
+async def save_edit(request: Request, trial_id: int, session: SessionDep, user: GraderUser):
     """Save an edit of a trial; the reason goes into its history."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
     ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-from app.deps import SessionDep
+from app.deps import GraderUser, Reader, SessionDep
 from app.models._types import SLUG_RE
 from app.pages._common import secret
-from app.pages._deps import PageGrader, PageReader
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import campaigns, results
@@ -16,7 +15,7 @@ router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
 
 @router.get("/")
-def home(request: Request, session: SessionDep, user: PageReader):
+def home(request: Request, session: SessionDep, user: Reader):
     """Tasks with their trial counts, and the campaigns that are open."""
     tasks = results.task_rows(session, viewer=user)
     open_rows, _ = campaigns.campaign_rows(session, viewer=user, secret=secret(request),
@@ -31,7 +30,7 @@ def home(request: Request, session: SessionDep, user: PageReader):
 
 
 @router.get("/grade")
-def queue(request: Request, session: SessionDep, user: PageGrader):
+def queue(request: Request, session: SessionDep, user: GraderUser):
     """Open campaigns with trials left, by task: where a grader picks up the next trial."""
     rows, _ = campaigns.campaign_rows(session, viewer=user, secret=secret(request),
                                       status="open")
@@ -43,7 +42,7 @@ def queue(request: Request, session: SessionDep, user: PageGrader):
 
 
 @router.get("/grade/next")
-def grade_next(request: Request, session: SessionDep, user: PageGrader, task: str = ""):
+def grade_next(request: Request, session: SessionDep, user: GraderUser, task: str = ""):
     """The open campaign of ``task`` furthest behind its plan (blind A/B runs interleave)."""
     if not SLUG_RE.match(task):
         return redirect(request, "/grade", flash="Choose a task first.", kind="info")

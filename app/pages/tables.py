@@ -14,10 +14,9 @@ from fastapi import APIRouter, Query, Request, Response
 
 import scoring
 from app import charts
-from app.deps import SessionDep
+from app.deps import Reader, SessionDep
 from app.errors import AppError
 from app.pages._common import cache
-from app.pages._deps import PageReader
 from app.pages._render import query, render
 from app.pages._route import PageRoute
 from app.services import results
@@ -38,7 +37,7 @@ def split(values: list[str] | None) -> list[str] | None:
 
 @router.get("/tables/{name}.{ext}")
 def download(request: Request, name: TableName, ext: str, session: SessionDep,
-             user: PageReader, task: str | None = None, tasks: Names = None,
+             user: Reader, task: str | None = None, tasks: Names = None,
              policies: Names = None, reference: str | None = None, criterion: str = "success",
              benchmark: str | None = None):
     """A table as a file: byte for byte what ``GET /api/v1/tables/{name}`` returns."""
@@ -65,7 +64,7 @@ def tables_home():
 
 
 @router.get("/tables/comparison")
-def comparison(request: Request, session: SessionDep, user: PageReader,
+def comparison(request: Request, session: SessionDep, user: Reader,
                tasks: Names = None, policies: Names = None, criterion: str = "success",
                benchmark: str | None = None):
     """Choose tasks and policies; see the success matrix (the seed paper's main table)."""
@@ -84,7 +83,7 @@ def comparison(request: Request, session: SessionDep, user: PageReader,
 
 
 @router.get("/tables/ablation")
-def ablation(request: Request, session: SessionDep, user: PageReader,
+def ablation(request: Request, session: SessionDep, user: Reader,
              reference: str | None = None, tasks: Names = None, criterion: str = "success",
              benchmark: str | None = None):
     """A reference policy against its ablations: Δ success and Δ HNS with intervals, a chart."""
@@ -106,7 +105,7 @@ def ablation(request: Request, session: SessionDep, user: PageReader,
 
 
 @router.get("/tables/long-horizon")
-def long_horizon(request: Request, session: SessionDep, user: PageReader,
+def long_horizon(request: Request, session: SessionDep, user: Reader,
                  task: str | None = None, benchmark: str | None = None):
     """Per-stage means, overall HNS and both success criteria of a long-horizon task."""
     choices = results.table_choices(session, benchmark=benchmark)

@@ -5,9 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from app import charts
-from app.deps import SessionDep
+from app.deps import Reader, SessionDep
 from app.pages._common import cache, cached, secret
-from app.pages._deps import PageReader
 from app.pages._render import query, render
 from app.pages._route import PageRoute
 from app.services import campaigns, results, tasks
@@ -16,7 +15,7 @@ router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
 
 @router.get("/tasks/{slug}")
-def task_page(request: Request, slug: str, session: SessionDep, user: PageReader,
+def task_page(request: Request, slug: str, session: SessionDep, user: Reader,
               criterion: str | None = None):
     """Rubric, sortable leaderboard (n, HNS ± CI, k/n with CI per criterion) and charts."""
     task = tasks.get_task(session, slug=slug)
