@@ -12,25 +12,10 @@ import typer
 
 import scoring
 
-
-class TableName(StrEnum):
-    success_matrix = "success-matrix"
-    task_detail = "task-detail"
-    long_horizon = "long-horizon"
-    ablation = "ablation"
-
-
-class Format(StrEnum):
-    csv = "csv"
-    latex = "latex"
-    md = "md"
-    json = "json"
-
-
-class Highlight(StrEnum):
-    bold = "bold"
-    paper = "paper"
-    none = "none"
+# Names and formats come from the scoring library's registry (the API and pages use it too).
+TableName = StrEnum("TableName", {name.replace("-", "_"): name for name in scoring.TABLES})
+Format = StrEnum("Format", {name: name for name in scoring.FORMATS})
+Highlight = StrEnum("Highlight", {name: name for name in scoring.HIGHLIGHTS})
 
 
 def _fail(message: str) -> typer.Exit:

@@ -19,7 +19,7 @@ from ._errors import (
     TrialDataError,
     UnknownNameError,
 )
-from ._export import ExportOptions, latex_escape
+from ._export import HIGHLIGHTS, ExportOptions, latex_escape
 from ._registry import (
     FORMAT_SPECS,
     FORMATS,
@@ -61,6 +61,7 @@ __all__ = [
     "DEFAULT_BENCHMARK",
     "FORMATS",
     "FORMAT_SPECS",
+    "HIGHLIGHTS",
     "MAX_SCORE",
     "TABLES",
     "TABLE_SPECS",

@@ -13,7 +13,7 @@ from app.services import results
 router = APIRouter(prefix="/tables", tags=["tables"])
 TableName = Literal[scoring.TABLES]  # type: ignore[valid-type]
 FormatName = Literal[scoring.FORMATS]  # type: ignore[valid-type]
-Highlight = Literal["bold", "paper", "none"]
+Highlight = Literal[scoring.HIGHLIGHTS]  # type: ignore[valid-type]
 Names = Annotated[list[str] | None, Query(max_length=100,
                                           description="Repeat, or separate with commas.")]
 
