@@ -6,10 +6,11 @@ from collections.abc import Callable
 from typing import Any
 
 from fastapi import Request
+from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
 from app.deps import get_secret
-from app.errors import NotFound
+from app.errors import AppError, NotFound
 from app.models._types import MAX_ID
 from app.services._cache import ResultCache
 
@@ -44,6 +45,18 @@ def checked_id(value: int) -> int:
     if not 1 <= value <= MAX_ID:
         raise NotFound(f"no such id {value}")
     return value
+
+
+def form_error(exc: Exception) -> tuple[str, int]:
+    """What a refused form says and its status: a domain error's message, or the first
+    validation problem named by its field ("planned trials: …")."""
+    if isinstance(exc, ValidationError):
+        first = exc.errors()[0]
+        where = ".".join(str(x) for x in first.get("loc", ()) if x != "body")
+        return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}", 422
+    if isinstance(exc, AppError):
+        return exc.message, exc.status_code
+    return f"Please check the form: {exc}", 422
 
 
 def form_values(form, *names: str) -> dict[str, str]:

@@ -20,7 +20,7 @@ from app.models import (
     UserCreate,
     UserUpdate,
 )
-from app.pages._common import checked_id, form_values
+from app.pages._common import checked_id, form_error, form_values
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import benchmarks, history, policies, results, tasks, users
@@ -61,7 +61,7 @@ async def create_task(request: Request, session: SessionDep, user: AdminUser):
             penalties=_penalty_lines(values["penalties"]))
         task = tasks.create_task(session, data=data, actor=user)
     except (ValidationError, AppError) as exc:
-        return _tasks_page(request, session, values=values, error=_message(exc),
+        return _tasks_page(request, session, values=values, error=form_error(exc)[0],
                            status_code=422)
     return redirect(request, f"/tasks/{task.slug}", flash=f"Task “{task.name}” created.")
 
@@ -95,7 +95,7 @@ async def task_save(request: Request, slug: str, session: SessionDep, user: Admi
         tasks.update_task(session, slug=slug, data=data, if_match=None, actor=user)
     except (ValidationError, AppError, ValueError) as exc:
         return _task_page(request, session, tasks.get_task(session, slug=slug),
-                          error=_message(exc), form=form, status_code=422)
+                          error=form_error(exc)[0], form=form, status_code=422)
     return redirect(request, f"/admin/tasks/{slug}",
                     flash="Rubric saved; every table of this task recomputes from it.")
 
@@ -122,7 +122,7 @@ async def policy_create(request: Request, session: SessionDep, user: AdminUser):
                             uses_touch=values["uses_touch"], description=values["description"])
         policies.create_policy(session, data=data, actor=user)
     except (ValidationError, AppError) as exc:
-        return _policies_page(request, session, values=values, error=_message(exc),
+        return _policies_page(request, session, values=values, error=form_error(exc)[0],
                               status_code=422)
     return redirect(request, "/admin/policies", flash=f"Policy “{values['name']}” created.")
 
@@ -144,7 +144,7 @@ async def policy_update(request: Request, policy_id: int, session: SessionDep,
         row = policies.update_policy(session, policy_id=checked_id(policy_id), data=data,
                                      if_match=None, actor=user)
     except (ValidationError, AppError, ValueError) as exc:
-        return _policies_page(request, session, values={}, error=_message(exc),
+        return _policies_page(request, session, values={}, error=form_error(exc)[0],
                               status_code=422)
     return redirect(request, "/admin/policies", flash=f"Policy “{row.name}” saved.")
 
@@ -168,7 +168,7 @@ async def user_create(request: Request, session: SessionDep, user: AdminUser):
                           role=values["role"] or "viewer", password=str(form.get("password", "")))
         users.create_user(session, data=data, actor=user)
     except (ValidationError, AppError) as exc:
-        return _users_page(request, session, values=values, error=_message(exc),
+        return _users_page(request, session, values=values, error=form_error(exc)[0],
                            status_code=422)
     return redirect(request, "/admin/users", flash=f"User “{values['username']}” created.")
 
@@ -186,7 +186,7 @@ async def user_update(request: Request, username: str, session: SessionDep, user
                               data=UserUpdate(role=str(form.get("role", "")) or None))
             message = f"User “{username}” is now {form.get('role')}."
     except (ValidationError, AppError) as exc:
-        return _users_page(request, session, values={}, error=_message(exc), status_code=422)
+        return _users_page(request, session, values={}, error=form_error(exc)[0], status_code=422)
     return redirect(request, "/admin/users", flash=message)
 
 
@@ -214,7 +214,7 @@ async def token_create(request: Request, session: SessionDep, user: OptionalUser
         created = users.create_token(session, user=owner, name=data.name,
                                      expires_in_days=data.expires_in_days)
     except (ValidationError, AppError, ValueError) as exc:
-        return _tokens_page(request, session, user, error=_message(exc), status_code=422)
+        return _tokens_page(request, session, user, error=form_error(exc)[0], status_code=422)
     return _tokens_page(request, session, user, created=created)
 
 
@@ -342,13 +342,3 @@ def _float(value: Any, what: str) -> float:
         return float(str(value).strip())
     except ValueError:
         raise InvalidData(f"{what} must be a number") from None
-
-
-def _message(exc: Exception) -> str:
-    if isinstance(exc, ValidationError):
-        first = exc.errors()[0]
-        where = ".".join(str(x) for x in first.get("loc", ()))
-        return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}"
-    if isinstance(exc, AppError):
-        return exc.message
-    return f"Please check the form: {exc}"

@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from app.deps import Reader, ResearcherUser, SessionDep
 from app.errors import AppError, InvalidData
 from app.models import CampaignCreate, CampaignUpdate
-from app.pages._common import cache, checked_id, secret
+from app.pages._common import cache, checked_id, form_error, secret
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import campaigns as campaign_service
@@ -68,7 +68,7 @@ async def create_campaign(request: Request, session: SessionDep, user: Researche
             checkpoint_id=_int(values["checkpoint_id"], "checkpoint") or None)
         row = campaign_service.create_campaign(session, data=data, actor=user)
     except ValidationError as exc:
-        return _form(request, session, values=values, error=_message(exc), status_code=422)
+        return _form(request, session, values=values, error=form_error(exc)[0], status_code=422)
     except AppError as exc:
         return _form(request, session, values=values, error=exc.message,
                      status_code=exc.status_code)
@@ -127,9 +127,3 @@ def _int(value: str, what: str, default: int | None = None) -> int | None:
         return int(value)
     except ValueError:
         raise InvalidData(f"{what} must be a whole number, not '{value[:20]}'") from None
-
-
-def _message(exc: ValidationError) -> str:
-    first = exc.errors()[0]
-    where = ".".join(str(x) for x in first.get("loc", ()))
-    return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}"

@@ -18,7 +18,7 @@ from app import charts
 from app.deps import Reader, ResearcherUser, SessionDep
 from app.errors import AppError, InvalidData
 from app.models import CheckpointRegister, DatasetRegister, EvaluationCreate, User
-from app.pages._common import cache, checked_id, form_values, secret
+from app.pages._common import cache, checked_id, form_error, form_values, secret
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import checkpoints, jobs, policies, registry, results
@@ -78,7 +78,7 @@ async def register(request: Request, session: SessionDep, user: ResearcherUser):
         row = registry.register_path(session, settings=request.app.state.settings, data=data,
                                      actor=user)
     except (AppError, ValidationError) as exc:
-        message, status = _error(exc)
+        message, status = form_error(exc)
         return _new_form(request, session, values=values, register_error=message,
                          status_code=status)
     return redirect(request, f"/checkpoints/{row.checkpoint_id}",
@@ -124,7 +124,7 @@ async def launch_evaluation(request: Request, checkpoint_id: int, session: Sessi
         job = jobs.enqueue_evaluation(session, settings=request.app.state.settings, data=data,
                                       actor=user)
     except (AppError, ValidationError) as exc:
-        message, status = _error(exc)
+        message, status = form_error(exc)
         return _detail(request, session, user, checkpoint_id, eval_error=message,
                        values=values, status_code=status)
     return redirect(request, f"/checkpoints/{checkpoint_id}#evaluations",
@@ -159,7 +159,7 @@ async def register_dataset(request: Request, session: SessionDep, user: Research
         row = registry.register_dataset(session, settings=request.app.state.settings,
                                         data=data, actor=user)
     except (AppError, ValidationError) as exc:
-        message, status = _error(exc)
+        message, status = form_error(exc)
         return _datasets(request, session, values=values, error=message, status_code=status)
     return redirect(request, "/datasets",
                     flash=f"Dataset “{row.name}” registered: {len(row.episodes)} episodes.")
@@ -281,11 +281,3 @@ def _int(value: str, what: str) -> int | None:
         return int(value)
     except ValueError:
         raise InvalidData(f"{what} must be a whole number, not '{value[:20]}'") from None
-
-
-def _error(exc: AppError | ValidationError) -> tuple[str, int]:
-    if isinstance(exc, AppError):
-        return exc.message, exc.status_code
-    first = exc.errors()[0]
-    where = ".".join(str(x) for x in first.get("loc", ()))
-    return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}", 422

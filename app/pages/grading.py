@@ -13,7 +13,7 @@ from app.deps import GraderUser, SessionDep
 from app.errors import AppError
 from app.models import StageScoreBase, TrialCreate, TrialUpdate
 from app.models._types import MAX_ID
-from app.pages._common import cache, checked_id, secret
+from app.pages._common import cache, checked_id, form_error, secret
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import grading, trials
@@ -50,7 +50,7 @@ async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
                                scores=_scores(values), **_details(values))
             trial, created = trials.create_trial(session, data=data, actor=user)
         except ValidationError as exc:
-            errors = [_validation_message(exc)]
+            errors = [form_error(exc)[0]]
         except AppError as exc:
             errors = [exc.message]
     if errors:
@@ -91,7 +91,7 @@ async def save_edit(request: Request, trial_id: int, session: SessionDep, user: 
             trials.update_trial(session, trial_id=trial.id, data=data, if_match=None,
                                 actor=user)
         except ValidationError as exc:
-            errors = [_validation_message(exc)]
+            errors = [form_error(exc)[0]]
         except AppError as exc:
             errors = [exc.message]
             if exc.code == "stale_version":
@@ -190,12 +190,6 @@ def _saved_uuid(session, saved: int | None, campaign_id: int, user) -> str | Non
     except AppError:
         return None
     return trial.client_uuid if trial.campaign_id == campaign_id else None
-
-
-def _validation_message(exc: ValidationError) -> str:
-    first = exc.errors()[0]
-    where = ".".join(str(x) for x in first.get("loc", ()) if x != "body")
-    return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}"
 
 
 def _uuid(value: Any) -> str | None:

@@ -75,7 +75,7 @@ def test_grader_grades_three_trials_with_the_keyboard_and_the_tables_show_them(
 
 
 def test_latex_export_downloads_the_apis_bytes(page_for, live_server):
-    page = page_for("vic")
+    page = page_for("admin")  # the API call below is the admin's: same viewer, same table
     page.goto("/tables/comparison?tasks=peg_insertion&tasks=cap_twist&tasks=make_hamburger")
     link = page.locator('a[data-format="latex"]').first
     with page.expect_download() as info:
