@@ -168,23 +168,26 @@ def leaderboard(
     session: Session, *, task: str, criterion: str | None = None, seed: int = 0,
     cache: ResultCache | None = None, viewer: User | None,
 ) -> Rendered:
-    """:func:`leaderboard_body` as JSON bytes."""
-    body = leaderboard_body(session, task=task, criterion=criterion, seed=seed, cache=cache,
-                            viewer=viewer)
-    return Rendered(_json(body), MEDIA_TYPES["json"])
+    """:func:`leaderboard_body` as JSON bytes (rendered once per data version)."""
+    row = get_task_row(session, slug=task)
+    version = _task_version(session, row.id)
+
+    def render() -> tuple[Rendered, bool]:
+        body = leaderboard_body(session, task=task, criterion=criterion, seed=seed,
+                                cache=cache, viewer=viewer)
+        return Rendered(_json(body), MEDIA_TYPES["json"]), _task_version(session, row.id) == version
+
+    campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
+    return _cached(cache, ("leaderboard-json", row.id, version, criterion, seed), render)
 
 
-def table_object(
+def _table_parts(
     session: Session, *, name: str, benchmark: str | None = None, task: str | None = None,
     tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
     reference: str | None = None, criterion: str = "success", seed: int = 0,
     cache: ResultCache | None = None, viewer: User | None,
-) -> scoring.Table:
-    """One of the scoring library's tables over the trials ``viewer`` may see.
-
-    Tasks whose results are withheld from ``viewer`` (the blind rule) are left out: asked
-    for by name (``task``, or every one of ``tasks``) they give 403.
-    """
+):
+    """The cache key of a table as ``viewer`` may see it, and how to build it."""
     scoring.table_spec(name)
     anchor = task or (tasks[0] if tasks else None)
     benchmark_id = (get_task_row(session, slug=anchor).benchmark_id if anchor
@@ -205,6 +208,17 @@ def table_object(
                                     reference=reference, criterion=criterion, seed=seed)
         return built, stable and v == version
 
+    return key, build
+
+
+def table_object(session: Session, *, cache: ResultCache | None = None, viewer: User | None,
+                 **params: Any) -> scoring.Table:
+    """One of the scoring library's tables over the trials ``viewer`` may see.
+
+    Tasks whose results are withheld from ``viewer`` (the blind rule) are left out: asked
+    for by name (``task``, or every one of ``tasks``) they give 403.
+    """
+    key, build = _table_parts(session, cache=cache, viewer=viewer, **params)
     return _cached(cache, key, build)
 
 
@@ -213,11 +227,16 @@ def table(
     cache: ResultCache | None = None, viewer: User | None, **params: Any,
 ) -> Rendered:
     """:func:`table_object` rendered in one of the scoring library's formats, with its export
-    options (ci, digits, truncate, highlight, caption)."""
+    options (ci, digits, truncate, highlight, caption); rendered once per data version."""
     spec = scoring.format_spec(fmt)
-    built = table_object(session, name=name, cache=cache, viewer=viewer, **params)
-    body = scoring.export(built, spec.name, **(options or {})).encode("utf-8")
-    return Rendered(body, spec.media_type)
+    key, build = _table_parts(session, name=name, cache=cache, viewer=viewer, **params)
+
+    def render() -> tuple[Rendered, bool]:
+        built = _cached(cache, key, build)
+        body = scoring.export(built, spec.name, **(options or {})).encode("utf-8")
+        return Rendered(body, spec.media_type), True
+
+    return _cached(cache, (*key, spec.name, tuple(sorted((options or {}).items()))), render)
 
 
 def _visible_tasks(
