@@ -150,7 +150,7 @@ def dataset_list(request: Request, session: SessionDep, user: Reader):
 
 
 @router.get("/datasets/{dataset_id}")
-def dataset_page(request: Request, dataset_id: int, session: SessionDep, user: PageReader):
+def dataset_page(request: Request, dataset_id: int, session: SessionDep, user: Reader):
     """One dataset: format, episodes, features and their storage, as inspected on registration."""
     row = registry.get_dataset(session, dataset_id=checked_id(dataset_id))
     return render(request, "checkpoints/dataset.html", {"dataset": row})
