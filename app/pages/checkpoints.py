@@ -15,14 +15,13 @@ from sqlmodel import Session
 from starlette.datastructures import UploadFile
 
 from app import charts
-from app.deps import SessionDep
+from app.deps import Reader, ResearcherUser, SessionDep
 from app.errors import AppError, InvalidData
 from app.models import CheckpointRegister, DatasetRegister, EvaluationCreate, User
-from app.pages._common import cache, checked_id, form_values, secret
-from app.pages._deps import PageReader, PageResearcher
+from app.pages._common import cache, checked_id, form_error, form_values, secret
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import checkpoint_pages, jobs, pages_support, registry
+from app.services import checkpoints, jobs, policies, registry, results
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 _CHUNK = 1024 * 1024
@@ -30,20 +29,20 @@ MAX_EPISODES = 100_000
 
 
 @router.get("/checkpoints")
-def checkpoint_list(request: Request, session: SessionDep, user: PageReader):
+def checkpoint_list(request: Request, session: SessionDep, user: Reader):
     """Registered checkpoints per policy: aliases, format, inspection, size, sha256."""
     return render(request, "checkpoints/list.html",
-                  {"groups": checkpoint_pages.checkpoint_groups(session)})
+                  {"groups": checkpoints.checkpoint_groups(session)})
 
 
 @router.get("/checkpoints/new")
-def new_checkpoint(request: Request, session: SessionDep, user: PageResearcher):
+def new_checkpoint(request: Request, session: SessionDep, user: ResearcherUser):
     """The upload form and the register-by-path form."""
     return _new_form(request, session, values={})
 
 
 @router.post("/checkpoints/upload")
-async def upload(request: Request, session: SessionDep, user: PageResearcher):
+async def upload(request: Request, session: SessionDep, user: ResearcherUser):
     """Stream the chosen files into the store (the API's service) and open the new checkpoint."""
     form = await request.form()
     values = form_values(form, "policy_id", "name", "task", "aliases")
@@ -59,7 +58,6 @@ async def upload(request: Request, session: SessionDep, user: PageResearcher):
             task=values["task"] or None,
             aliases=_aliases(values["aliases"]), actor=user)
     except AppError as exc:
-        session.rollback()
         return _new_form(request, session, values=values, upload_error=exc.message,
                          status_code=exc.status_code)
     return redirect(request, f"/checkpoints/{row.checkpoint_id}",
@@ -68,7 +66,7 @@ async def upload(request: Request, session: SessionDep, user: PageResearcher):
 
 
 @router.post("/checkpoints/register")
-async def register(request: Request, session: SessionDep, user: PageResearcher):
+async def register(request: Request, session: SessionDep, user: ResearcherUser):
     """Register a checkpoint already on shared storage, by its absolute path."""
     form = await request.form()
     values = form_values(form, "policy_id", "name", "task", "aliases", "path", "notes")
@@ -80,8 +78,7 @@ async def register(request: Request, session: SessionDep, user: PageResearcher):
         row = registry.register_path(session, settings=request.app.state.settings, data=data,
                                      actor=user)
     except (AppError, ValidationError) as exc:
-        session.rollback()
-        message, status = _error(exc)
+        message, status = form_error(exc)
         return _new_form(request, session, values=values, register_error=message,
                          status_code=status)
     return redirect(request, f"/checkpoints/{row.checkpoint_id}",
@@ -89,7 +86,7 @@ async def register(request: Request, session: SessionDep, user: PageResearcher):
 
 
 @router.get("/checkpoints/{checkpoint_id}")
-def checkpoint_page(request: Request, checkpoint_id: int, session: SessionDep, user: PageReader,
+def checkpoint_page(request: Request, checkpoint_id: int, session: SessionDep, user: Reader,
                     job: Annotated[int | None, Query(ge=1)] = None,
                     episode: Annotated[int | None, Query(ge=0)] = None):
     """Metadata, real-robot results, offline evaluations and their traces, together."""
@@ -98,7 +95,7 @@ def checkpoint_page(request: Request, checkpoint_id: int, session: SessionDep, u
 
 @router.post("/checkpoints/{checkpoint_id}/aliases")
 async def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
-                      user: PageResearcher):
+                      user: ResearcherUser):
     """Replace the checkpoint's aliases ("paper", "best")."""
     form = await request.form()
     raw = str(form.get("aliases", ""))
@@ -106,7 +103,6 @@ async def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
         registry.set_aliases(session, checkpoint_id=checked_id(checkpoint_id),
                              aliases=_aliases(raw), actor=user)
     except AppError as exc:
-        session.rollback()
         return _detail(request, session, user, checkpoint_id, alias_error=exc.message,
                        values={"aliases": raw}, status_code=exc.status_code)
     return redirect(request, f"/checkpoints/{checkpoint_id}", flash="Aliases saved.")
@@ -114,7 +110,7 @@ async def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
 
 @router.post("/checkpoints/{checkpoint_id}/evaluations")
 async def launch_evaluation(request: Request, checkpoint_id: int, session: SessionDep,
-                            user: PageResearcher):
+                            user: ResearcherUser):
     """Queue an offline evaluation on a dataset; the page follows its progress."""
     form = await request.form()
     values = form_values(form, "dataset_id", "episodes")
@@ -124,12 +120,11 @@ async def launch_evaluation(request: Request, checkpoint_id: int, session: Sessi
                                 dataset_id=_int(values["dataset_id"], "dataset") or 0,
                                 episodes=_episodes(values["episodes"]),
                                 allow_training_episodes=values["allow_training_episodes"])
-        checkpoint_pages.refuse_training_episodes(session, data=data)
+        checkpoints.refuse_training_episodes(session, data=data)
         job = jobs.enqueue_evaluation(session, settings=request.app.state.settings, data=data,
                                       actor=user)
     except (AppError, ValidationError) as exc:
-        session.rollback()
-        message, status = _error(exc)
+        message, status = form_error(exc)
         return _detail(request, session, user, checkpoint_id, eval_error=message,
                        values=values, status_code=status)
     return redirect(request, f"/checkpoints/{checkpoint_id}#evaluations",
@@ -137,33 +132,32 @@ async def launch_evaluation(request: Request, checkpoint_id: int, session: Sessi
 
 
 @router.post("/evaluations/{job_id}/cancel")
-async def cancel(request: Request, job_id: int, session: SessionDep, user: PageResearcher):
+async def cancel(request: Request, job_id: int, session: SessionDep, user: ResearcherUser):
     """Cancel a queued or running evaluation."""
     job = jobs.get_job(session, job_id=checked_id(job_id))
     back = f"/checkpoints/{job.checkpoint_id}#evaluations"
     try:
         jobs.cancel_job(session, job_id=job.id)
     except AppError as exc:
-        session.rollback()
         return redirect(request, back, flash=exc.message, kind="error")
     return redirect(request, back, flash=f"Evaluation {job.id}: cancel requested.")
 
 
 @router.get("/datasets")
-def dataset_list(request: Request, session: SessionDep, user: PageReader):
+def dataset_list(request: Request, session: SessionDep, user: Reader):
     """Held-out datasets and, for researchers, the form to register one."""
     return _datasets(request, session, values={})
 
 
 @router.get("/datasets/{dataset_id}")
-def dataset_page(request: Request, dataset_id: int, session: SessionDep, user: PageReader):
+def dataset_page(request: Request, dataset_id: int, session: SessionDep, user: Reader):
     """One dataset: format, episodes, features and their storage, as inspected on registration."""
     row = registry.get_dataset(session, dataset_id=checked_id(dataset_id))
     return render(request, "checkpoints/dataset.html", {"dataset": row})
 
 
 @router.post("/datasets")
-async def register_dataset(request: Request, session: SessionDep, user: PageResearcher):
+async def register_dataset(request: Request, session: SessionDep, user: ResearcherUser):
     """Register a dataset folder (LeRobot v3 or ACT hdf5) under a storage root."""
     form = await request.form()
     values = form_values(form, "path", "name")
@@ -172,8 +166,7 @@ async def register_dataset(request: Request, session: SessionDep, user: PageRese
         row = registry.register_dataset(session, settings=request.app.state.settings,
                                         data=data, actor=user)
     except (AppError, ValidationError) as exc:
-        session.rollback()
-        message, status = _error(exc)
+        message, status = form_error(exc)
         return _datasets(request, session, values=values, error=message, status_code=status)
     return redirect(request, "/datasets",
                     flash=f"Dataset “{row.name}” registered: {len(row.episodes)} episodes.")
@@ -188,16 +181,16 @@ def _detail(request: Request, session: Session, user: User | None, checkpoint_id
     ckpt = registry.get_checkpoint_file(session, checkpoint_id=checkpoint_id)
     job_rows = jobs.list_jobs(session, checkpoint_id=checkpoint_id, kind="evaluate")
     chosen = next((j for j in job_rows if j.id == job and j.result), None) \
-        or checkpoint_pages.latest_report(job_rows)
+        or checkpoints.latest_report(job_rows)
     datasets = registry.list_datasets(session)
     return render(request, "checkpoints/detail.html", {
         "ck": ckpt, "jobs": job_rows, "datasets": datasets,
         "dataset_names": {d.id: d.name for d in datasets},
-        "linked": checkpoint_pages.linked_results(session, checkpoint_id=checkpoint_id,
+        "linked": checkpoints.linked_results(session, checkpoint_id=checkpoint_id,
                                                   viewer=user, secret=secret(request),
                                                   cache=cache(request)),
         **_report_view(chosen, episode), "values": values or {},
-        "budget_ms": checkpoint_pages.LATENCY_BUDGET_MS, **errors,
+        "budget_ms": checkpoints.LATENCY_BUDGET_MS, **errors,
     }, status_code=status_code)
 
 
@@ -206,8 +199,8 @@ def _report_view(job, episode: int | None) -> dict[str, Any]:
     if job is None:
         return {"report_job": None}
     report = job.result
-    pairs = checkpoint_pages.metric_pairs(report)
-    trace = checkpoint_pages.trace_of(report, episode)
+    pairs = checkpoints.metric_pairs(report)
+    trace = checkpoints.trace_of(report, episode)
     figures = {}
     if trace is not None:
         ep = trace["episode"]
@@ -219,15 +212,15 @@ def _report_view(job, episode: int | None) -> dict[str, Any]:
             charts.trace_frame(trace, "action"), y_title="action (joint units)",
             title=f"Episode {ep}: recorded vs predicted action (first chunk step)"))
     return {"report_job": job, "report": report, "pairs": pairs,
-            "verdict": checkpoint_pages.verdict(pairs), "trace": trace, "figures": figures,
+            "verdict": checkpoints.verdict(pairs), "trace": trace, "figures": figures,
             "trace_episodes": [t["episode"] for t in report.get("traces") or []]}
 
 
 def _new_form(request: Request, session: Session, *, values: dict, status_code: int = 200,
               **errors: str):
     return render(request, "checkpoints/new.html", {
-        "values": values, "policies": pages_support.policy_choices(session),
-        "tasks": pages_support.task_rows(session),
+        "values": values, "policies": policies.policy_choices(session),
+        "tasks": results.task_rows(session, viewer=request.state.user),
         "roots": [str(r) for r in request.app.state.settings.allowed_roots()],
         "max_bytes": request.app.state.settings.max_checkpoint_bytes, **errors,
     }, status_code=status_code)
@@ -258,7 +251,7 @@ def _weights_name(files: list[UploadFile]) -> str:
 def _policy(session: Session, policy_id: str) -> tuple[str, str]:
     """(policy name, benchmark name) of the policy chosen in a form."""
     pid = _int(policy_id, "policy")
-    for p in pages_support.policy_choices(session):
+    for p in policies.policy_choices(session):
         if p["id"] == pid:
             return p["name"], p["benchmark"]
     raise InvalidData("choose the policy this checkpoint belongs to")
@@ -295,11 +288,3 @@ def _int(value: str, what: str) -> int | None:
         return int(value)
     except ValueError:
         raise InvalidData(f"{what} must be a whole number, not '{value[:20]}'") from None
-
-
-def _error(exc: AppError | ValidationError) -> tuple[str, int]:
-    if isinstance(exc, AppError):
-        return exc.message, exc.status_code
-    first = exc.errors()[0]
-    where = ".".join(str(x) for x in first.get("loc", ()))
-    return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}", 422

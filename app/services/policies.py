@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from sqlalchemy import func
 from sqlmodel import Session, select
 
@@ -19,10 +21,18 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
-from app.services._base import apply_changes, check_version, commit, lock_benchmark, record
+from app.services._base import (
+    apply_changes,
+    check_version,
+    commit,
+    lock_benchmark,
+    record,
+    unit_of_work,
+)
 from app.services.benchmarks import get_benchmark
 
 
+@unit_of_work
 def create_policy(session: Session, *, data: PolicyCreate, actor: User | None) -> PolicyPublic:
     """A new policy of a benchmark."""
     bench = get_benchmark(session, name=data.benchmark)
@@ -74,6 +84,7 @@ def policy_by_name(session: Session, *, benchmark_id: int, name: str) -> Policy:
     return row
 
 
+@unit_of_work
 def update_policy(
     session: Session, *, policy_id: int, data: PolicyUpdate, if_match: int | None,
     actor: User | None,
@@ -103,6 +114,7 @@ def update_policy(
     return get_policy(session, policy_id=policy_id)
 
 
+@unit_of_work
 def delete_policy(session: Session, *, policy_id: int, actor: User | None,
                   reason: str = "") -> None:
     """Soft-delete a policy: its trials leave every table; nothing is lost."""
@@ -119,6 +131,7 @@ def delete_policy(session: Session, *, policy_id: int, actor: User | None,
     commit(session)
 
 
+@unit_of_work
 def create_checkpoint(session: Session, *, data: CheckpointCreate,
                       actor: User | None) -> Checkpoint:
     """Record a checkpoint of a policy (metadata only)."""
@@ -149,6 +162,7 @@ def get_checkpoint(session: Session, *, checkpoint_id: int) -> Checkpoint:
     return row
 
 
+@unit_of_work
 def update_checkpoint(session: Session, *, checkpoint_id: int, data: CheckpointUpdate,
                       if_match: int | None, actor: User | None) -> Checkpoint:
     """Edit a checkpoint's metadata."""
@@ -167,6 +181,7 @@ def update_checkpoint(session: Session, *, checkpoint_id: int, data: CheckpointU
     return row
 
 
+@unit_of_work
 def delete_checkpoint(session: Session, *, checkpoint_id: int, actor: User | None) -> None:
     """Soft-delete a checkpoint."""
     row = get_checkpoint(session, checkpoint_id=checkpoint_id)
@@ -216,3 +231,19 @@ def _public(session: Session, row: Policy) -> PolicyPublic:
         ablation_of=_name_of(session, row.ablation_of_id), version=row.version,
         created_at=row.created_at, updated_at=row.updated_at, deleted_at=row.deleted_at,
     )
+
+
+def policy_choices(session: Session) -> list[dict[str, Any]]:
+    """Policies with their benchmark, role and checkpoints, for forms."""
+    rows = session.exec(select(Policy, Benchmark)
+                        .join(Benchmark, Benchmark.id == Policy.benchmark_id)
+                        .where(Policy.deleted_at.is_(None), Benchmark.deleted_at.is_(None))
+                        .order_by(Benchmark.id, Policy.id)).all()
+    ckpts: dict[int, list[Checkpoint]] = {}
+    for c in session.exec(select(Checkpoint).where(Checkpoint.deleted_at.is_(None))
+                          .order_by(Checkpoint.id)).all():
+        ckpts.setdefault(c.policy_id, []).append(c)
+    return [{"id": p.id, "name": p.name, "role": p.role, "benchmark": b.name,
+             "benchmark_title": b.title,
+             "checkpoints": [{"id": c.id, "name": c.name} for c in ckpts.get(p.id, [])]}
+            for p, b in rows]
