@@ -163,10 +163,11 @@ def export_trials(
     policy: Annotated[str | None, typer.Option(help="Only this policy.")] = None,
 ) -> None:
     """Export stored trials as the tidy CSV."""
-    from app.services import imports
+    from app.services import campaigns, imports
 
     with _session(get_settings()) as session, _errors():
-        text = imports.export_trials_csv(session, benchmark=benchmark, task=task, policy=policy)
+        text = imports.export_trials_csv(session, benchmark=benchmark, task=task, policy=policy,
+                                         viewer=campaigns.OPERATOR)
     if output is None:
         sys.stdout.write(text)
     else:
@@ -226,8 +227,7 @@ def _session(settings: Settings) -> Iterator[Session]:
 def _errors() -> Iterator[None]:
     """Print a domain or scoring error the way the API would word it, and exit 1."""
     import scoring
-    from app.errors import AppError
-    from app.main import to_app_error
+    from app.errors import AppError, to_app_error
 
     try:
         yield

@@ -6,21 +6,18 @@ from collections.abc import Callable
 from typing import Any
 
 from fastapi import Request
+from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
-from app.errors import NotFound
+from app.deps import get_secret
+from app.errors import AppError, NotFound
 from app.models._types import MAX_ID
 from app.services._cache import ResultCache
 
 
 def secret(request: Request) -> str:
-    """The app's signing key (read once per process)."""
-    state = request.app.state
-    value = getattr(state, "pages_secret", None)
-    if value is None:
-        value = state.settings.secret()
-        state.pages_secret = value
-    return value
+    """The app's signing key (read once per process): it keys the blind codes."""
+    return get_secret(request)
 
 
 def cache(request: Request) -> ResultCache | None:
@@ -48,6 +45,18 @@ def checked_id(value: int) -> int:
     if not 1 <= value <= MAX_ID:
         raise NotFound(f"no such id {value}")
     return value
+
+
+def form_error(exc: Exception) -> tuple[str, int]:
+    """What a refused form says and its status: a domain error's message, or the first
+    validation problem named by its field ("planned trials: …")."""
+    if isinstance(exc, ValidationError):
+        first = exc.errors()[0]
+        where = ".".join(str(x) for x in first.get("loc", ()) if x != "body")
+        return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}", 422
+    if isinstance(exc, AppError):
+        return exc.message, exc.status_code
+    return f"Please check the form: {exc}", 422
 
 
 def form_values(form, *names: str) -> dict[str, str]:

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 from starlette.datastructures import FormData
 
-from app.deps import SessionDep
+from app.deps import AdminUser, OptionalUser, SessionDep
 from app.errors import AppError, InvalidData, Unauthenticated
 from app.models import (
     ApiTokenCreate,
@@ -20,21 +20,20 @@ from app.models import (
     UserCreate,
     UserUpdate,
 )
-from app.pages._common import checked_id, form_values
-from app.pages._deps import PageAdmin, PageUser
+from app.pages._common import checked_id, form_error, form_values
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import benchmarks, history, pages_support, policies, tasks, users
+from app.services import benchmarks, history, policies, results, tasks, users
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
 
 @router.get("/admin")
-def admin_home(request: Request, session: SessionDep, user: PageAdmin):
+def admin_home(request: Request, session: SessionDep, user: AdminUser):
     """Where the admin pages start."""
     return render(request, "admin/index.html", {
-        "n_tasks": len(pages_support.task_rows(session)),
-        "n_policies": len(pages_support.policy_choices(session)),
+        "n_tasks": len(results.task_rows(session, viewer=user)),
+        "n_policies": len(policies.policy_choices(session)),
         "n_users": users.list_users(session, limit=1)[1],
     })
 
@@ -43,13 +42,13 @@ def admin_home(request: Request, session: SessionDep, user: PageAdmin):
 
 
 @router.get("/admin/tasks")
-def task_list(request: Request, session: SessionDep, user: PageAdmin):
+def task_list(request: Request, session: SessionDep, user: AdminUser):
     """Tasks, and a form for a new one."""
     return _tasks_page(request, session, values={})
 
 
 @router.post("/admin/tasks")
-async def create_task(request: Request, session: SessionDep, user: PageAdmin):
+async def create_task(request: Request, session: SessionDep, user: AdminUser):
     """Create a task from the form's lines (validated by the scoring library)."""
     form = await request.form()
     values = form_values(form, "benchmark", "slug", "name", "horizon", "description", "stages",
@@ -62,21 +61,20 @@ async def create_task(request: Request, session: SessionDep, user: PageAdmin):
             penalties=_penalty_lines(values["penalties"]))
         task = tasks.create_task(session, data=data, actor=user)
     except (ValidationError, AppError) as exc:
-        session.rollback()
-        return _tasks_page(request, session, values=values, error=_message(exc),
+        return _tasks_page(request, session, values=values, error=form_error(exc)[0],
                            status_code=422)
     return redirect(request, f"/tasks/{task.slug}", flash=f"Task “{task.name}” created.")
 
 
 @router.get("/admin/tasks/{slug}")
-def task_edit(request: Request, slug: str, session: SessionDep, user: PageAdmin):
+def task_edit(request: Request, slug: str, session: SessionDep, user: AdminUser):
     """The rubric editor: weights, level descriptions, criteria, penalties."""
     task = tasks.get_task(session, slug=slug)
     return _task_page(request, session, task)
 
 
 @router.post("/admin/tasks/{slug}")
-async def task_save(request: Request, slug: str, session: SessionDep, user: PageAdmin):
+async def task_save(request: Request, slug: str, session: SessionDep, user: AdminUser):
     """Save the rubric; every number that depends on it recomputes."""
     task = tasks.get_task(session, slug=slug)
     form = await request.form()
@@ -96,9 +94,8 @@ async def task_save(request: Request, slug: str, session: SessionDep, user: Page
             reason=str(form.get("reason", "")).strip())
         tasks.update_task(session, slug=slug, data=data, if_match=None, actor=user)
     except (ValidationError, AppError, ValueError) as exc:
-        session.rollback()
         return _task_page(request, session, tasks.get_task(session, slug=slug),
-                          error=_message(exc), form=form, status_code=422)
+                          error=form_error(exc)[0], form=form, status_code=422)
     return redirect(request, f"/admin/tasks/{slug}",
                     flash="Rubric saved; every table of this task recomputes from it.")
 
@@ -107,13 +104,13 @@ async def task_save(request: Request, slug: str, session: SessionDep, user: Page
 
 
 @router.get("/admin/policies")
-def policy_list(request: Request, session: SessionDep, user: PageAdmin):
+def policy_list(request: Request, session: SessionDep, user: AdminUser):
     """Policies and a form for a new one."""
     return _policies_page(request, session, values={})
 
 
 @router.post("/admin/policies")
-async def policy_create(request: Request, session: SessionDep, user: PageAdmin):
+async def policy_create(request: Request, session: SessionDep, user: AdminUser):
     """Create a policy."""
     form = await request.form()
     values = form_values(form, "benchmark", "name", "family", "role", "ablation_of", "description")
@@ -125,15 +122,14 @@ async def policy_create(request: Request, session: SessionDep, user: PageAdmin):
                             uses_touch=values["uses_touch"], description=values["description"])
         policies.create_policy(session, data=data, actor=user)
     except (ValidationError, AppError) as exc:
-        session.rollback()
-        return _policies_page(request, session, values=values, error=_message(exc),
+        return _policies_page(request, session, values=values, error=form_error(exc)[0],
                               status_code=422)
     return redirect(request, "/admin/policies", flash=f"Policy “{values['name']}” created.")
 
 
 @router.post("/admin/policies/{policy_id}")
 async def policy_update(request: Request, policy_id: int, session: SessionDep,
-                        user: PageAdmin):
+                        user: AdminUser):
     """Change a policy's role, what it ablates, family or description."""
     form = await request.form()
     try:
@@ -148,8 +144,7 @@ async def policy_update(request: Request, policy_id: int, session: SessionDep,
         row = policies.update_policy(session, policy_id=checked_id(policy_id), data=data,
                                      if_match=None, actor=user)
     except (ValidationError, AppError, ValueError) as exc:
-        session.rollback()
-        return _policies_page(request, session, values={}, error=_message(exc),
+        return _policies_page(request, session, values={}, error=form_error(exc)[0],
                               status_code=422)
     return redirect(request, "/admin/policies", flash=f"Policy “{row.name}” saved.")
 
@@ -158,13 +153,13 @@ async def policy_update(request: Request, policy_id: int, session: SessionDep,
 
 
 @router.get("/admin/users")
-def user_list(request: Request, session: SessionDep, user: PageAdmin):
+def user_list(request: Request, session: SessionDep, user: AdminUser):
     """Accounts, their roles, and a form for a new one."""
     return _users_page(request, session, values={})
 
 
 @router.post("/admin/users")
-async def user_create(request: Request, session: SessionDep, user: PageAdmin):
+async def user_create(request: Request, session: SessionDep, user: AdminUser):
     """Create an account."""
     form = await request.form()
     values = form_values(form, "username", "full_name", "role")
@@ -173,14 +168,13 @@ async def user_create(request: Request, session: SessionDep, user: PageAdmin):
                           role=values["role"] or "viewer", password=str(form.get("password", "")))
         users.create_user(session, data=data, actor=user)
     except (ValidationError, AppError) as exc:
-        session.rollback()
-        return _users_page(request, session, values=values, error=_message(exc),
+        return _users_page(request, session, values=values, error=form_error(exc)[0],
                            status_code=422)
     return redirect(request, "/admin/users", flash=f"User “{values['username']}” created.")
 
 
 @router.post("/admin/users/{username}")
-async def user_update(request: Request, username: str, session: SessionDep, user: PageAdmin):
+async def user_update(request: Request, username: str, session: SessionDep, user: AdminUser):
     """Change a user's role, or deactivate the account."""
     form = await request.form()
     try:
@@ -192,8 +186,7 @@ async def user_update(request: Request, username: str, session: SessionDep, user
                               data=UserUpdate(role=str(form.get("role", "")) or None))
             message = f"User “{username}” is now {form.get('role')}."
     except (ValidationError, AppError) as exc:
-        session.rollback()
-        return _users_page(request, session, values={}, error=_message(exc), status_code=422)
+        return _users_page(request, session, values={}, error=form_error(exc)[0], status_code=422)
     return redirect(request, "/admin/users", flash=message)
 
 
@@ -201,13 +194,13 @@ async def user_update(request: Request, username: str, session: SessionDep, user
 
 
 @router.get("/tokens")
-def token_list(request: Request, session: SessionDep, user: PageUser):
+def token_list(request: Request, session: SessionDep, user: OptionalUser):
     """Your API tokens; admins may create one for another user."""
     return _tokens_page(request, session, user)
 
 
 @router.post("/tokens")
-async def token_create(request: Request, session: SessionDep, user: PageUser):
+async def token_create(request: Request, session: SessionDep, user: OptionalUser):
     """A new token, shown once on the page that follows."""
     if user is None:
         raise Unauthenticated("sign in first")
@@ -221,13 +214,12 @@ async def token_create(request: Request, session: SessionDep, user: PageUser):
         created = users.create_token(session, user=owner, name=data.name,
                                      expires_in_days=data.expires_in_days)
     except (ValidationError, AppError, ValueError) as exc:
-        session.rollback()
-        return _tokens_page(request, session, user, error=_message(exc), status_code=422)
+        return _tokens_page(request, session, user, error=form_error(exc)[0], status_code=422)
     return _tokens_page(request, session, user, created=created)
 
 
 @router.post("/tokens/{token_id}/revoke")
-def token_revoke(request: Request, token_id: int, session: SessionDep, user: PageUser):
+def token_revoke(request: Request, token_id: int, session: SessionDep, user: OptionalUser):
     """Revoke a token."""
     if user is None:
         raise Unauthenticated("sign in first")
@@ -242,7 +234,7 @@ def _tasks_page(request, session, *, values: dict, error: str | None = None,
                 status_code: int = 200):
     bench_rows, _ = benchmarks.list_benchmarks(session, limit=100)
     return render(request, "admin/tasks.html", {
-        "tasks": pages_support.task_rows(session), "benchmarks": bench_rows, "values": values,
+        "tasks": results.task_rows(session, viewer=request.state.user), "benchmarks": bench_rows, "values": values,
         "error": error}, status_code=status_code)
 
 
@@ -350,13 +342,3 @@ def _float(value: Any, what: str) -> float:
         return float(str(value).strip())
     except ValueError:
         raise InvalidData(f"{what} must be a number") from None
-
-
-def _message(exc: Exception) -> str:
-    if isinstance(exc, ValidationError):
-        first = exc.errors()[0]
-        where = ".".join(str(x) for x in first.get("loc", ()))
-        return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}"
-    if isinstance(exc, AppError):
-        return exc.message
-    return f"Please check the form: {exc}"

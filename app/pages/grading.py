@@ -9,26 +9,25 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 from starlette.datastructures import FormData
 
-from app.deps import SessionDep
+from app.deps import GraderUser, SessionDep
 from app.errors import AppError
 from app.models import StageScoreBase, TrialCreate, TrialUpdate
 from app.models._types import MAX_ID
-from app.pages._common import cache, checked_id, secret
-from app.pages._deps import PageGrader
+from app.pages._common import cache, checked_id, form_error, secret
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import pages_support, trials
+from app.services import grading, trials
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 _DETAILS = ("initial_condition", "video_url", "notes", "station")
 
 
 @router.get("/campaigns/{campaign_id}/grade")
-def grade_form(request: Request, campaign_id: int, session: SessionDep, user: PageGrader,
+def grade_form(request: Request, campaign_id: int, session: SessionDep, user: GraderUser,
                saved: int | None = None):
     """The grading form for the next trial of a campaign."""
-    ctx = pages_support.grading_context(session, campaign_id=checked_id(campaign_id), viewer=user,
-                                        secret=secret(request))
+    ctx = grading.grading_context(session, campaign_id=checked_id(campaign_id), viewer=user,
+                                  secret=secret(request))
     saved_uuid = _saved_uuid(session, saved, campaign_id, user)
     return _form_page(request, ctx, values={}, client_uuid=str(uuid.uuid4()),
                       saved_uuid=saved_uuid)
@@ -36,12 +35,12 @@ def grade_form(request: Request, campaign_id: int, session: SessionDep, user: Pa
 
 @router.post("/campaigns/{campaign_id}/trials")
 async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
-                       user: PageGrader):
+                       user: GraderUser):
     """Store a graded trial (retrying with the same form is safe: the client UUID dedupes)."""
     campaign_id = checked_id(campaign_id)
     form = await request.form()
-    ctx = pages_support.grading_context(session, campaign_id=campaign_id, viewer=user,
-                                        secret=secret(request))
+    ctx = grading.grading_context(session, campaign_id=campaign_id, viewer=user,
+                                  secret=secret(request))
     values = _values(form, len(ctx.task.stages))
     client_uuid = _uuid(form.get("client_uuid"))
     errors = _missing(values, ctx)
@@ -51,35 +50,34 @@ async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
                                scores=_scores(values), **_details(values))
             trial, created = trials.create_trial(session, data=data, actor=user)
         except ValidationError as exc:
-            errors = [_validation_message(exc)]
+            errors = [form_error(exc)[0]]
         except AppError as exc:
-            session.rollback()
             errors = [exc.message]
     if errors:
         return _form_page(request, ctx, values=values, client_uuid=client_uuid, errors=errors,
                           status_code=422)
-    outcome = pages_support.trial_outcomes(session, task_slug=ctx.task.slug, items=[trial],
-                                           cache=cache(request))[0]
+    outcome = grading.trial_outcomes(session, task_slug=ctx.task.slug, items=[trial],
+                                     viewer=user, cache=cache(request))[0]
     verb = "saved" if created else "was already saved"
     return redirect(request, f"/campaigns/{campaign_id}/grade?saved={trial.id}",
                     flash=f"Trial {trial.index} {verb}. {_summary(outcome)}")
 
 
 @router.get("/trials/{trial_id}/edit")
-def edit_form(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
+def edit_form(request: Request, trial_id: int, session: SessionDep, user: GraderUser):
     """A stored trial in the grading form, with its history; saving asks for a reason."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
-    ctx = pages_support.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
-                                        secret=secret(request))
+    ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
+                                  secret=secret(request))
     return _edit_page(request, session, ctx, trial, values=_trial_values(trial))
 
 
 @router.post("/trials/{trial_id}/edit")
-async def save_edit(request: Request, trial_id: int, session: SessionDep, user: PageGrader):
+async def save_edit(request: Request, trial_id: int, session: SessionDep, user: GraderUser):
     """Save an edit of a trial; the reason goes into its history."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
-    ctx = pages_support.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
-                                        secret=secret(request))
+    ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
+                                  secret=secret(request))
     form = await request.form()
     values = _values(form, len(ctx.task.stages))
     values["reason"] = str(form.get("reason", "")).strip()
@@ -93,9 +91,8 @@ async def save_edit(request: Request, trial_id: int, session: SessionDep, user: 
             trials.update_trial(session, trial_id=trial.id, data=data, if_match=None,
                                 actor=user)
         except ValidationError as exc:
-            errors = [_validation_message(exc)]
+            errors = [form_error(exc)[0]]
         except AppError as exc:
-            session.rollback()
             errors = [exc.message]
             if exc.code == "stale_version":
                 errors = ["Someone changed this trial after you opened it. Your edit is "
@@ -178,6 +175,8 @@ def _details(values: dict) -> dict[str, str]:
 
 
 def _summary(outcome) -> str:
+    if outcome.hns is None:
+        return "Its numbers are shown once the blind campaign is frozen."
     marks = " · ".join(f"{name} {'✓' if ok else '✗'}" for name, ok in outcome.criteria.items())
     return f"HNS {outcome.hns:.2f} · {marks}"
 
@@ -191,12 +190,6 @@ def _saved_uuid(session, saved: int | None, campaign_id: int, user) -> str | Non
     except AppError:
         return None
     return trial.client_uuid if trial.campaign_id == campaign_id else None
-
-
-def _validation_message(exc: ValidationError) -> str:
-    first = exc.errors()[0]
-    where = ".".join(str(x) for x in first.get("loc", ()) if x != "body")
-    return f"{where.replace('_', ' ')}: {first.get('msg', 'invalid value')}"
 
 
 def _uuid(value: Any) -> str | None:

@@ -13,7 +13,7 @@ from sqlmodel import Session, select
 
 import scoring
 from app.models import Campaign, Checkpoint, Task, User
-from app.services import checkpoint_pages, jobs
+from app.services import checkpoints, jobs
 from app.services._cache import ResultCache
 
 OFFLINE_METRIC = "action_l1_joint"
@@ -48,7 +48,7 @@ def task_agreements(session: Session, *, checkpoint_id: int, viewer: User | None
                     cache: ResultCache | None = None) -> list[TaskAgreement]:
     """For each task this checkpoint was run on, the agreement across that task's checkpoints."""
     out = []
-    for linked in checkpoint_pages.linked_results(session, checkpoint_id=checkpoint_id, viewer=viewer,
+    for linked in checkpoints.linked_results(session, checkpoint_id=checkpoint_id, viewer=viewer,
                                                   secret=secret, cache=cache):
         if linked.hidden or not linked.criteria:
             continue
@@ -69,9 +69,9 @@ def _points(session: Session, task_slug: str, criterion: str, viewer: User | Non
         Campaign.task_id == task.id, Campaign.deleted_at.is_(None), Campaign.checkpoint_id.is_not(None)))})
     points = []
     for cid in ids:
-        report = checkpoint_pages.latest_report(jobs.list_jobs(session, checkpoint_id=cid, kind="evaluate"))
+        report = checkpoints.latest_report(jobs.list_jobs(session, checkpoint_id=cid, kind="evaluate"))
         offline = ((report.result if report else {}).get("metrics") or {}).get(OFFLINE_METRIC)
-        real = next((t for t in checkpoint_pages.linked_results(
+        real = next((t for t in checkpoints.linked_results(
             session, checkpoint_id=cid, viewer=viewer, secret=secret, cache=cache) if t.task == task_slug), None)
         if offline is None or real is None or real.row is None or real.hidden:
             continue
