@@ -4,6 +4,7 @@ Pure and deterministic: it imports only the standard library, numpy, pandas, sci
 statsmodels, works on plain data, and takes every random seed explicitly.
 """
 
+from ._agreement import RankAgreement, rank_agreement
 from ._audit import AuditFinding, PublishedTable, audit_tables, load_paper_tables
 from ._benchmarks import (
     BUILTIN_BENCHMARKS,
@@ -77,6 +78,7 @@ __all__ = [
     "PowerResult",
     "Problem",
     "PublishedTable",
+    "RankAgreement",
     "Rate",
     "ScoringError",
     "Stage",
@@ -106,6 +108,7 @@ __all__ = [
     "newcombe_diff_ci",
     "parse_benchmark",
     "power_exact",
+    "rank_agreement",
     "read_trials_csv",
     "sample_size",
     "stage_funnel",

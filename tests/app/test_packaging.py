@@ -22,7 +22,7 @@ import httpx
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-OFFLINE = ("torch", "safetensors", "h5py", "pyarrow", "av", "pillow")
+OFFLINE = ("torch", "safetensors", "h5py", "opencv-python-headless", "pyarrow", "av", "pillow")
 MODULES = OFFLINE + ("pil",)  # Pillow is imported as PIL
 
 
