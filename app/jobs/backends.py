@@ -32,7 +32,7 @@ class Outcome:
     cancelled: bool = False
 
 
-OFFLINE_PACKAGES = ("torch", "safetensors", "h5py", "pyarrow", "av", "PIL")
+OFFLINE_PACKAGES = ("torch", "safetensors", "h5py", "cv2", "pyarrow", "av", "PIL")
 
 
 def missing_offline_packages() -> list[str]:

@@ -23,7 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 OFFLINE = ("torch", "safetensors", "h5py", "opencv-python-headless", "pyarrow", "av", "pillow")
-MODULES = OFFLINE + ("pil",)  # Pillow is imported as PIL
+MODULES = OFFLINE + ("pil", "cv2", "opencv_python_headless")  # import and wheel names
 
 
 @pytest.fixture(scope="module")
