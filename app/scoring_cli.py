@@ -62,6 +62,12 @@ def table(
     ] = Highlight.bold,
     caption: Annotated[str | None, typer.Option(help="Caption (default states n per cell and methods).")] = None,
     seed: Annotated[int, typer.Option(help="Bootstrap seed.")] = 0,
+    family: Annotated[str, typer.Option(
+        help="Holm family for 'not shown worse than the best': task (each column) or table.")] = "task",
+    min_n: Annotated[int | None, typer.Option(
+        help="Trials a cell needs to be 'best' (default: the column's median n, at least 5).")] = None,
+    margin: Annotated[float | None, typer.Option(
+        help="Also test equivalence to the best within this rate difference (TOST).")] = None,
 ) -> None:
     """Build one of the paper's tables from a trial CSV and print it."""
     try:
@@ -76,6 +82,7 @@ def table(
             reference=reference,
             criterion=criterion,
             seed=seed,
+            rule=scoring.ComparisonRule(family=family, min_n=min_n, equivalence_margin=margin),
         )
         out = scoring.export(
             built, fmt.value, ci=ci, digits=digits, truncate=truncate, highlight=highlight.value, caption=caption

@@ -12,6 +12,7 @@ from ._benchmarks import (
     load_benchmark,
     parse_benchmark,
 )
+from ._comparison import ComparisonRule
 from ._errors import (
     BenchmarkError,
     Problem,
@@ -20,16 +21,23 @@ from ._errors import (
     UnknownNameError,
 )
 from ._export import FORMATS, ExportOptions, export, latex_escape
+from ._histogram import histogram
 from ._rubric import MAX_SCORE, Benchmark, Criterion, Penalty, Policy, Stage, Task
 from ._scores import CellSummary, Rate, summarize, trial_results
 from ._stats import (
     PowerResult,
+    bootstrap_diff_ci,
     bootstrap_mean_ci,
+    clopper_pearson_interval,
     compare_rates,
+    equivalence_pvalue,
     exact_test_pvalue,
     holm_adjust,
+    mean_diff_interval,
+    mean_interval,
     newcombe_diff_ci,
     power_exact,
+    rate_diff_interval,
     sample_size,
     wilson_interval,
 )
@@ -55,6 +63,7 @@ __all__ = [
     "Benchmark",
     "BenchmarkError",
     "CellSummary",
+    "ComparisonRule",
     "Criterion",
     "ExportOptions",
     "Penalty",
@@ -74,20 +83,27 @@ __all__ = [
     "ablation",
     "audit_tables",
     "benchmark_from_dict",
+    "bootstrap_diff_ci",
     "bootstrap_mean_ci",
     "build_table",
+    "clopper_pearson_interval",
     "compare_rates",
+    "equivalence_pvalue",
     "exact_test_pvalue",
     "export",
+    "histogram",
     "holm_adjust",
     "latex_escape",
     "leaderboard",
     "load_benchmark",
     "load_paper_tables",
     "long_horizon",
+    "mean_diff_interval",
+    "mean_interval",
     "newcombe_diff_ci",
     "parse_benchmark",
     "power_exact",
+    "rate_diff_interval",
     "read_trials_csv",
     "sample_size",
     "success_matrix",

@@ -73,7 +73,8 @@ def display_frame(table: Table, opts: ExportOptions) -> tuple[pd.DataFrame, pd.D
             c = cells[j]
             row.append(_cell_text(col, c, opts) if c is not None else "–")
             mask.append(c is not None and winners[j] is not None
-                        and _rounded(col, col.value(c), opts) == winners[j])
+                        and _rounded(col, col.value(c), opts) == winners[j]
+                        and (col.kind != "rate" or c.extra.get("best", True)))  # rule's min n
         text.append(row)
         best.append(mask)
     return (pd.DataFrame(text, columns=_unique(headers)),
@@ -185,7 +186,11 @@ def _best_values(table: Table, j: int, col: Column, opts: ExportOptions) -> str 
     """The printed text of the column's best value (ties share it), or None."""
     if col.best is None:
         return None
-    values = [col.value(cells[j]) for _, cells in table.display_rows if cells[j] is not None]
+    column = [cells[j] for _, cells in table.display_rows if cells[j] is not None]
+    if col.kind == "rate" and any("best" in c.extra for c in column):  # the comparison rule decides
+        best = [col.value(c) for c in column if c.extra.get("best")]
+        return _rounded(col, max(best), opts) if best and len(column) > 1 else None
+    values = [col.value(c) for c in column]
     values = [v for v in values if v is not None and not math.isnan(v)]
     if len(values) < 2:
         return None

@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
 
-from ._stats import BCA, CONFIDENCE, N_RESAMPLES, WILSON, bootstrap_mean_ci, wilson_interval
+from ._histogram import Histogram
+from ._stats import BETTING, CLOPPER_PEARSON, CONFIDENCE, clopper_pearson_interval, mean_interval
 from ._trials import TaskScores, TrialSet
 
 
 @dataclass(frozen=True)
 class Rate:
-    """k successes of n with a Wilson interval."""
+    """k successes of n with a Clopper–Pearson interval."""
 
     k: int
     n: int
@@ -36,9 +37,11 @@ class Rate:
 class CellSummary:
     """Everything the tables report for one (task, policy): n trials, stage means, HNS, success.
 
-    ``hns_values`` keeps the raw per-trial points so a reader can see what the mean hides.
-    ``interventions`` counts trials with at least one intervention; ``intervention_stages``
-    counts intervened stages.
+    ``hns_values`` keeps the raw per-trial points so a reader can see what the mean hides
+    (trial order; expanded from the counts when the data came as outcome counts), and
+    ``hns_histogram`` the same points as distinct values with counts. Standard deviations of
+    one trial are NaN. ``interventions`` counts trials with at least one intervention;
+    ``intervention_stages`` counts intervened stages.
     """
 
     task: str
@@ -54,6 +57,7 @@ class CellSummary:
     success: dict[str, Rate]
     interventions: int
     intervention_stages: int
+    hns_histogram: Histogram = field(default=(np.array([]), np.array([])))
     extra: dict = field(default_factory=dict)
 
     @property
@@ -70,6 +74,8 @@ class CellSummary:
             "hns": _num(self.hns), "hns_std": _num(self.hns_std),
             "hns_ci_low": _num(self.hns_ci_low), "hns_ci_high": _num(self.hns_ci_high),
             "hns_values": [float(x) for x in self.hns_values],
+            "hns_histogram": {"values": [float(x) for x in self.hns_histogram[0]],
+                              "counts": [int(x) for x in self.hns_histogram[1]]},
             "success": {name: r.to_dict() for name, r in self.success.items()},
             "interventions": self.interventions, "intervention_rate": _num(self.intervention_rate),
             "intervention_stages": self.intervention_stages,
@@ -100,82 +106,101 @@ def trial_results(trials: TrialSet) -> pd.DataFrame:
 def summarize(
     trials: TrialSet, *, tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
     intervals: bool = True, bootstrap: bool = True, confidence: float = CONFIDENCE,
-    n_resamples: int = N_RESAMPLES, seed: int = 0,
+    n_resamples: int | None = None, seed: int = 0,
 ) -> list[CellSummary]:
     """Summaries per (task, policy) for the chosen tasks and policies, in benchmark order.
 
-    Stage means and HNS are means over trials of effective scores; HNS intervals are BCa
-    bootstrap (seeded), success intervals Wilson. ``intervals=False`` leaves intervals NaN;
-    ``bootstrap=False`` skips only the HNS intervals.
+    Stage means and HNS are means over trials of effective scores (rows weighted by their
+    count); HNS intervals are betting intervals computed from each cell's HNS histogram,
+    success intervals Clopper–Pearson. ``intervals=False`` leaves intervals NaN;
+    ``bootstrap=False`` skips only the HNS intervals (the name is kept for callers;
+    ``n_resamples`` and ``seed`` are accepted and unused: the betting interval is exact).
     """
     cells: list[CellSummary] = []
-    hns_samples: list[np.ndarray] = []
     for slug in tasks if tasks is not None else trials.tasks:
         if slug not in trials.blocks:
             trials.benchmark.task(slug)
             continue
-        block = trials.blocks[slug]
-        for cell, values in _summarize_block(block, policies, intervals, confidence):
-            cells.append(cell)
-            hns_samples.append(values)
+        cells.extend(_summarize_block(trials.blocks[slug], policies, intervals, confidence))
     if intervals and bootstrap and cells:
-        low, high = bootstrap_mean_ci(hns_samples, confidence=confidence, n_resamples=n_resamples,
-                                      seed=seed)
-        cells = [_with_hns_ci(c, lo, hi) for c, lo, hi in zip(cells, low, high, strict=True)]
+        low, high = mean_interval([c.hns_histogram for c in cells], confidence)
+        cells = [replace(c, hns_ci_low=float(lo), hns_ci_high=float(hi))
+                 for c, lo, hi in zip(cells, low, high, strict=True)]
     return cells
 
 
-def interval_methods(*, n_resamples: int = N_RESAMPLES, seed: int = 0,
-                     confidence: float = CONFIDENCE) -> dict[str, str]:
+def interval_methods(*, confidence: float = CONFIDENCE, **_unused) -> dict[str, str]:
     """How the intervals of :func:`summarize` are computed, for a table's meta."""
-    return {"confidence": f"{confidence:.0%}", "success": WILSON,
-            "hns": BCA.format(n=n_resamples, seed=seed)}
+    return {"confidence": f"{confidence:.0%}", "success": CLOPPER_PEARSON, "hns": BETTING}
 
 
 def _summarize_block(block: TaskScores, policies, intervals: bool, confidence: float):
-    """Yield (cell, per-trial HNS) for one task; all arithmetic is vectorised over policies."""
+    """Yield one cell per policy of one task; arithmetic is vectorised over policies."""
     wanted = None if policies is None else set(policies)
     if wanted is not None and not wanted.intersection(block.policies):
         return
     b = block.bounds
-    starts, n = b[:-1], np.diff(b)
-    eff = block.effective.astype(np.float64)
-    means = np.add.reduceat(eff, starts, axis=0) / n[:, None]
-    var = np.add.reduceat(eff * eff, starts, axis=0) / n[:, None] - means**2
-    stds = np.sqrt(np.maximum(var, 0) * (n / np.maximum(n - 1, 1))[:, None])
+    starts = b[:-1]
+    w = block.weights
+    n = np.add.reduceat(w, starts)
+    means, stds = _weighted_moments(block.effective.astype(np.float64), w, starts, n)
     hns = block.hns
-    h_mean = np.add.reduceat(hns, starts) / n
-    h_var = np.add.reduceat(hns * hns, starts) / n - h_mean**2
-    h_std = np.sqrt(np.maximum(h_var, 0) * n / np.maximum(n - 1, 1))
+    h_mean, h_std = _weighted_moments(hns[:, None], w, starts, n)
     names = block.task.criterion_names
-    k_all = np.stack([np.add.reduceat(block.success(c).astype(np.int64), starts) for c in names])
+    k_all = np.stack([np.add.reduceat(block.success(c) * w, starts) for c in names]).round()
     if intervals:
-        lo_all, hi_all = wilson_interval(k_all, np.broadcast_to(n, k_all.shape), confidence)
+        lo_all, hi_all = clopper_pearson_interval(k_all, np.broadcast_to(n, k_all.shape), confidence)
     else:
         lo_all = hi_all = np.full(k_all.shape, np.nan)
-    any_iv = np.add.reduceat(block.intervention.any(axis=1).astype(np.int64), starts)
-    iv_stages = np.add.reduceat(block.intervention.sum(axis=1).astype(np.int64), starts)
-    cols = (n.tolist(), means.tolist(), stds.tolist(), h_mean.tolist(), h_std.tolist(),
-            k_all.T.tolist(), lo_all.T.tolist(), hi_all.T.tolist(), any_iv.tolist(),
-            iv_stages.tolist(), starts.tolist(), b[1:].tolist())
+    any_iv = np.add.reduceat(block.intervention.any(axis=1) * w, starts).round()
+    iv_stages = np.add.reduceat(block.intervention.sum(axis=1) * w, starts).round()
+    hists = _hns_histograms(block)
     nan = float("nan")
-    for policy, ni, m, sd, hm, hs, ks, los, his, iv, ivs, lo, hi in zip(block.policies, *cols,
-                                                                         strict=True):
+    for i, policy in enumerate(block.policies):
         if wanted is not None and policy not in wanted:
             continue
-        values = hns[lo:hi]
+        ni = int(round(n[i]))
         yield CellSummary(
-            task=block.task.slug, policy=policy, n=ni, stage_means=tuple(m), stage_stds=tuple(sd),
-            hns=hm, hns_std=hs, hns_ci_low=nan, hns_ci_high=nan, hns_values=values,
-            success={c: Rate(k, ni, a, z) for c, k, a, z in zip(names, ks, los, his, strict=True)},
-            interventions=iv, intervention_stages=ivs,
-        ), values
+            task=block.task.slug, policy=policy, n=ni, stage_means=tuple(means[i].tolist()),
+            stage_stds=tuple(stds[i].tolist()), hns=float(h_mean[i, 0]), hns_std=float(h_std[i, 0]),
+            hns_ci_low=nan, hns_ci_high=nan, hns_values=_points(block, hns, i),
+            success={c: Rate(int(k), ni, float(a), float(z)) for c, k, a, z in
+                     zip(names, k_all[:, i], lo_all[:, i], hi_all[:, i], strict=True)},
+            interventions=int(any_iv[i]), intervention_stages=int(iv_stages[i]),
+            hns_histogram=hists[i],
+        )
 
 
-def _with_hns_ci(cell: CellSummary, low: float, high: float) -> CellSummary:
-    from dataclasses import replace
+def _weighted_moments(x: np.ndarray, w: np.ndarray, starts: np.ndarray, n: np.ndarray):
+    """Per-run weighted means and sample SDs (n − 1; NaN for one trial) of the columns of x."""
+    means = np.add.reduceat(x * w[:, None], starts, axis=0) / n[:, None]
+    dev = x - np.repeat(means, np.diff(np.append(starts, len(x))), axis=0)
+    ss = np.add.reduceat(dev * dev * w[:, None], starts, axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        stds = np.sqrt(ss / (n[:, None] - 1))
+    stds[n < 2] = np.nan
+    return means, stds
 
-    return replace(cell, hns_ci_low=float(low), hns_ci_high=float(high))
+
+def _hns_histograms(block: TaskScores) -> list[Histogram]:
+    """Each policy's HNS as distinct values with counts (one sort over the whole task)."""
+    keys = np.stack([block.policy_codes.astype(np.float64), block.hns])
+    order = np.lexsort(keys[::-1])
+    codes, values, w = block.policy_codes[order], block.hns[order], block.weights[order]
+    new = np.ones(len(values), dtype=bool)
+    new[1:] = (codes[1:] != codes[:-1]) | (values[1:] != values[:-1])
+    starts = np.flatnonzero(new)
+    counts = np.add.reduceat(w, starts) if len(starts) else np.array([])
+    cut = np.searchsorted(codes[starts], np.arange(len(block.policies) + 1))
+    return [(values[starts][a:z], counts[a:z]) for a, z in zip(cut[:-1], cut[1:], strict=True)]
+
+
+def _points(block: TaskScores, hns: np.ndarray, i: int) -> np.ndarray:
+    """Per-trial HNS of policy i, in trial order (rows repeated by their count)."""
+    s = slice(int(block.bounds[i]), int(block.bounds[i + 1]))
+    if block.count is None:
+        return hns[s]
+    return np.repeat(hns[s], block.count[s])
 
 
 def _num(x: float) -> float | None:

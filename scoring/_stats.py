@@ -1,169 +1,188 @@
-"""Statistics for small real-robot evaluations, all from scipy/statsmodels.
+"""Statistics for small real-robot evaluations; every printed interval keeps its level at any n.
 
-- one success rate: Wilson score interval;
-- mean HNS: BCa bootstrap with a fixed seed (degenerate samples give a zero-width interval);
-- two success rates: Boschloo's exact test (uniformly more powerful than Fisher's; the
-  score test above 30 trials per arm), and the Newcombe hybrid score interval for the
-  difference;
+- one success rate: Clopper–Pearson exact interval (Wilson's dips to 92% at 10 trials);
+- mean HNS and Δ HNS: betting intervals for bounded means (:mod:`scoring._betting`);
+- Δ success: Clopper–Pearson per arm at 1 − α/2, differenced (Newcombe's dips to 91% at n = 2);
+- two success rates: exact tests (:mod:`scoring._exact`): Boschloo's test while the design has
+  at most 101² tables, Fisher's above; one- or two-sided; TOST equivalence with a margin;
 - many comparisons: Holm's step-down adjustment;
-- planning: power of the exact test by full enumeration of outcomes for small n.
+- planning: power of the same exact test by enumerating every outcome, at every n;
+- BCa bootstrap from outcome histograms for readers who want it (not printed in tables: it
+  under-covers at real-robot sizes, see ``bench/coverage.py``).
+
+Coverage of each printed interval is measured by ``bench/coverage.py``.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
-from scipy import stats
 from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.power import NormalIndPower
 from statsmodels.stats.proportion import (
     confint_proportions_2indep,
     proportion_confint,
     proportion_effectsize,
-    test_proportions_2indep,
+    tost_proportions_2indep,
 )
+
+from . import _exact
+from ._betting import betting_diff_interval, betting_interval
+from ._histogram import Histogram, bca_diff_interval, bca_interval, histogram, padded
 
 CONFIDENCE = 0.95
 N_RESAMPLES = 4999
-_BATCH = 200  # resamples per pass: bounds memory (cells × n × 200 floats) without changing results
-EXACT_MAX_N = 30
+EXACT_MAX_N = 100  # kept for callers; the switch is by table count, see _exact
 WILSON = "Wilson score interval"
+CLOPPER_PEARSON = "Clopper–Pearson exact interval"
+BETTING = "betting interval for a bounded mean (Waudby-Smith & Ramdas 2024), valid at every n"
+BETTING_DIFF = ("difference of betting intervals at 1 − α/2 each (Waudby-Smith & Ramdas 2024, "
+                "Bonferroni), valid at every n")
+RATE_DIFF = "difference of Clopper–Pearson intervals at 1 − α/2 each (Bonferroni), valid at every n"
 BCA = "BCa bootstrap ({n} resamples, seed {seed})"
 NEWCOMBE = "Newcombe hybrid score interval"
 
 
 def wilson_interval(k, n, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
     """Wilson score interval for k successes of n (vectorised; n = 0 gives [0, 1])."""
+    return _rate_interval(k, n, confidence, "wilson")
+
+
+def clopper_pearson_interval(k, n, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
+    """Clopper–Pearson interval for k of n: Beta quantiles, coverage ≥ confidence for every p."""
+    return _rate_interval(k, n, confidence, "beta")
+
+
+def _rate_interval(k, n, confidence, method):
     k = np.asarray(k, dtype=np.float64)
     n = np.asarray(n, dtype=np.float64)
     safe_n = np.where(n > 0, n, 1)
-    low, high = proportion_confint(k, safe_n, alpha=1 - confidence, method="wilson")
-    low = np.where(n > 0, low, 0.0)
-    high = np.where(n > 0, high, 1.0)
+    low, high = proportion_confint(k, safe_n, alpha=1 - confidence, method=method)
+    low = np.where(n > 0, np.nan_to_num(low, nan=0.0), 0.0)
+    high = np.where(n > 0, np.nan_to_num(high, nan=1.0), 1.0)
     return np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+
+
+def rate_diff_interval(k1, n1, k2, n2, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
+    """Interval of p1 − p2: [L1 − U2, U1 − L2] from Clopper–Pearson intervals at 1 − α/2 each.
+
+    Both arms cover at once with probability ≥ 1 − α (Bonferroni), so the difference does.
+    """
+    k1, n1, k2, n2 = (np.atleast_1d(np.asarray(x, dtype=np.float64)) for x in (k1, n1, k2, n2))
+    half = 1 - (1 - confidence) / 2
+    lo1, hi1 = clopper_pearson_interval(k1, n1, half)
+    lo2, hi2 = clopper_pearson_interval(k2, n2, half)
+    ok = (n1 > 0) & (n2 > 0)
+    return np.where(ok, lo1 - hi2, np.nan), np.where(ok, hi1 - lo2, np.nan)
+
+
+def mean_interval(hists: Sequence[Histogram], confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
+    """Betting interval of the mean of each histogram of [0, 1] scores (see :mod:`scoring._betting`)."""
+    if not hists:
+        return np.array([]), np.array([])
+    values, counts = padded(hists)
+    return betting_interval(values, counts, 1 - confidence)
+
+
+def mean_diff_interval(pairs: Sequence[tuple[Histogram, Histogram]],
+                       confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
+    """Betting interval of mean(a) − mean(b) for each pair of histograms (independent arms)."""
+    if not pairs:
+        return np.array([]), np.array([])
+    a, b = padded([p[0] for p in pairs]), padded([p[1] for p in pairs])
+    return betting_diff_interval(a, b, 1 - confidence)
 
 
 def bootstrap_mean_ci(
     samples: list[np.ndarray], *, confidence: float = CONFIDENCE, n_resamples: int = N_RESAMPLES,
     seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """BCa bootstrap interval of the mean for each sample; equal-size samples share one batch.
+    """BCa bootstrap interval of the mean of each sample, computed from its outcome histogram.
 
-    A sample whose values are all equal gets the zero-width interval [v, v]; an empty one NaN.
-    Each size-batch draws from its own Generator seeded with ``(seed, size)``, so a cell's
-    interval does not depend on which other cells are in the table.
+    Equal in distribution to resampling trials (multinomial draw; closed-form jackknife, see
+    :func:`scoring._histogram.bca_interval`). Each sample draws from a Generator seeded with
+    ``(seed, n)``, so a cell's interval does not depend on the other cells. One trial or an
+    empty sample gives NaN; equal values give [v, v]. Not printed in tables: it under-covers
+    at real-robot sizes (``bench/coverage.py``).
     """
-    low = np.full(len(samples), np.nan)
-    high = np.full(len(samples), np.nan)
-    by_size: dict[int, list[int]] = {}
-    for i, s in enumerate(samples):
-        if len(s) == 0:
-            continue
-        if np.ptp(s) == 0 or len(s) < 2:
-            low[i] = high[i] = float(s[0])
-        else:
-            by_size.setdefault(len(s), []).append(i)
-    for size, idx in by_size.items():
-        data = np.stack([samples[i] for i in idx])
-        rng = np.random.default_rng([seed, size])
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", stats.DegenerateDataWarning)
-            res = stats.bootstrap((data,), np.mean, axis=-1, vectorized=True, method="BCa",
-                                  n_resamples=n_resamples, confidence_level=confidence, rng=rng,
-                                  batch=_BATCH)
-        low[idx] = res.confidence_interval.low
-        high[idx] = res.confidence_interval.high
-    return low, high
+    out = [bca_interval(histogram(s), confidence=confidence, n_resamples=n_resamples,
+                        rng=np.random.default_rng([seed, len(s)])) if len(s) else (np.nan, np.nan)
+           for s in samples]
+    return np.array([o[0] for o in out], dtype=float), np.array([o[1] for o in out], dtype=float)
 
 
 def bootstrap_diff_ci(
     pairs: list[tuple[np.ndarray, np.ndarray]], *, confidence: float = CONFIDENCE,
     n_resamples: int = N_RESAMPLES, seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """BCa bootstrap interval of mean(a) − mean(b) for each (a, b), resampling each independently."""
-    low = np.full(len(pairs), np.nan)
-    high = np.full(len(pairs), np.nan)
-    by_shape: dict[tuple[int, int], list[int]] = {}
-    for i, (a, b) in enumerate(pairs):
-        if len(a) == 0 or len(b) == 0:
-            continue
-        if np.ptp(a) == 0 and np.ptp(b) == 0:
-            low[i] = high[i] = float(a[0] - b[0])
-        else:
-            by_shape.setdefault((len(a), len(b)), []).append(i)
-    for (na, nb), idx in by_shape.items():
-        a = np.stack([pairs[i][0] for i in idx])
-        b = np.stack([pairs[i][1] for i in idx])
-        rng = np.random.default_rng([seed, na, nb])
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", stats.DegenerateDataWarning)
-            res = stats.bootstrap((a, b), _mean_diff, axis=-1, vectorized=True, method="BCa",
-                                  n_resamples=n_resamples, confidence_level=confidence, rng=rng,
-                                  batch=_BATCH)
-        low[idx] = res.confidence_interval.low
-        high[idx] = res.confidence_interval.high
-    return low, high
+    """BCa interval of mean(a) − mean(b) from histograms; an arm of one trial is allowed."""
+    out = [bca_diff_interval(histogram(a), histogram(b), confidence=confidence,
+                             n_resamples=n_resamples, rng=np.random.default_rng([seed, len(a), len(b)]))
+           for a, b in pairs]
+    return np.array([o[0] for o in out], dtype=float), np.array([o[1] for o in out], dtype=float)
 
 
-def _mean_diff(a: np.ndarray, b: np.ndarray, axis: int = -1) -> np.ndarray:
-    return np.mean(a, axis=axis) - np.mean(b, axis=axis)
+def compare_rates(k1, n1, k2, n2, *, alternative: str = "two-sided") -> np.ndarray:
+    """Exact p-values comparing success rates k1/n1 and k2/n2 (vectorised).
 
-
-def compare_rates(k1, n1, k2, n2, *, max_exact_n: int = EXACT_MAX_N) -> np.ndarray:
-    """Two-sided p-values that success rates k1/n1 and k2/n2 differ (vectorised).
-
-    Boschloo's exact test (uniformly more powerful than Fisher's) where both arms have at
-    most ``max_exact_n`` trials — the regime of real-robot evaluations; above that the score
-    test (statsmodels ``test_proportions_2indep``), whose normal approximation holds there.
-    Equal rates give p = 1.
+    ``alternative``: "two-sided" (rates differ), "less" (p1 < p2) or "greater" (p1 > p2).
+    Boschloo's exact test while the design has at most 101² possible tables (any arms up to
+    100 trials, 3 vs 2,500…), Fisher's exact test above; both keep their size at or below α
+    at every n. Where both rates are equal (or an arm is empty) the two-sided p is 1.
     """
     k1, n1, k2, n2 = (np.atleast_1d(np.asarray(x, dtype=np.int64)) for x in (k1, n1, k2, n2))
-    p = np.ones(np.broadcast(k1, n1, k2, n2).shape)
     k1, n1, k2, n2 = np.broadcast_arrays(k1, n1, k2, n2)
-    differ = (n1 > 0) & (n2 > 0) & (k1 * n2 != k2 * n1)
-    small = differ & (np.maximum(n1, n2) <= max_exact_n)
-    for i in np.flatnonzero(small):
-        p[i] = _pvalue(int(k1[i]), int(n1[i]), int(k2[i]), int(n2[i]), max_exact_n)
-    large = differ & ~small
-    if large.any():
-        with np.errstate(divide="ignore", invalid="ignore"):
-            res = test_proportions_2indep(k1[large], n1[large], k2[large], n2[large],
-                                          method="score", compare="diff")
-        p[large] = np.nan_to_num(np.asarray(res.pvalue, dtype=np.float64), nan=1.0)
+    p = np.ones(k1.shape)
+    ok = (n1 > 0) & (n2 > 0)
+    if alternative == "two-sided":
+        ok &= k1 * n2 != k2 * n1
+    for i in np.flatnonzero(ok):
+        p[i] = _design_pvalues(int(n1[i]), int(n2[i]), alternative)[k1[i], k2[i]]
     return p
 
 
-def exact_test_pvalue(k1: int, n1: int, k2: int, n2: int, *, max_exact_n: int = EXACT_MAX_N) -> float:
-    """Two-sided p-value for one pair of success rates; see :func:`compare_rates`."""
-    return float(compare_rates(k1, n1, k2, n2, max_exact_n=max_exact_n)[0])
+def _design_pvalues(n1: int, n2: int, alternative: str) -> np.ndarray:
+    if alternative == "two-sided":
+        return _exact.two_sided_pvalues(n1, n2)
+    if alternative in ("less", "greater"):
+        return _exact.one_sided_pvalues(n1, n2, alternative)
+    raise ValueError("alternative must be 'two-sided', 'less' or 'greater'")
 
 
-@lru_cache(maxsize=65536)
-def _pvalue(k1: int, n1: int, k2: int, n2: int, max_exact_n: int) -> float:
-    """Boschloo's exact p-value for one 2×2 table (cached; tables recur across cells)."""
-    if n1 == 0 or n2 == 0 or k1 * n2 == k2 * n1:
-        return 1.0
-    if (k1, n1) > (k2, n2):  # canonical orientation so mirrored tables share a cache entry
-        k1, n1, k2, n2 = k2, n2, k1, n1
-    table = [[k1, k2], [n1 - k1, n2 - k2]]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return float(min(1.0, stats.boschloo_exact(table, alternative="two-sided").pvalue))
+def exact_test_pvalue(k1: int, n1: int, k2: int, n2: int, *, alternative: str = "two-sided") -> float:
+    """p-value for one pair of success rates; see :func:`compare_rates`."""
+    return float(compare_rates(k1, n1, k2, n2, alternative=alternative)[0])
 
 
-def comparison_method(max_n: int, max_exact_n: int = EXACT_MAX_N) -> str:
-    """The name of the two-proportion test used for samples of at most ``max_n`` trials."""
-    if max_n <= max_exact_n:
-        return "Boschloo exact test"
-    return f"Boschloo exact test (n ≤ {max_exact_n}), score test above"
+def comparison_method(designs: Sequence[tuple[int, int]] = ()) -> str:
+    """The name of the exact test(s) used for the given (n1, n2) designs."""
+    used = {_exact.exact_method(a, b) for a, b in designs} or {"boschloo"}
+    names = {"boschloo": "Boschloo's exact test", "fisher": "Fisher's exact test"}
+    if used == {"boschloo"} or used == {"fisher"}:
+        return names[used.pop()]
+    return "Boschloo's exact test (Fisher's where an arm pair has more than 101² tables)"
+
+
+def equivalence_pvalue(k1, n1, k2, n2, margin: float) -> np.ndarray:
+    """TOST p-values for |p1 − p2| < margin (statsmodels score tests; asymptotic), vectorised."""
+    if not 0 < margin < 1:
+        raise ValueError("the equivalence margin must be between 0 and 1 (a rate difference)")
+    k1, n1, k2, n2 = np.broadcast_arrays(*(np.atleast_1d(np.asarray(x, dtype=np.float64))
+                                           for x in (k1, n1, k2, n2)))
+    p = np.ones(k1.shape)
+    for i in np.flatnonzero((n1 > 0) & (n2 > 0)):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            res = tost_proportions_2indep(k1[i], n1[i], k2[i], n2[i], -margin, margin,
+                                          method="score")
+        p[i] = min(1.0, float(np.nan_to_num(res.pvalue, nan=1.0)))
+    return p
 
 
 def newcombe_diff_ci(k1, n1, k2, n2, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
-    """Newcombe hybrid score interval for p1 − p2 (vectorised)."""
+    """Newcombe hybrid score interval for p1 − p2 (vectorised; not printed: it dips below 95%)."""
     k1, n1, k2, n2 = (np.atleast_1d(np.asarray(x, dtype=np.float64)) for x in (k1, n1, k2, n2))
     low = np.full(k1.shape, np.nan)
     high = np.full(k1.shape, np.nan)
@@ -199,23 +218,26 @@ class PowerResult:
     method: str
 
 
+EXACT_POWER_MAX_N = 2000  # above this (≥ 4M outcomes) the normal approximation is used
+
+
 def power_exact(p_a: float, p_b: float, n: int, alpha: float = 0.05,
-                max_exact_n: int = EXACT_MAX_N) -> PowerResult:
+                max_exact_n: int = EXACT_POWER_MAX_N) -> PowerResult:
     """Power to tell success rates p_a and p_b apart with n trials per arm (two-sided).
 
-    For n ≤ ``max_exact_n``: power = Σ P(k_a)·P(k_b) over every outcome (k_a, k_b) where
-    Boschloo's exact test rejects at ``alpha``, with binomial P — an exact enumeration.
-    Above that: the normal approximation on Cohen's h (statsmodels ``NormalIndPower``).
+    power = Σ P(k_a)·P(k_b) over every outcome (k_a, k_b) where the exact test that
+    :func:`compare_rates` applies to n vs n trials rejects at ``alpha``, with binomial P: an
+    exact enumeration for the test the tables use, so the planner has no jump where a
+    normal approximation used to take over. Above ``max_exact_n``: Cohen's h approximation.
     """
     _check_rate(p_a, "p_a")
     _check_rate(p_b, "p_b")
     if n < 1:
         raise ValueError("n must be at least 1 trial per arm")
     if n <= max_exact_n:
-        k = np.arange(n + 1)
-        pa, pb = stats.binom.pmf(k, n, p_a), stats.binom.pmf(k, n, p_b)
-        power = float(pa @ _rejection_region(n, alpha) @ pb)
-        method = f"exact: Boschloo's test, all {(n + 1) ** 2} outcomes enumerated"
+        power = _exact.exact_power(p_a, p_b, n, alpha)
+        test = comparison_method([(n, n)])
+        method = f"exact: {test}, all {(n + 1) ** 2} outcomes enumerated"
     else:
         h = abs(float(proportion_effectsize(p_a, p_b)))
         power = float(NormalIndPower().power(effect_size=h, nobs1=n, alpha=alpha, ratio=1.0))
@@ -223,32 +245,8 @@ def power_exact(p_a: float, p_b: float, n: int, alpha: float = 0.05,
     return PowerResult(p_a, p_b, n, alpha, min(1.0, power), method)
 
 
-@lru_cache(maxsize=128)
-def _rejection_region(n: int, alpha: float) -> np.ndarray:
-    """R[k_a, k_b] = 1 where the exact test at ``alpha`` rejects, for n trials per arm.
-
-    For fixed k_a the p-value falls as k_b moves away from k_a, so the first rejecting k_b on
-    each side is found by bisection (O(n log n) tests instead of O(n²)).
-    """
-    r = np.zeros((n + 1, n + 1))
-
-    def rejects(ka: int, kb: int) -> bool:
-        return _pvalue(ka, n, kb, n, n) <= alpha
-
-    for ka in range(n + 1):
-        lo, hi = ka + 1, n + 1  # first rejecting kb above ka lies in [lo, hi]
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if rejects(ka, mid):
-                hi = mid
-            else:
-                lo = mid + 1
-        r[ka, lo:] = 1.0
-    return np.maximum(r, r.T)
-
-
 def sample_size(p_a: float, p_b: float, power: float = 0.8, alpha: float = 0.05,
-                max_n: int = 500, max_exact_n: int = EXACT_MAX_N) -> PowerResult:
+                max_n: int = 500) -> PowerResult:
     """The smallest n per arm whose power (see :func:`power_exact`) reaches ``power``.
 
     The search starts at 0.7× the normal-approximation estimate (exact tests need more
@@ -261,7 +259,7 @@ def sample_size(p_a: float, p_b: float, power: float = 0.8, alpha: float = 0.05,
     h = abs(float(proportion_effectsize(p_a, p_b)))
     guess = float(NormalIndPower().solve_power(effect_size=h, alpha=alpha, power=power, ratio=1.0))
     for n in range(max(2, int(0.7 * guess)), max_n + 1):
-        res = power_exact(p_a, p_b, n, alpha, max_exact_n)
+        res = power_exact(p_a, p_b, n, alpha)
         if res.power >= power:
             return res
     raise ValueError(f"more than {max_n} trials per arm would be needed")

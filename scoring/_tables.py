@@ -14,18 +14,20 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pandas as pd
 
+from ._comparison import ComparisonRule, mark_best
 from ._errors import ScoringError, UnknownNameError
 from ._rubric import Benchmark, Task
 from ._scores import CellSummary, interval_methods, summarize
 from ._stats import (
+    BETTING_DIFF,
     CONFIDENCE,
     N_RESAMPLES,
-    NEWCOMBE,
-    bootstrap_diff_ci,
+    RATE_DIFF,
     compare_rates,
     comparison_method,
     holm_adjust,
-    newcombe_diff_ci,
+    mean_diff_interval,
+    rate_diff_interval,
 )
 from ._trials import TrialSet
 
@@ -68,12 +70,13 @@ def build_table(
     name: str, trials: TrialSet, *, task: str | None = None, tasks: Sequence[str] | None = None,
     policies: Sequence[str] | None = None, reference: str | None = None,
     criterion: str = "success", intervals: bool = True, confidence: float = CONFIDENCE,
-    n_resamples: int = N_RESAMPLES, seed: int = 0,
+    n_resamples: int = N_RESAMPLES, seed: int = 0, rule: ComparisonRule | None = None,
 ) -> Table:
-    """Build one of :data:`TABLES` from validated trials."""
+    """Build one of :data:`TABLES` from validated trials (or outcome counts, see TrialSet)."""
     opts = dict(intervals=intervals, confidence=confidence, n_resamples=n_resamples, seed=seed)
     if name == "success-matrix":
-        return success_matrix(trials, tasks=tasks, policies=policies, criterion=criterion, **opts)
+        return success_matrix(trials, tasks=tasks, policies=policies, criterion=criterion,
+                              rule=rule, **opts)
     if name == "task-detail":
         return task_detail(trials, task=_one_task(trials, task, "short"), policies=policies, **opts)
     if name == "long-horizon":
@@ -86,15 +89,16 @@ def build_table(
 def success_matrix(
     trials: TrialSet, *, tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
     criterion: str = "success", intervals: bool = True, confidence: float = CONFIDENCE,
-    n_resamples: int = N_RESAMPLES, seed: int = 0,
+    n_resamples: int = N_RESAMPLES, seed: int = 0, rule: ComparisonRule | None = None,
 ) -> Table:
     """Policies × tasks, each cell k/n under ``criterion`` (the seed paper's main table).
 
     Frame columns: ``policy``, ``role``, then for each task slug T: ``T:k``, ``T:n``, ``T:rate``,
-    ``T:ci_low``, ``T:ci_high`` (Wilson), ``T:best`` (highest rate in the column),
-    ``T:p_adj`` (Holm-adjusted exact-test p-value against the column's best) and
-    ``T:tied_with_best`` (not significantly worse than the best at α = 0.05).
-    Tasks that lack ``criterion`` are left out.
+    ``T:ci_low``, ``T:ci_high`` (Clopper–Pearson), ``T:best`` (highest rate among cells with
+    at least the rule's minimum n), ``T:p_adj`` (Holm-adjusted one-sided exact p-value of
+    "worse than the best") and ``T:not_shown_worse`` (that test did not reject; see
+    :class:`ComparisonRule`). With an equivalence margin: ``T:p_equivalence`` (TOST) and
+    ``T:equivalent_to_best``. Tasks that lack ``criterion`` are left out.
     """
     bm = trials.benchmark
     chosen = [t for t in (tasks or trials.tasks) if criterion in bm.task(t).criterion_names]
@@ -102,7 +106,8 @@ def success_matrix(
         raise ScoringError(f"no task with trials has a criterion named '{criterion}'")
     cells = summarize(trials, tasks=chosen, policies=policies, intervals=intervals,
                       bootstrap=False, confidence=confidence)
-    cells = _mark_best(cells, criterion)
+    rule = rule or ComparisonRule()
+    cells, comparison = mark_best(cells, criterion, rule)
     policy_order = _ordered_policies(bm, cells)
     by = {(c.task, c.policy): c for c in cells}
     data: dict[str, list] = {"policy": policy_order, "role": [_role(bm, p) for p in policy_order]}
@@ -112,7 +117,7 @@ def success_matrix(
         data[f"{t}:n"] = [c.n if c else np.nan for c in col]
         for key in ("rate", "ci_low", "ci_high"):
             data[f"{t}:{key}"] = [getattr(c.success[criterion], key) if c else np.nan for c in col]
-        for key in ("best", "p_adj", "tied_with_best"):
+        for key in rule.flags():
             data[f"{t}:{key}"] = [c.extra[key] if c else np.nan for c in col]
     frame = pd.DataFrame(data)
     rate = _success_column(criterion, header="{task}")
@@ -120,6 +125,7 @@ def success_matrix(
     display = [(p, [by.get((t, p)) for t in chosen]) for p in policy_order]
     meta = _meta("success-matrix", trials, cells, chosen, criterion=criterion, intervals=intervals,
                  confidence=confidence, n_resamples=n_resamples, seed=seed, bootstrap=False)
+    meta.update(comparison)
     return Table("success-matrix", f"Success rate ({criterion})", cells, frame, display,
                  [("", c) for _, c in columns], meta)
 
@@ -160,8 +166,9 @@ def ablation(
 
     Frame columns: ``task``, ``policy``, ``role`` ("reference" or "ablation"), ``n``,
     ``success_rate``, ``hns``, and for ablation rows ``delta_success`` (ablation − reference)
-    with Newcombe ``delta_success_ci_low/high``, ``p_value`` (exact test) and Holm ``p_adj``
-    over the whole table, ``delta_hns`` with BCa ``delta_hns_ci_low/high``.
+    with ``delta_success_ci_low/high`` (difference of Clopper–Pearson intervals), ``p_value``
+    (two-sided exact test) and Holm ``p_adj`` over the whole table, ``delta_hns`` with
+    ``delta_hns_ci_low/high`` (difference of betting intervals). Valid with an arm of one trial.
     """
     bm = trials.benchmark
     reference = reference or _default_reference(bm)
@@ -206,35 +213,39 @@ def ablation(
     display = [(f"{bm.task(c.task).name}: {c.policy}", [c] * len(columns)) for c in cells]
     meta = _meta("ablation", trials, cells, chosen, criterion=criterion, intervals=intervals,
                  bootstrap=True, **opts)
-    meta.update(reference=reference, delta_success_ci=NEWCOMBE,
-                delta_hns_ci=meta["intervals"]["hns"] if intervals else None)
+    designs = [(c.n, by[(c.task, reference)].n) for c in cells if c.policy != reference]
+    meta.update(reference=reference, delta_success_ci=RATE_DIFF,
+                delta_hns_ci=BETTING_DIFF if intervals else None,
+                comparison=f"two-sided {comparison_method(designs)} of each ablation against "
+                           f"{reference}, Holm-adjusted over the whole table, α = {ALPHA}")
     return Table("ablation", f"Ablations of {reference}", cells, frame, display, columns, meta)
 
 
 def leaderboard(
     trials: TrialSet, *, task: str, criterion: str | None = None,
     policies: Sequence[str] | None = None, intervals: bool = True, seed: int = 0,
-    n_resamples: int = N_RESAMPLES,
+    n_resamples: int = N_RESAMPLES, rule: ComparisonRule | None = None,
 ) -> Table:
     """One task's policies ranked by success rate under ``criterion`` (default: the first), then HNS.
 
-    Each row gets ``best`` and ``tied_with_best`` (Holm-adjusted exact test against the best).
+    Each row gets ``best``, ``p_adj`` and ``not_shown_worse`` under ``rule`` (see
+    :class:`ComparisonRule`; the family is this one task).
     """
     bm_task = trials.benchmark.task(task)
     criterion = criterion or bm_task.criteria[0].name
     bm_task.criterion(criterion)
     table = task_detail(trials, task=task, policies=policies, intervals=intervals, seed=seed,
                         n_resamples=n_resamples)
-    cells = _mark_best(table.cells, criterion)
+    rule = rule or ComparisonRule()
+    cells, comparison = mark_best(table.cells, criterion, rule)
     cells.sort(key=lambda c: (-c.success[criterion].rate, -c.hns, c.policy))
     for rank, c in enumerate(cells, 1):
         c.extra["rank"] = rank
         c.extra["role"] = _role(trials.benchmark, c.policy)
     frame = table.frame.set_index("policy").loc[[c.policy for c in cells]].reset_index()
-    frame["best"] = [c.extra["best"] for c in cells]
-    frame["tied_with_best"] = [c.extra["tied_with_best"] for c in cells]
-    frame["p_adj"] = [c.extra["p_adj"] for c in cells]
-    meta = dict(table.meta, table="leaderboard", criterion=criterion)
+    for key in rule.flags():
+        frame[key] = [c.extra[key] for c in cells]
+    meta = dict(table.meta, table="leaderboard", criterion=criterion, **comparison)
     display = [(c.policy, [c] * len(table.display_columns)) for c in cells]
     return replace(table, name="leaderboard", cells=cells, frame=frame, display_rows=display,
                    meta=meta)
@@ -286,27 +297,6 @@ def _success_column(criterion: str, *, header: str, kind: str = "rate") -> Colum
                   k=lambda c: (c.success[criterion].k, c.success[criterion].n))
 
 
-def _mark_best(cells: list[CellSummary], criterion: str) -> list[CellSummary]:
-    """Flag each task's best rate and the cells not significantly worse (Holm over the table)."""
-    cells = [replace(c, extra=dict(c.extra)) for c in cells]
-    best: dict[str, CellSummary] = {}
-    for c in cells:
-        b = best.get(c.task)
-        if b is None or c.success[criterion].rate > b.success[criterion].rate:
-            best[c.task] = c
-    mine = [c.success[criterion] for c in cells]
-    top = [best[c.task].success[criterion] for c in cells]
-    pvals = compare_rates([r.k for r in mine], [r.n for r in mine], [b.k for b in top],
-                          [b.n for b in top])
-    pvals[[c is best[c.task] for c in cells]] = np.nan  # the best is not compared with itself
-    adjusted, reject = holm_adjust(pvals, ALPHA)
-    for c, p, rej in zip(cells, adjusted, reject, strict=True):
-        c.extra["best"] = bool(c.success[criterion].rate == best[c.task].success[criterion].rate)
-        c.extra["p_adj"] = None if np.isnan(p) else float(p)
-        c.extra["tied_with_best"] = bool(not rej)
-    return cells
-
-
 def _ablation_deltas(pairs, criterion, intervals, *, confidence, n_resamples, seed):
     out: dict[tuple[str, str], CellSummary] = {}
     if not pairs:
@@ -315,13 +305,12 @@ def _ablation_deltas(pairs, criterion, intervals, *, confidence, n_resamples, se
     na = [a.n for a, _ in pairs]
     kr = [r.success[criterion].k for _, r in pairs]
     nr = [r.n for _, r in pairs]
-    d_lo, d_hi = newcombe_diff_ci(ka, na, kr, nr, confidence)
+    d_lo, d_hi = rate_diff_interval(ka, na, kr, nr, confidence)
     pvals = compare_rates(ka, na, kr, nr)
     adjusted, _ = holm_adjust(pvals, ALPHA)
     if intervals:
-        h_lo, h_hi = bootstrap_diff_ci(
-            [(np.asarray(a.hns_values), np.asarray(r.hns_values)) for a, r in pairs],
-            confidence=confidence, n_resamples=n_resamples, seed=seed)
+        h_lo, h_hi = mean_diff_interval([(a.hns_histogram, r.hns_histogram) for a, r in pairs],
+                                        confidence)
     else:
         h_lo = h_hi = np.full(len(pairs), np.nan)
     for i, (a, r) in enumerate(pairs):
@@ -376,9 +365,7 @@ def _meta(name, trials: TrialSet, cells, tasks, *, criterion, intervals, confide
         "rubric_fingerprint": _combine(fps), "task_fingerprints": fps,
         "data_hash": _cells_hash(trials, cells),
         "n_min": min(ns) if ns else 0, "n_max": max(ns) if ns else 0,
-        "intervals": interval_methods(n_resamples=n_resamples, seed=seed, confidence=confidence)
-        if intervals else None,
-        "comparison": f"{comparison_method(max(ns) if ns else 0)}, Holm-adjusted, α = {ALPHA}",
+        "intervals": interval_methods(confidence=confidence) if intervals else None,
     }
     if meta["intervals"] and not bootstrap:
         meta["intervals"].pop("hns")
@@ -400,4 +387,6 @@ def _cells_hash(trials: TrialSet, cells: list[CellSummary]) -> str:
         h.update(f"{task}\x1f{policy}\x1e".encode())
         for arr, dtype in ((b.trial[s], "<i8"), (b.raw[s], "i1"), (b.intervention[s], "?")):
             h.update(np.ascontiguousarray(arr, dtype=dtype).tobytes())
+        if b.count is not None:
+            h.update(np.ascontiguousarray(b.count[s], dtype="<i8").tobytes())
     return h.hexdigest()

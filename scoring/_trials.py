@@ -7,6 +7,11 @@ The tidy format has one row per stage score::
 ``stage`` is 1-based, ``score`` is the raw 0–3 score the grader gave, ``intervention`` says
 whether a human intervened during that stage. Effective scores (after penalty rules) are
 derived, never stored in the file.
+
+An optional ``count`` column (an integer ≥ 1, the same on every stage row of a trial) makes
+a row stand for that many trials with the same outcome: the outcome-histogram form a
+service can keep current cheaply. Every statistic weights by it, so a frame of distinct
+outcomes with counts gives the tables the trials themselves would give.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from ._rubric import MAX_SCORE, Benchmark, Task
 
 REQUIRED_COLUMNS = ("task", "policy", "trial", "stage", "score", "intervention")
 OPTIONAL_COLUMNS = ("grader", "notes")
+COUNT_COLUMN = "count"
 _TRUE = {"true", "1", "yes", "y", "t"}
 _FALSE = {"false", "0", "no", "n", "f", ""}
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
@@ -39,8 +45,9 @@ _MAX_PROBLEMS = 200
 class TaskScores:
     """All trials of one task as dense arrays, trials sorted by (policy, trial).
 
-    ``raw``/``effective``/``intervention`` have shape (n_trials, n_stages); ``policy_codes``
+    ``raw``/``effective``/``intervention`` have shape (rows, n_stages); ``policy_codes``
     index into ``policies`` and are non-decreasing, so each policy's trials are contiguous.
+    ``count`` (None: one trial per row) is how many trials each row stands for.
     """
 
     task: Task
@@ -50,11 +57,17 @@ class TaskScores:
     raw: np.ndarray
     intervention: np.ndarray
     effective: np.ndarray
+    count: np.ndarray | None = None
 
     @property
     def n_trials(self) -> int:
-        """Number of trials of this task."""
-        return len(self.trial)
+        """Number of trials of this task (rows weighted by ``count``)."""
+        return len(self.trial) if self.count is None else int(self.count.sum())
+
+    @cached_property
+    def weights(self) -> np.ndarray:
+        """Trials per row as float64 (ones without a count column)."""
+        return np.ones(len(self.trial)) if self.count is None else self.count.astype(np.float64)
 
     @cached_property
     def hns(self) -> np.ndarray:
@@ -137,6 +150,8 @@ class TrialSet:
             for arr, dtype in ((b.policy_codes, "<i4"), (b.trial, "<i8"), (b.raw, "i1"),
                                (b.intervention, "?")):
                 h.update(np.ascontiguousarray(arr, dtype=dtype).tobytes())
+            if b.count is not None:
+                h.update(np.ascontiguousarray(b.count, dtype="<i8").tobytes())
         return h.hexdigest()
 
 
@@ -228,6 +243,9 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     })
     for col in OPTIONAL_COLUMNS:
         tidy[col] = _text(df[col]) if col in df.columns else ""
+    if COUNT_COLUMN in df.columns:
+        tidy[COUNT_COLUMN] = _integers(df[COUNT_COLUMN], p, COUNT_COLUMN, low=1, high=10**12,
+                                       what="a trial count ≥ 1")
     _check_free_text(tidy, p)
     p.raise_if_any()
     task_order = [t.slug for t in benchmark.tasks]
@@ -238,6 +256,8 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     tidy = tidy.iloc[order].reset_index(drop=True)
     t_code, p_code, trial_s, stage_s = t_code[order], p_code[order], trial[order], stage[order]
     _check_complete(t_code, p_code, trial_s, stage_s, order, n_stages[order], p, tidy)
+    p.raise_if_any()
+    _check_counts(tidy, t_code, p_code, trial_s, order, p)
     p.raise_if_any()
     blocks = _blocks(benchmark, tidy, t_code, p_code, policy_order)
     return TrialSet(benchmark, tidy, blocks)
@@ -327,6 +347,18 @@ def _check_complete(t_code, p_code, trial, stage, order, n_stages, p: _Problems,
             _add_at(p, np.array([order[s]]), "stage", msg)
 
 
+def _check_counts(tidy: pd.DataFrame, t_code, p_code, trial, order, p: _Problems) -> None:
+    """Every stage row of one trial must carry the same count."""
+    if COUNT_COLUMN not in tidy.columns or len(trial) == 0:
+        return
+    count = tidy[COUNT_COLUMN].to_numpy()
+    same = (t_code[1:] == t_code[:-1]) & (p_code[1:] == p_code[:-1]) & (trial[1:] == trial[:-1])
+    bad = np.zeros(len(count), dtype=bool)
+    bad[1:] = same & (count[1:] != count[:-1])
+    if bad.any():
+        _add_at(p, order[bad], COUNT_COLUMN, "every stage row of a trial must have the same count")
+
+
 def _add_at(p: _Problems, rows: np.ndarray, field: str, message: str) -> None:
     mask = np.zeros(int(rows.max()) + 1, dtype=bool)
     mask[rows] = True
@@ -339,6 +371,7 @@ def _blocks(benchmark: Benchmark, tidy: pd.DataFrame, t_code, p_code, policy_ord
     score = tidy["score"].to_numpy()
     interv = tidy["intervention"].to_numpy()
     trial = tidy["trial"].to_numpy()
+    count = tidy[COUNT_COLUMN].to_numpy() if COUNT_COLUMN in tidy.columns else None
     for i, task in enumerate(benchmark.tasks):
         lo, hi = int(bounds[i]), int(bounds[i + 1])
         if lo == hi:
@@ -354,6 +387,7 @@ def _blocks(benchmark: Benchmark, tidy: pd.DataFrame, t_code, p_code, policy_ord
             task=task, policies=tuple(policy_order[j] for j in used),
             policy_codes=remap[codes_all], trial=trial[lo:hi:k], raw=raw, intervention=iv,
             effective=_apply_penalties(task, raw, iv),
+            count=None if count is None else count[lo:hi:k].astype(np.int64),
         )
     return blocks
 

@@ -64,7 +64,8 @@ def leaderboard(
     slug: SlugPath, session: SessionDep, cache: CacheDep, _: Reader,
     criterion: Annotated[str | None, Query(pattern=SLUG_PATTERN)] = None,
 ):
-    """Policies ranked on one task: n, HNS with its BCa interval, success k/n with its Wilson
-    interval, and whether each is tied with the best (Holm-adjusted exact test)."""
+    """Policies ranked on one task: n, HNS with its betting interval, success k/n with its
+    Clopper–Pearson interval, and whether each is ``not_shown_worse`` than the best (one-sided
+    exact test, Holm over this task's comparisons; ``meta.comparison_rule`` names the rule)."""
     out = results.leaderboard(session, task=slug, criterion=criterion, cache=cache)
     return Response(content=out.body, media_type=out.media_type)

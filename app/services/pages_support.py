@@ -440,6 +440,6 @@ def matrix_rows(rows: list[dict[str, Any]], *, criterion: str,
             task_order.append(r["task"])
         by.setdefault(r["policy"], {})[r["task"]] = {
             **r["success"][criterion], "best": r.get("best"),
-            "tied_with_best": r.get("tied_with_best"), "p_adj": r.get("p_adj")}
+            "not_shown_worse": r.get("not_shown_worse"), "p_adj": r.get("p_adj")}
     policies = [p for p in order if p in by] + sorted(set(by) - set(order))
     return {"tasks": task_order, "rows": [{"policy": p, "cells": by[p]} for p in policies]}

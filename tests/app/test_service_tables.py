@@ -34,7 +34,7 @@ def test_leaderboard_is_the_librarys(client, viewer, paper, library, task, crite
     assert body["meta"]["rubric_fingerprint"] == want.meta["rubric_fingerprint"]
     top = body["rows"][0]
     assert top["policy"] == "ViTacFormer" and top["best"] is True
-    for key in ("n", "hns", "hns_ci_low", "hns_ci_high", "tied_with_best", "role"):
+    for key in ("n", "hns", "hns_ci_low", "hns_ci_high", "not_shown_worse", "role"):
         assert key in top
 
 

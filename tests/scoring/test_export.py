@@ -81,7 +81,7 @@ def test_json_shape(tables):
     assert set(row["success"]["strict"]) == {"k", "n", "rate", "ci_low", "ci_high"}
     assert len(row["stage_means"]) == 11
     meta = doc["meta"]
-    assert meta["rubric_fingerprint"] and meta["data_hash"] and "BCa" in meta["intervals"]["hns"]
+    assert meta["rubric_fingerprint"] and meta["data_hash"] and "betting" in meta["intervals"]["hns"]
 
 
 def test_options_change_the_numbers(tables):

@@ -2,23 +2,32 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from scipy import stats
 from statsmodels.stats.multitest import multipletests
-from statsmodels.stats.proportion import confint_proportions_2indep
+from statsmodels.stats.proportion import confint_proportions_2indep, tost_proportions_2indep
 
 from scoring import (
+    bootstrap_diff_ci,
     bootstrap_mean_ci,
+    clopper_pearson_interval,
     compare_rates,
+    equivalence_pvalue,
     exact_test_pvalue,
     holm_adjust,
+    mean_diff_interval,
+    mean_interval,
     newcombe_diff_ci,
     power_exact,
+    rate_diff_interval,
     sample_size,
     wilson_interval,
 )
-from scoring._stats import _pvalue, _rejection_region
+from scoring._exact import one_sided_pvalues, two_sided_pvalues
+from scoring._histogram import histogram
 
 
 def test_wilson_matches_scipy_and_known_values():
@@ -30,22 +39,58 @@ def test_wilson_matches_scipy_and_known_values():
         assert (a, b) == pytest.approx((ref.low, ref.high), abs=1e-12)
 
 
-def test_exact_test_is_boschloo_and_beats_fisher_at_n10():
+def test_clopper_pearson_matches_scipy_and_difference_is_built_from_it():
+    k, n = [10, 9, 0, 3, 1], [10, 10, 10, 7, 1]
+    lo, hi = clopper_pearson_interval(k, n)
+    for ki, ni, a, b in zip(k, n, lo, hi, strict=True):
+        ref = stats.binomtest(ki, ni).proportion_ci(method="exact")
+        assert (a, b) == pytest.approx((ref.low, ref.high), abs=1e-12)
+    assert lo[0] == pytest.approx(0.6915, abs=1e-4)  # ten perfect trials
+    d_lo, d_hi = rate_diff_interval(9, 10, 4, 10)
+    l1, h1 = clopper_pearson_interval(9, 10, 0.975)
+    l2, h2 = clopper_pearson_interval(4, 10, 0.975)
+    assert (d_lo[0], d_hi[0]) == pytest.approx((l1 - h2, h1 - l2))
+
+
+@pytest.mark.parametrize("n1,n2", [(10, 10), (3, 60), (31, 31), (7, 12), (1, 10), (2, 2)])
+def test_boschloo_for_every_table_matches_scipy(n1, n2):
+    less, greater, both = (one_sided_pvalues(n1, n2, "less"), one_sided_pvalues(n1, n2, "greater"),
+                           two_sided_pvalues(n1, n2))
+    rng = np.random.default_rng(n1 * 100 + n2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for k1, k2 in zip(rng.integers(0, n1 + 1, 6), rng.integers(0, n2 + 1, 6), strict=True):
+            if k1 + k2 in (0, n1 + n2):
+                continue
+            table = [[k1, k2], [n1 - k1, n2 - k2]]
+            for alt, mine in (("less", less), ("greater", greater), ("two-sided", both)):
+                ref = stats.boschloo_exact(table, alternative=alt).pvalue
+                assert mine[k1, k2] == pytest.approx(ref, abs=5e-5), (alt, k1, k2)
+
+
+def test_exact_test_values_and_fisher_above_the_boschloo_range():
     p = exact_test_pvalue(9, 10, 4, 10)
     assert p == pytest.approx(0.0228, abs=5e-4)
-    assert p == pytest.approx(stats.boschloo_exact([[9, 4], [1, 6]]).pvalue, rel=1e-9)
-    assert stats.fisher_exact([[9, 4], [1, 6]])[1] == pytest.approx(0.057, abs=1e-3)
     assert exact_test_pvalue(4, 10, 9, 10) == p  # symmetric
     assert exact_test_pvalue(5, 10, 5, 10) == 1.0
+    one = exact_test_pvalue(4, 10, 9, 10, alternative="less")
+    assert one == pytest.approx(p / 2, rel=1e-9)
+    assert exact_test_pvalue(9, 10, 4, 10, alternative="less") > 0.9
+    ref = stats.fisher_exact([[60, 40], [140, 160]], alternative="greater").pvalue
+    assert exact_test_pvalue(60, 200, 40, 200, alternative="greater") == pytest.approx(ref)
+    many = compare_rates([60, 50, 9], [100, 100, 10], [40, 50, 4], [100, 100, 10])
+    assert many[1] == 1.0 and many[2] == pytest.approx(p)
 
 
-def test_large_samples_use_the_score_test_vectorised():
-    from statsmodels.stats.proportion import test_proportions_2indep
-
-    ref = test_proportions_2indep(60, 100, 40, 100, method="score", compare="diff").pvalue
-    assert exact_test_pvalue(60, 100, 40, 100) == pytest.approx(ref)
-    p = compare_rates([60, 50, 9], [100, 100, 10], [40, 50, 4], [100, 100, 10])
-    assert p[1] == 1.0 and p[2] == pytest.approx(0.0228, abs=5e-4)
+@pytest.mark.parametrize("n1,n2", [(31, 31), (40, 40), (60, 3), (3, 60), (150, 150)])
+def test_exact_tests_keep_their_size(n1, n2):
+    """Where the score test was liberal (5.6–6.4% at nominal 5%), the exact test stays ≤ 5%."""
+    for p_value in (two_sided_pvalues(n1, n2), one_sided_pvalues(n1, n2, "less")):
+        reject = p_value <= 0.05
+        size = max(float(stats.binom.pmf(np.arange(n1 + 1), n1, pi) @ reject
+                         @ stats.binom.pmf(np.arange(n2 + 1), n2, pi))
+                   for pi in np.linspace(0.01, 0.99, 99))
+        assert size <= 0.05 + 1e-9
 
 
 def test_newcombe_and_holm_match_statsmodels():
@@ -61,34 +106,80 @@ def test_newcombe_and_holm_match_statsmodels():
     assert rej[[0, 1, 2, 4]].tolist() == ref_rej.tolist()
 
 
-def test_bootstrap_is_seeded_bca_and_handles_degenerate_samples():
+def test_equivalence_is_statsmodels_tost():
+    p = equivalence_pvalue([45, 9], [50, 10], [46, 10], [50, 10], margin=0.2)
+    ref = tost_proportions_2indep(45, 50, 46, 50, -0.2, 0.2, method="score").pvalue
+    assert p[0] == pytest.approx(ref)
+    assert p[1] > 0.05  # ten trials cannot show equivalence within 0.2
+    with pytest.raises(ValueError, match="margin"):
+        equivalence_pvalue(1, 2, 1, 2, margin=0)
+
+
+def test_betting_interval_is_never_zero_width_and_shrinks_with_n():
+    hists = [histogram(np.ones(10)), histogram(np.ones(1)), histogram(np.full(10, 0.5)),
+             histogram(np.zeros(3)), histogram(np.r_[np.ones(50), np.zeros(50)])]
+    lo, hi = mean_interval(hists)
+    assert hi[0] == 1.0 and 0.6 < lo[0] < 0.69  # ten perfect trials: below Clopper–Pearson's 0.69
+    assert lo[1] < 0.1 and hi[1] == 1.0  # one trial says almost nothing
+    assert lo[2] < 0.5 < hi[2] and hi[2] - lo[2] > 0.2
+    assert lo[3] == 0.0 and 0 < hi[3] < 1
+    assert hi[4] - lo[4] < 0.35 and lo[4] < 0.5 < hi[4]
+    lo99, hi99 = mean_interval(hists, confidence=0.99)
+    assert (lo99 <= lo + 1e-12).all() and (hi99 >= hi - 1e-12).all()
+
+
+def test_betting_interval_from_counts_equals_the_trials():
+    rng = np.random.default_rng(4)
+    x = rng.integers(0, 13, 40) / 12
+    v, c = np.unique(x, return_counts=True)
+    a = mean_interval([histogram(x)])
+    b = mean_interval([(v, c.astype(float))])
+    assert (a[0][0], a[1][0]) == (b[0][0], b[1][0])
+    d_lo, d_hi = mean_diff_interval([(histogram(x), histogram(np.ones(1)))])  # a one-trial arm
+    assert d_lo[0] < x.mean() - 1 < d_hi[0]
+
+
+def test_bca_from_histograms_agrees_with_scipy():
+    rng = np.random.default_rng(3)
+    for n in (8, 15):
+        a, b = rng.beta(2, 5, n), rng.beta(5, 2, n + 3)
+        ref = stats.bootstrap((a,), np.mean, method="BCa", n_resamples=20000, rng=1).confidence_interval
+        lo, hi = bootstrap_mean_ci([a], n_resamples=20000, seed=2)
+        assert (lo[0], hi[0]) == pytest.approx((ref.low, ref.high), abs=0.01)
+        ref = stats.bootstrap((a, b), lambda x, y, axis=-1: x.mean(axis) - y.mean(axis),
+                              method="BCa", n_resamples=20000, rng=1).confidence_interval
+        lo, hi = bootstrap_diff_ci([(a, b)], n_resamples=20000, seed=2)
+        assert (lo[0], hi[0]) == pytest.approx((ref.low, ref.high), abs=0.01)
+
+
+def test_bca_is_seeded_handles_one_trial_and_lattice_ties():
     rng = np.random.default_rng(1)
     a = rng.integers(0, 4, 10) / 3
-    lo1, hi1 = bootstrap_mean_ci([a, np.ones(10), np.array([])], seed=7)
+    lo1, hi1 = bootstrap_mean_ci([a, np.ones(10), np.array([]), np.ones(1)], seed=7)
     lo2, hi2 = bootstrap_mean_ci([a], seed=7)
     assert (lo1[0], hi1[0]) == (lo2[0], hi2[0])  # a cell's CI does not depend on its neighbours
     assert lo1[0] < a.mean() < hi1[0]
     assert (lo1[1], hi1[1]) == (1.0, 1.0)
-    assert np.isnan(lo1[2])
-    ref = stats.bootstrap((a,), np.mean, method="BCa", n_resamples=4999,
-                          rng=np.random.default_rng([7, 10]))
-    assert (lo1[0], hi1[0]) == pytest.approx((ref.confidence_interval.low, ref.confidence_interval.high))
+    assert np.isnan(lo1[2]) and np.isnan(lo1[3])  # one trial has no bootstrap interval
+    lo, hi = bootstrap_diff_ci([(np.ones(1), a)])  # used to crash scipy's jackknife
+    assert lo[0] < 1 - a.mean() < hi[0]
+    # Peg Insertion, ViTacFormer (seven perfect trials, three at 7/9): many resampled means tie
+    # the sample mean; counted as "below" they pushed the upper bound to 1.0
+    peg = np.r_[np.ones(7), np.full(3, 7 / 9)]
+    _, hi = bootstrap_mean_ci([peg])
+    assert hi[0] == pytest.approx(0.978, abs=0.002)
 
 
-def test_power_at_ten_and_twenty_trials():
+def test_power_at_ten_and_twenty_trials_and_continuous_across_the_switch():
     r = power_exact(0.9, 0.5, 10)
     assert r.power == pytest.approx(0.47, abs=0.01)
     assert "exact" in r.method and "Boschloo" in r.method
     assert power_exact(0.9, 0.5, 20).power == pytest.approx(0.81, abs=0.015)
     assert power_exact(0.5, 0.5, 10).power <= 0.05  # exact: size never above alpha
-    assert "normal approximation" in power_exact(0.9, 0.5, 60).method
-
-
-def test_rejection_region_bisection_equals_brute_force():
-    for n in (5, 10, 12):
-        brute = np.array([[float(_pvalue(a, n, b, n, n) <= 0.05) for b in range(n + 1)]
-                          for a in range(n + 1)])
-        assert (_rejection_region(n, 0.05) == brute).all()
+    around = [power_exact(0.7, 0.5, n).power for n in (29, 30, 31, 32)]
+    assert np.all(np.abs(np.diff(around)) < 0.02)  # was a 2.5-point jump at 30 → 31
+    assert "Fisher" in power_exact(0.7, 0.5, 101).method
+    assert abs(power_exact(0.6, 0.5, 101).power - power_exact(0.6, 0.5, 100).power) < 0.03
 
 
 def test_sample_size_reaches_target_power():

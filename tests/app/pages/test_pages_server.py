@@ -190,7 +190,7 @@ def test_task_page_shows_rubric_leaderboard_and_charts(client, sign_in, paper):
     page = client.get("/tasks/peg_insertion").text
     assert "Stable grasp" in page  # a level description
     assert page.count('data-policy="') >= 8
-    assert "★ best" in page and "tied with best" in page
+    assert "★ best" in page and "not shown worse" in page
     for figure in ("hns-fig", "stages-fig"):
         assert f'id="{figure}"' in page
     assert 'id="funnel-fig"' in client.get("/tasks/make_hamburger").text

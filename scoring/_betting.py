@@ -1,0 +1,97 @@
+"""Confidence intervals for the mean of a score bounded in [0, 1], valid at every n (betting).
+
+Method: Waudby-Smith & Ramdas, "Estimating means of bounded random variables by betting",
+JRSS-B 86(1), 2024 — the hedged capital process (§4) with a mixture of constant bets (the
+"diversified" bets of §5). For a candidate mean m and a bet λ, a gambler's wealth after the
+sample is
+
+    K⁺_λ(m) = Π_i (1 + λ⁺(m)·(x_i − m)),    K⁻_λ(m) = Π_i (1 − λ⁻(m)·(x_i − m)),
+
+with λ⁺(m) = min(λ, c/m) and λ⁻(m) = min(λ, c/(1 − m)) so wealth stays positive (c = 0.9).
+If m is the true mean each K is a nonnegative martingale with expectation 1, and so is the
+average K±(m) over a fixed grid of λ. Markov's inequality then gives
+P(K⁺(m) ≥ 2/α or K⁻(m) ≥ 2/α) ≤ α, so the interval {m : K⁺(m) < 2/α and K⁻(m) < 2/α} covers
+the mean with probability at least 1 − α for every distribution on [0, 1] and every n ≥ 1,
+with no large-sample approximation. K⁺ falls and K⁻ rises with m, so each bound is found by
+bisection; at m = mean both are at most 1, so the interval always holds the mean and is never
+of zero width unless the data are all 0 or all 1 at the boundary.
+
+Constant bets make the wealth a product over trials, so it depends on the sample only through
+its outcome histogram (distinct values with counts): log K_λ(m) = Σ_j c_j·log(1 + λ(v_j − m)).
+Every interval here is computed from histograms, in O(distinct values × bets) per step,
+whatever the number of trials. The λ grid doubles from λ₀ = ½·√(8·log(2/α)/n) (half the bet
+that is best for the widest variance, ¼, at this n) up to 64.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import logsumexp
+
+CAP = 0.9  # largest fraction of the wealth a bet may risk
+_STEPS = 48  # bisection halvings: bounds exact to 2⁻⁴⁸
+
+
+def bet_grid(n: int, alpha: float) -> np.ndarray:
+    """The constant bets λ mixed for a sample of n trials (depends on n and α only, not on data)."""
+    lam0 = 0.5 * np.sqrt(8 * np.log(2 / alpha) / max(n, 1))
+    k = int(np.ceil(np.log2(64 / lam0))) + 1
+    return lam0 * 2.0 ** np.arange(max(k, 1))
+
+
+def betting_interval(values: np.ndarray, counts: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """[low, high] for each histogram row: ``values``/``counts`` of shape (cells, distinct).
+
+    Padding entries carry count 0. Rows with no trials get NaN.
+    """
+    values = np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0)
+    counts = np.asarray(counts, dtype=np.float64)
+    n = counts.sum(axis=1)
+    low = np.full(len(n), np.nan)
+    high = np.full(len(n), np.nan)
+    for size in np.unique(n[n > 0]):
+        rows = np.flatnonzero(n == size)
+        lam = bet_grid(int(size), alpha)
+        v, c = values[rows], counts[rows]
+        mean = (v * c).sum(axis=1) / size
+        threshold = np.log(2 / alpha) + np.log(len(lam))
+        low[rows] = _lower_bound(v, c, mean, lam, threshold)
+        high[rows] = 1 - _lower_bound(1 - v, c, 1 - mean, lam, threshold)
+    return low, high
+
+
+def _lower_bound(v, c, mean, lam, threshold) -> np.ndarray:
+    """inf {m : log Σ_λ K⁺_λ(m) < threshold}; K⁺ falls with m and is ≤ L at the mean."""
+    return _bisect(lambda m: _log_wealth(v, c, m, lam) < threshold, np.zeros(len(v)), mean)
+
+
+def _log_wealth(v: np.ndarray, c: np.ndarray, m: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """log Σ_λ K⁺_λ(m) for each row (the 1/L of the average is in the threshold)."""
+    m = m[:, None, None]
+    bet = np.minimum(lam[None, :, None], CAP / np.maximum(m, 1e-300))
+    terms = c[:, None, :] * np.log1p(bet * (v[:, None, :] - m))
+    return logsumexp(terms.sum(axis=2), axis=1)
+
+
+def _bisect(accepts, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The smallest m in [lo, hi] that ``accepts`` (monotone: accepted from some point to hi)."""
+    lo, hi = lo.copy(), hi.copy()
+    ok_at_lo = accepts(lo)
+    for _ in range(_STEPS):
+        mid = (lo + hi) / 2
+        ok = accepts(mid)
+        hi = np.where(ok, mid, hi)
+        lo = np.where(ok, lo, mid)
+    return np.where(ok_at_lo, lo, hi)
+
+
+def betting_diff_interval(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray],
+                          alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """Interval of mean(a) − mean(b) for independent samples: [L_a − U_b, U_a − L_b].
+
+    Each one-sample interval is taken at confidence 1 − α/2, so both cover at once with
+    probability at least 1 − α (Bonferroni) and the difference interval inherits it.
+    """
+    lo_a, hi_a = betting_interval(*a, alpha / 2)
+    lo_b, hi_b = betting_interval(*b, alpha / 2)
+    return lo_a - hi_b, hi_a - lo_b
