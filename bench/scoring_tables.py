@@ -91,13 +91,43 @@ def main() -> None:
             scoring.build_table("ablation", trials, reference="P00"),
         ]
 
-    scoring._stats._pvalue.cache_clear()
+    scoring._exact._boschloo_less.cache_clear()
+    scoring._exact._fisher_statistic.cache_clear()
     t0 = time.perf_counter()
     all_tables()
     cold = time.perf_counter() - t0
     t_tables, _ = timed(all_tables, max(1, a.repeat // 2))
     print(f"all four tables with intervals: {cold * 1000:8.1f} ms cold (empty p-value cache), "
           f"{t_tables * 1000:8.1f} ms warm")
+    t_counts, counts = timed(lambda: scoring.TrialSet.from_frame(outcome_counts(df), bm), 1)
+    print(f"the same rows as outcome counts: {len(counts.to_frame()):,} rows "
+          f"(collapsing + validating {t_counts * 1000:.0f} ms)")
+    t_from_counts, _ = timed(lambda: [
+        scoring.build_table("success-matrix", counts),
+        scoring.build_table("task-detail", counts, task="t00"),
+        scoring.build_table("long-horizon", counts, task=long_task),
+        scoring.build_table("ablation", counts, reference="P00")], max(1, a.repeat // 2))
+    print(f"all four tables with intervals from the counts: {t_from_counts * 1000:8.1f} ms warm")
+
+
+def outcome_counts(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per distinct (task, policy, scores, interventions) outcome with its count."""
+    k = int(df["stage"].max())
+    score = df["score"].to_numpy().reshape(-1, k)
+    iv = df["intervention"].to_numpy().reshape(-1, k)
+    first = df.iloc[::k]
+    code = (score.astype(np.int64) * 2 + iv) @ (8 ** np.arange(k))
+    key = pd.DataFrame({"task": first["task"].to_numpy(), "policy": first["policy"].to_numpy(),
+                        "code": code})
+    g = key.groupby(["task", "policy", "code"], observed=True).size().reset_index(name="count")
+    g["trial"] = g.groupby(["task", "policy"], observed=True).cumcount() + 1
+    digits = (g["code"].to_numpy()[:, None] // (8 ** np.arange(k))) % 8
+    n = len(g)
+    return pd.DataFrame({
+        "task": np.repeat(g["task"].to_numpy(), k), "policy": np.repeat(g["policy"].to_numpy(), k),
+        "trial": np.repeat(g["trial"].to_numpy(), k), "stage": np.tile(np.arange(1, k + 1), n),
+        "score": (digits // 2).ravel(), "intervention": (digits % 2).astype(bool).ravel(),
+        "count": np.repeat(g["count"].to_numpy(), k)})
 
 
 if __name__ == "__main__":

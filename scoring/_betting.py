@@ -26,10 +26,9 @@ that is best for the widest variance, ¼, at this n) up to 64.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp
 
 CAP = 0.9  # largest fraction of the wealth a bet may risk
-_STEPS = 48  # bisection halvings: bounds exact to 2⁻⁴⁸
+_STEPS = 40  # bisection halvings: bounds exact to 2⁻⁴⁰ ≈ 1e-12
 
 
 def bet_grid(n: int, alpha: float) -> np.ndarray:
@@ -69,8 +68,9 @@ def _log_wealth(v: np.ndarray, c: np.ndarray, m: np.ndarray, lam: np.ndarray) ->
     """log Σ_λ K⁺_λ(m) for each row (the 1/L of the average is in the threshold)."""
     m = m[:, None, None]
     bet = np.minimum(lam[None, :, None], CAP / np.maximum(m, 1e-300))
-    terms = c[:, None, :] * np.log1p(bet * (v[:, None, :] - m))
-    return logsumexp(terms.sum(axis=2), axis=1)
+    log_k = (c[:, None, :] * np.log1p(bet * (v[:, None, :] - m))).sum(axis=2)
+    top = log_k.max(axis=1)
+    return top + np.log(np.exp(log_k - top[:, None]).sum(axis=1))
 
 
 def _bisect(accepts, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

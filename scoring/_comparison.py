@@ -18,7 +18,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -63,8 +63,10 @@ class ComparisonRule:
 
 def mark_best(cells: list[CellSummary], criterion: str,
               rule: ComparisonRule) -> tuple[list[CellSummary], dict]:
-    """Flag best cells and test every other cell against its task's best; returns cells + meta."""
-    cells = [replace(c, extra=dict(c.extra)) for c in cells]
+    """Flag best cells and test every other cell against its task's best; returns cells + meta.
+
+    The flags are written into each cell's ``extra`` (cells are built fresh per table).
+    """
     by_task: dict[str, list[CellSummary]] = {}
     for c in cells:
         by_task.setdefault(c.task, []).append(c)
@@ -103,9 +105,10 @@ def _adjust(tested, raw: np.ndarray, rule: ComparisonRule) -> tuple[np.ndarray, 
     """Holm over one task's comparisons (family "task") or over all of them (family "table")."""
     adjusted = np.full(len(raw), np.nan)
     reject = np.zeros(len(raw), dtype=bool)
-    groups = [np.arange(len(raw))] if rule.family == "table" else [
-        np.array([i for i, c in enumerate(tested) if c.task == t])
-        for t in dict.fromkeys(c.task for c in tested)]
+    by_task: dict[str, list[int]] = {}
+    for i, c in enumerate(tested):
+        by_task.setdefault(c.task, []).append(i)
+    groups = [np.arange(len(raw))] if rule.family == "table" else [np.array(g) for g in by_task.values()]
     for idx in groups:
         if len(idx):
             adjusted[idx], reject[idx] = holm_adjust(raw[idx], rule.alpha)

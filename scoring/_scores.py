@@ -155,18 +155,21 @@ def _summarize_block(block: TaskScores, policies, intervals: bool, confidence: f
     any_iv = np.add.reduceat(block.intervention.any(axis=1) * w, starts).round()
     iv_stages = np.add.reduceat(block.intervention.sum(axis=1) * w, starts).round()
     hists = _hns_histograms(block)
+    k_cols, lo_cols, hi_cols = k_all.T.tolist(), lo_all.T.tolist(), hi_all.T.tolist()
+    means_l, stds_l, h_mean_l, h_std_l = means.tolist(), stds.tolist(), h_mean[:, 0].tolist(), h_std[:, 0].tolist()
+    any_l, ivs_l = any_iv.tolist(), iv_stages.tolist()
     nan = float("nan")
     for i, policy in enumerate(block.policies):
         if wanted is not None and policy not in wanted:
             continue
         ni = int(round(n[i]))
         yield CellSummary(
-            task=block.task.slug, policy=policy, n=ni, stage_means=tuple(means[i].tolist()),
-            stage_stds=tuple(stds[i].tolist()), hns=float(h_mean[i, 0]), hns_std=float(h_std[i, 0]),
+            task=block.task.slug, policy=policy, n=ni, stage_means=tuple(means_l[i]),
+            stage_stds=tuple(stds_l[i]), hns=h_mean_l[i], hns_std=h_std_l[i],
             hns_ci_low=nan, hns_ci_high=nan, hns_values=_points(block, hns, i),
-            success={c: Rate(int(k), ni, float(a), float(z)) for c, k, a, z in
-                     zip(names, k_all[:, i], lo_all[:, i], hi_all[:, i], strict=True)},
-            interventions=int(any_iv[i]), intervention_stages=int(iv_stages[i]),
+            success={c: Rate(int(k), ni, a, z) for c, k, a, z in
+                     zip(names, k_cols[i], lo_cols[i], hi_cols[i], strict=True)},
+            interventions=int(any_l[i]), intervention_stages=int(ivs_l[i]),
             hns_histogram=hists[i],
         )
 

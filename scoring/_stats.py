@@ -20,7 +20,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.power import NormalIndPower
 from statsmodels.stats.proportion import (
     confint_proportions_2indep,
@@ -195,15 +194,22 @@ def newcombe_diff_ci(k1, n1, k2, n2, confidence: float = CONFIDENCE) -> tuple[np
 
 
 def holm_adjust(pvalues, alpha: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    """Holm step-down adjusted p-values and rejections (NaN p-values are left out)."""
+    """Holm step-down adjusted p-values and rejections (NaN p-values are left out).
+
+    p̃₍ᵢ₎ = max_{j ≤ i} min(1, (m − j + 1)·p₍ⱼ₎) over the sorted p-values; reject where
+    p̃ ≤ α. Equal to statsmodels' ``multipletests(method="holm")`` (checked in the tests),
+    which is not called here because it runs ``gc.collect()`` on every call (0.1 s with a
+    large dataset in memory, once per task of a table).
+    """
     p = np.asarray(pvalues, dtype=np.float64)
     adjusted = np.full(p.shape, np.nan)
-    reject = np.zeros(p.shape, dtype=bool)
-    ok = ~np.isnan(p)
-    if ok.any():
-        r, adj, _, _ = multipletests(p[ok], alpha=alpha, method="holm")
-        adjusted[ok], reject[ok] = adj, r
-    return adjusted, reject
+    ok = np.flatnonzero(~np.isnan(p))
+    if len(ok):
+        order = ok[np.argsort(p[ok], kind="stable")]
+        m = len(order)
+        steps = (m - np.arange(m)) * p[order]
+        adjusted[order] = np.minimum(1.0, np.maximum.accumulate(steps))
+    return adjusted, ~np.isnan(adjusted) & (adjusted <= alpha)
 
 
 @dataclass(frozen=True)
