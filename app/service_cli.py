@@ -21,7 +21,9 @@ from app.settings import Settings, get_settings
 def register(cli: typer.Typer) -> None:
     """Add the service's commands to the root command line."""
     cli.command("serve")(serve)
-    _group(cli, "db", "The database: create and migrate.").command("upgrade")(db_upgrade)
+    db = _group(cli, "db", "The database: create and migrate.")
+    db.command("upgrade")(db_upgrade)
+    db.command("check-counts")(db_check_counts)
     _group(cli, "seed", "Ready-made data.").command("paper")(seed_paper)
     _group(cli, "user", "Accounts.").command("add")(user_add)
     _group(cli, "token", "API tokens.").command("create")(token_create)
@@ -73,6 +75,28 @@ def db_upgrade() -> None:
     settings = get_settings()
     revision = _upgrade(settings)
     typer.echo(f"database {_safe_url(settings)} is at revision {revision}")
+
+
+def db_check_counts(
+    repair: Annotated[bool, typer.Option("--repair", help="Rewrite the counts from the trials.")] = False,
+) -> None:
+    """Recount outcomes from the trials and compare with the stored counts (exit 1 on a difference)."""
+    from app.services import outcomes
+
+    settings = get_settings()
+    with _session(settings) as session:
+        diffs = outcomes.differences(session)
+        for d in diffs[:50]:
+            typer.echo(f"campaign {d['campaign_id']} outcome {d['outcome']}: stored {d['stored']}, "
+                       f"trials {d['trials']}")
+        if diffs and repair:
+            outcomes.rebuild(session)
+            session.commit()
+            typer.echo(f"rebuilt the outcome counts ({len(diffs)} difference(s) repaired)")
+            return
+        typer.echo(f"{len(diffs)} difference(s) between the outcome counts and the trials")
+    if diffs:
+        raise typer.Exit(code=1)
 
 
 def seed_paper(

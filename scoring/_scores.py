@@ -87,7 +87,8 @@ def trial_results(trials: TrialSet) -> pd.DataFrame:
     """One row per trial: task, policy, trial, s1…sK (effective), hns, one bool per criterion.
 
     Columns ``s{i}`` hold effective scores; criterion columns are named ``success:{name}``;
-    ``interventions`` counts intervened stages of the trial.
+    ``interventions`` counts intervened stages of the trial; ``count`` is how many trials the
+    row stands for (1 unless the data came as outcome counts: weight by it).
     """
     frames = []
     for b in trials:
@@ -99,6 +100,7 @@ def trial_results(trials: TrialSet) -> pd.DataFrame:
         for c in b.task.criteria:
             df[f"success:{c.name}"] = b.success(c.name)
         df["interventions"] = b.intervention.sum(axis=1)
+        df["count"] = b.weights.astype(np.int64)
         frames.append(df)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 

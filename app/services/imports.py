@@ -24,6 +24,7 @@ import scoring
 from app.errors import Conflict, InvalidData
 from app.models import Benchmark, Campaign, ImportBatch, Policy, StageScore, Task, Trial, User
 from app.models._types import SLUG_RE, check_name, utcnow
+from app.services import outcomes
 from app.services._base import commit, lock_benchmark
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
@@ -82,6 +83,7 @@ def import_trials(
     session.flush()
     campaigns = _target_campaigns(session, frame, task_ids, policy_ids, actor)
     n_trials, n_scores = _insert(session, frame, campaigns, batch, actor)
+    outcomes.add(session, outcomes.frame_outcomes(frame, campaigns))
     batch.n_trials, batch.n_scores = n_trials, n_scores
     commit(session)
     return ImportReport(import_id=batch.id, benchmark=bench.name, trials=n_trials,

@@ -332,9 +332,10 @@ def _funnel_frame(loaded: scoring.TrialSet, task: str) -> pd.DataFrame:
     per_trial = per_trial[per_trial["task"] == task]
     stages = loaded.benchmark.task(task).stages
     reached = per_trial[[f"s{i + 1}" for i in range(len(stages))]].ge(1)
+    reached = reached.mul(per_trial["count"], axis=0)  # rows may stand for several trials
     reached.columns = range(1, len(stages) + 1)
     k = reached.groupby(per_trial["policy"], sort=False).sum()
-    n = per_trial.groupby("policy", sort=False).size()
+    n = per_trial.groupby("policy", sort=False)["count"].sum()
     long = k.stack().rename("k").reset_index()
     long.columns = ["policy", "stage", "k"]
     long["n"] = long["policy"].map(n).astype(int)

@@ -88,6 +88,45 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
     return out
 
 
+_COUNTS_SQL = """
+SELECT c.task_id, c.policy_id, o.outcome, SUM(o.n)
+FROM outcome_count o
+JOIN campaign c ON c.id = o.campaign_id
+JOIN task t ON t.id = c.task_id
+JOIN policy p ON p.id = c.policy_id
+WHERE t.benchmark_id = {benchmark_id} AND c.deleted_at IS NULL AND t.deleted_at IS NULL
+  AND p.deleted_at IS NULL{where}
+GROUP BY c.task_id, c.policy_id, o.outcome
+ORDER BY c.task_id, c.policy_id, o.outcome
+"""
+
+
+def count_frame(session: Session, *, benchmark_id: int,
+                task_ids: Sequence[int] | None = None) -> pd.DataFrame:
+    """The tidy frame of outcome counts: one trial row per distinct outcome of each (task,
+    policy), with ``count``; ``trial`` numbers the outcomes, not real trials."""
+    where = f" AND c.task_id IN ({_ints(task_ids)})" if task_ids is not None else ""
+    rows = session.connection().exec_driver_sql(
+        _COUNTS_SQL.format(benchmark_id=int(benchmark_id), where=where)).all()
+    tasks = dict(session.execute(select(Task.id, Task.slug)).all())
+    policies = dict(session.execute(select(Policy.id, Policy.name)).all())
+    out: dict[str, list] = {k: [] for k in ("task", "policy", "trial", "stage", "score",
+                                            "intervention", "count")}
+    number: dict[tuple[int, int], int] = {}
+    for task_id, policy_id, outcome, n in rows:
+        scores, flags = outcome.split("/")
+        trial = number[(task_id, policy_id)] = number.get((task_id, policy_id), 0) + 1
+        k = len(scores)
+        out["task"] += [tasks[task_id]] * k
+        out["policy"] += [policies[policy_id]] * k
+        out["trial"] += [trial] * k
+        out["stage"] += range(1, k + 1)
+        out["score"] += [int(s) for s in scores]
+        out["intervention"] += [f == "1" for f in flags]
+        out["count"] += [int(n)] * k
+    return pd.DataFrame(out)
+
+
 def _int_matrix(session: Session, sql: str, width: int) -> np.ndarray:
     """Rows of integers (booleans included) as an (n, width) int64 array."""
     cursor = session.connection().connection.driver_connection.cursor()
@@ -122,10 +161,11 @@ def load_trials(
     session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
     cache: ResultCache | None = None,
 ) -> tuple[scoring.TrialSet | None, int, bool]:
-    """The stored trials as a validated TrialSet (None if there are none), the data version
-    it reflects, and whether that version held while reading (only then is it cacheable)."""
+    """The stored trials as a validated TrialSet of outcome counts (None if there are none),
+    the data version it reflects, and whether that version held while reading (only then
+    is it cacheable). Reads ``outcome_count`` (see ``app.services.outcomes``), not trials."""
     bench, version = scoring_benchmark(session, benchmark_id=benchmark_id, cache=cache)
-    frame = trial_frame(session, benchmark_id=benchmark_id, task_ids=task_ids)
+    frame = count_frame(session, benchmark_id=benchmark_id, task_ids=task_ids)
     after = _version(session, benchmark_id)
     trials = scoring.TrialSet.from_frame(frame, bench, source="database") if len(frame) else None
     return trials, version, after == version

@@ -30,6 +30,7 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
+from app.services import outcomes
 from app.services._base import check_version, commit, jsonable, lock_benchmark, record
 from app.services.campaigns import sees_policy
 
@@ -78,6 +79,8 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
         {"trial_id": trial.id, "stage": i, "score": s.score, "intervention": s.intervention,
          "rationale": s.rationale} for i, s in enumerate(data.scores, 1)
     ])
+    key = outcomes.outcome_key((s.score, s.intervention) for s in data.scores)
+    outcomes.add(session, {(ctx.campaign.id, key): 1})
     commit(session)
     scores = [StageScorePublic(stage=i, score=s.score, intervention=s.intervention,
                                rationale=s.rationale) for i, s in enumerate(data.scores, 1)]
@@ -144,7 +147,13 @@ def update_trial(
     if changes:
         record(session, entity="trial", entity_id=trial.id, action="update", changes=changes,
                actor=actor, reason=data.reason, trial_id=trial.id)
+    before = outcomes.trial_outcome(session, trial.id)
     score_changes = _update_scores(session, trial, ctx.task, data, actor)
+    if score_changes:
+        session.flush()
+        after = outcomes.trial_outcome(session, trial.id)
+        if after != before:
+            outcomes.add(session, {(trial.campaign_id, before): -1, (trial.campaign_id, after): 1})
     if changes or score_changes:
         trial.version += 1
         trial.updated_at = utcnow()
@@ -164,6 +173,7 @@ def delete_trial(session: Session, *, trial_id: int, if_match: int | None, actor
     _ensure_open(session.get(Campaign, trial.campaign_id))
     trial.deleted_at = utcnow()
     trial.version += 1
+    outcomes.add(session, {(trial.campaign_id, outcomes.trial_outcome(session, trial.id)): -1})
     record(session, entity="trial", entity_id=trial.id, action="delete", changes={},
            actor=actor, reason=reason, trial_id=trial.id)
     commit(session)

@@ -14,6 +14,7 @@ import pytest
 import typer
 from alembic.config import Config
 from alembic.script import ScriptDirectory
+from sqlalchemy import text
 from typer.testing import CliRunner
 
 import scoring
@@ -123,3 +124,17 @@ def test_serve_demo_on_a_fresh_machine(tmp_path, paper_csv):
     finally:
         proc.terminate()
         proc.wait(15)
+
+
+def test_check_counts_finds_drift_and_repairs_it(cli, db):
+    cli("db", "upgrade")
+    assert cli("seed", "paper", "--with-trials").exit_code == 0
+    r = cli("db", "check-counts")
+    assert r.exit_code == 0 and "0 difference(s)" in r.output
+    db.execute(text("UPDATE outcome_count SET n = n + 1 WHERE campaign_id = "
+                    "(SELECT MIN(campaign_id) FROM outcome_count)"))
+    db.commit()
+    r = cli("db", "check-counts")
+    assert r.exit_code == 1 and "stored" in r.output
+    assert cli("db", "check-counts", "--repair").exit_code == 0
+    assert cli("db", "check-counts").exit_code == 0

@@ -1,0 +1,110 @@
+"""Outcome counts kept current with the trials, so results read counts, never trials.
+
+Every trial write adjusts ``outcome_count`` in its own transaction: a new trial adds one to
+its outcome, an edit moves one from the old outcome to the new, a delete takes one away, an
+import adds its trials grouped by outcome. Results join the counts to live campaigns, tasks
+and policies and hand them to ``scoring`` as outcome counts (``count`` column), so a
+leaderboard costs O(distinct outcomes). ``differences`` recomputes the counts from the
+trials and lists every mismatch (``vitaceval db check-counts``); ``rebuild`` rewrites them.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import delete, text
+from sqlmodel import Session, select
+
+from app.models import OutcomeCount, StageScore, Trial
+
+
+def outcome_key(scores: Iterable[tuple[int, bool]]) -> str:
+    """``"<score digits>/<intervention bits>"`` for a trial's (score, intervention) by stage."""
+    pairs = list(scores)
+    return "".join(str(int(s)) for s, _ in pairs) + "/" + "".join("1" if i else "0" for _, i in pairs)
+
+
+def add(session: Session, changes: dict[tuple[int, str], int]) -> None:
+    """Add ``delta`` to the count of each (campaign, outcome); counts that reach 0 are removed."""
+    changes = {k: d for k, d in changes.items() if d}
+    if not changes:
+        return
+    rows = [{"c": c, "o": o, "d": d} for (c, o), d in changes.items()]
+    session.execute(text(
+        "INSERT INTO outcome_count (campaign_id, outcome, n) VALUES (:c, :o, :d) "
+        "ON CONFLICT (campaign_id, outcome) DO UPDATE SET n = outcome_count.n + excluded.n"), rows)
+    session.execute(delete(OutcomeCount).where(
+        OutcomeCount.campaign_id.in_({c for c, _ in changes}), OutcomeCount.n <= 0))
+
+
+def trial_outcome(session: Session, trial_id: int) -> str:
+    """The stored outcome of one trial (its stage scores as they are in this transaction)."""
+    rows = session.execute(select(StageScore.score, StageScore.intervention)
+                           .where(StageScore.trial_id == trial_id)
+                           .order_by(StageScore.stage)).all()
+    return outcome_key((s, i) for s, i in rows)
+
+
+def frame_outcomes(frame: pd.DataFrame, campaigns: dict[tuple, int]) -> dict[tuple[int, str], int]:
+    """Counts by (campaign, outcome) of a tidy frame sorted by task, policy, trial and stage."""
+    keys = ["task", "policy", "trial"]
+    sizes = frame.groupby(keys, sort=False).size().to_numpy()
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    score = frame["score"].astype(int).astype(str).to_numpy()
+    iv = np.where(frame["intervention"].to_numpy(bool), "1", "0")
+    first = frame.iloc[starts]
+    out: Counter = Counter()
+    for t, p, a, n in zip(first["task"], first["policy"], starts, sizes, strict=True):
+        out[(campaigns[(t, p)], "".join(score[a:a + n]) + "/" + "".join(iv[a:a + n]))] += 1
+    return dict(out)
+
+
+def recount(session: Session, campaign_ids: Sequence[int] | None = None) -> dict[tuple[int, str], int]:
+    """The counts recomputed from the live trials (all campaigns, or the given ones)."""
+    stmt = (select(Trial.campaign_id, Trial.id, StageScore.stage, StageScore.score,
+                   StageScore.intervention)
+            .join(StageScore, StageScore.trial_id == Trial.id)
+            .where(Trial.deleted_at.is_(None)).order_by(Trial.id, StageScore.stage))
+    if campaign_ids is not None:
+        stmt = stmt.where(Trial.campaign_id.in_(list(campaign_ids)))
+    out: Counter = Counter()
+    current, camp, pairs = None, None, []
+    for c, tid, _, s, i in session.execute(stmt):
+        if tid != current and current is not None:
+            out[(camp, outcome_key(pairs))] += 1
+            pairs = []
+        current, camp = tid, c
+        pairs.append((s, i))
+    if current is not None:
+        out[(camp, outcome_key(pairs))] += 1
+    return dict(out)
+
+
+def stored(session: Session, campaign_ids: Sequence[int] | None = None) -> dict[tuple[int, str], int]:
+    """The counts as stored."""
+    stmt = select(OutcomeCount.campaign_id, OutcomeCount.outcome, OutcomeCount.n)
+    if campaign_ids is not None:
+        stmt = stmt.where(OutcomeCount.campaign_id.in_(list(campaign_ids)))
+    return {(c, o): n for c, o, n in session.execute(stmt)}
+
+
+def differences(session: Session) -> list[dict]:
+    """Every (campaign, outcome) whose stored count differs from a recount of the trials."""
+    want, have = recount(session), stored(session)
+    return [{"campaign_id": c, "outcome": o, "stored": have.get((c, o), 0),
+             "trials": want.get((c, o), 0)}
+            for c, o in sorted(set(want) | set(have)) if want.get((c, o), 0) != have.get((c, o), 0)]
+
+
+def rebuild(session: Session, campaign_ids: Sequence[int] | None = None) -> int:
+    """Rewrite the counts from the trials (the caller commits); returns the rows written."""
+    stmt = delete(OutcomeCount)
+    if campaign_ids is not None:
+        stmt = stmt.where(OutcomeCount.campaign_id.in_(list(campaign_ids)))
+    session.execute(stmt)
+    counts = recount(session, campaign_ids)
+    add(session, counts)
+    return len(counts)
