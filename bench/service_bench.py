@@ -1,4 +1,4 @@
-"""Service speed on SQLite: the issue's figures, measured over HTTP against a real uvicorn.
+"""Service speed on SQLite or PostgreSQL: the issue's figures, over HTTP against a real uvicorn.
 
 For each size (default 10k, 100k and 1M trials of the paper benchmark: 8 policies × 5 tasks,
 a third of the trials on the 11-stage Make Hamburger, so 100k trials ≈ 500k stage scores):
@@ -8,9 +8,13 @@ a third of the trials on the 11-stage Make Hamburger, so 100k trials ≈ 500k st
   request after a write, and a hand-written SQL GROUP BY computing n, mean HNS and success
   per policy on the same database in the same run (ratio printed);
 - a table export (success matrix as LaTeX): p50 and cold;
-- a single trial POST p50 (each one a write that bumps the data version).
+- a single trial POST p50 (each one a write that bumps the data version);
+- the first leaderboard request after a trial POST on the same task (p50 over ``--repeat``
+  writes): what a grader's save costs the next reader. Results read outcome counts
+  (``app.services.outcomes``); SQL-generated trials get their counts rebuilt before serving.
 
     PYTHONPATH=. python bench/service_bench.py [--sizes 10000,100000,1000000] [--repeat 30]
+        [--postgres postgresql+psycopg://postgres@127.0.0.1:5432/postgres]
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from sqlmodel import Session
 from app.db import create_db_engine
 from app.migrate import upgrade
 from app.models import Role
-from app.services import seed, users
+from app.services import outcomes, seed, users
 from app.settings import Settings
 
 warnings.filterwarnings("ignore", category=DeprecationWarning)
@@ -101,6 +105,16 @@ def trial_csv(n_trials: int, policies: list[str], seed: int = 0) -> str:
 
 def generate_in_sql(engine, n_trials: int, policies: list[str]) -> None:
     """Insert ``n_trials`` trials and their scores with SQL alone (for the 1M point)."""
+    pg = engine.dialect.name == "postgresql"
+    seq = ("SELECT generate_series(1, :n) AS i" if pg else
+           "WITH RECURSIVE seq(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM seq WHERE i < :n) "
+           "SELECT i FROM seq")
+    stages = ("SELECT generate_series(1, :k) AS k" if pg else
+              "WITH RECURSIVE st(k) AS (SELECT 1 UNION ALL SELECT k + 1 FROM st WHERE k < :k) "
+              "SELECT k FROM st")
+    score = "floor(random() * 4)::int" if pg else "abs(random()) % 4"
+    flag = "random() < 0.05" if pg else "abs(random()) % 20 = 0"
+    blind = "false" if pg else "0"
     with engine.begin() as conn:
         for task, share in SHARE.items():
             task_id = conn.execute(text("SELECT id FROM task WHERE slug = :s"), {"s": task}).scalar()
@@ -110,25 +124,25 @@ def generate_in_sql(engine, n_trials: int, policies: list[str]) -> None:
                                    {"n": name}).scalar()
                 cid = conn.execute(text(
                     "INSERT INTO campaign (name, planned_trials, blind, status, notes, task_id, "
-                    "policy_id, version, created_at, updated_at) VALUES ('bench', :n, 0, 'open',"
-                    " '', :t, :p, 1, CURRENT_TIMESTAMP, CURRENT_TIMESTAMP) RETURNING id"),
+                    f"policy_id, version, created_at, updated_at) VALUES ('bench', :n, {blind}, "
+                    "'open', '', :t, :p, 1, CURRENT_TIMESTAMP, CURRENT_TIMESTAMP) RETURNING id"),
                     {"n": per_policy, "t": task_id, "p": pid}).scalar()
                 conn.execute(text(
-                    "WITH RECURSIVE seq(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM seq "
-                    "WHERE i < :n) INSERT INTO trial (grader, initial_condition, station, "
-                    "video_url, notes, campaign_id, \"index\", version, created_at, updated_at) "
+                    "INSERT INTO trial (grader, initial_condition, station, video_url, notes, "
+                    "campaign_id, \"index\", version, created_at, updated_at) "
                     "SELECT 'bench', '', '', '', '', :c, i, 1, CURRENT_TIMESTAMP, "
-                    "CURRENT_TIMESTAMP FROM seq"), {"n": per_policy, "c": cid})
+                    f"CURRENT_TIMESTAMP FROM ({seq}) seq"), {"n": per_policy, "c": cid})
                 conn.execute(text(
-                    "WITH RECURSIVE st(k) AS (SELECT 1 UNION ALL SELECT k + 1 FROM st "
-                    "WHERE k < :k) INSERT INTO stage_score (score, intervention, rationale, "
-                    "trial_id, stage) SELECT abs(random()) % 4, abs(random()) % 20 = 0, '', "
-                    "tr.id, st.k FROM trial tr, st WHERE tr.campaign_id = :c"),
-                    {"k": STAGES[task], "c": cid})
+                    "INSERT INTO stage_score (score, intervention, rationale, trial_id, stage) "
+                    f"SELECT {score}, {flag}, '', tr.id, st.k FROM trial tr, ({stages}) st "
+                    "WHERE tr.campaign_id = :c"), {"k": STAGES[task], "c": cid})
+    with Session(engine) as db:  # trials written behind the service's back: count them once
+        outcomes.rebuild(db)
+        db.commit()
 
 
 @contextmanager
-def uvicorn_server(folder: Path):
+def uvicorn_server(folder: Path, database_url: str | None):
     """The app in its own uvicorn process (one worker) on the benchmark's database."""
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -136,6 +150,8 @@ def uvicorn_server(folder: Path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "VITACEVAL_DATA_DIR": str(folder),
            "VITACEVAL_SECRET_KEY": "bench", "VITACEVAL_MAX_UPLOAD_BYTES": str(512 * 2**20)}
     env.pop("VITACEVAL_DATABASE_URL", None)
+    if database_url:
+        env["VITACEVAL_DATABASE_URL"] = database_url
     proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
                              "--port", str(port), "--log-level", "warning", "--no-access-log"],
                             cwd=ROOT, env=env)
@@ -153,8 +169,8 @@ def uvicorn_server(folder: Path):
         proc.wait(30)
 
 
-def run_size(n_trials: int, repeat: int, folder: Path) -> dict:
-    settings = Settings(data_dir=folder, secret_key="bench")
+def run_size(n_trials: int, repeat: int, folder: Path, database_url: str | None = None) -> dict:
+    settings = Settings(data_dir=folder, secret_key="bench", database_url=database_url)
     upgrade(settings)
     engine = create_db_engine(settings)
     with Session(engine) as db:
@@ -171,7 +187,7 @@ def run_size(n_trials: int, repeat: int, folder: Path) -> dict:
         t = time.perf_counter()
         generate_in_sql(engine, n_trials, policies)
         out["generated_in_sql_s"] = time.perf_counter() - t
-    with uvicorn_server(folder) as url_base, httpx.Client(base_url=url_base, timeout=3600) as client:
+    with uvicorn_server(folder, database_url) as url_base, httpx.Client(base_url=url_base, timeout=3600) as client:
         if n_trials <= 200_000:
             body = trial_csv(n_trials, policies)
             t = time.perf_counter()
@@ -222,31 +238,87 @@ def run_size(n_trials: int, repeat: int, folder: Path) -> dict:
             assert r.status_code == 201
 
         out["post_p50_ms"] = p50(timed(post, max(repeat, 50)))
+        burger = client.post(f"{API}/campaigns", headers=headers,
+                             json={"task": TASK, "policy": "ACT"}).json()
+
+        def write_then_read():
+            r = client.post(f"{API}/trials", headers=headers, json={
+                "campaign_id": burger["id"], "scores": [{"score": 2}] * STAGES[TASK]})
+            assert r.status_code == 201
+            t = time.perf_counter()
+            assert client.get(url, headers=headers).status_code == 200
+            return time.perf_counter() - t
+
+        out["after_write_p50_ms"] = statistics.median(write_then_read() for _ in range(repeat)) * 1000
+        out["table_after_write_ms"] = statistics.median(
+            _table_after_write(client, headers, burger, table) for _ in range(max(3, repeat // 5))) * 1000
+        group_by_again = p50(timed(group_by, max(3, repeat // 5)))
+        out["group_by_after_p50_ms"] = group_by_again
         out["health_p50_ms"] = p50(timed(lambda: client.get(f"{API}/health"), repeat))
     engine.dispose()
     return out
+
+
+def _table_after_write(client, headers, campaign, table) -> float:
+    r = client.post(f"{API}/trials", headers=headers, json={
+        "campaign_id": campaign["id"], "scores": [{"score": 1}] * STAGES[TASK]})
+    assert r.status_code == 201
+    t = time.perf_counter()
+    assert client.get(table, headers=headers).status_code == 200
+    return time.perf_counter() - t
+
+
+def _database(admin_url: str | None, size: int) -> tuple[str | None, callable]:
+    """A fresh PostgreSQL database for one size (or None: SQLite), and how to drop it."""
+    if not admin_url:
+        return None, lambda: None
+    from sqlalchemy import create_engine
+    from sqlalchemy.engine import make_url
+
+    admin = create_engine(admin_url, isolation_level="AUTOCOMMIT")
+    name = f"vitaceval_bench_{size}_{uuid.uuid4().hex[:6]}"
+    with admin.connect() as conn:
+        conn.execute(text(f'CREATE DATABASE "{name}"'))
+
+    def drop():
+        with admin.connect() as conn:
+            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin.dispose()
+
+    return make_url(admin_url).set(database=name).render_as_string(hide_password=False), drop
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="10000,100000,1000000")
     parser.add_argument("--repeat", type=int, default=30)
+    parser.add_argument("--postgres", default=None,
+                        help="admin URL of a PostgreSQL server: run there instead of SQLite")
     args = parser.parse_args()
+    engine_name = "PostgreSQL" if args.postgres else "SQLite"
     results = []
     with tempfile.TemporaryDirectory(prefix="vitaceval-bench-") as tmp:
         for size in (int(s) for s in args.sizes.split(",")):
-            results.append(run_size(size, args.repeat, Path(tmp) / str(size)))
+            url, drop = _database(args.postgres, size)
+            try:
+                results.append(run_size(size, args.repeat, Path(tmp) / str(size), url))
+            finally:
+                drop()
             r = results[-1]
             print(f"\n== {r['trials']:,} trials, {r['scores']:,} stage scores "
-                  f"({r['task_trials']:,} on {TASK}) — SQLite ==")
+                  f"({r['task_trials']:,} on {TASK}) — {engine_name} ==")
             if "import_trials_per_s" in r:
                 print(f"bulk import (POST /imports/trials, CSV): {r['import_trials_per_s']:,.0f} "
                       "trials/s")
             else:
                 print(f"generated with SQL in {r['generated_in_sql_s']:.1f} s")
             print(f"leaderboard p50 (cached):      {r['leaderboard_p50_ms']:8.2f} ms")
-            print(f"leaderboard after a write:     {r['leaderboard_cold_ms']:8.1f} ms "
-                  "(lean SELECT + scoring.leaderboard with BCa intervals)")
+            print(f"leaderboard, first request:    {r['leaderboard_cold_ms']:8.1f} ms "
+                  "(empty cache: outcome counts + scoring.leaderboard)")
+            print(f"leaderboard after a trial POST:{r['after_write_p50_ms']:8.1f} ms p50   "
+                  f"ratio to SQL GROUP BY {r['after_write_p50_ms'] / r['group_by_after_p50_ms']:.2f}")
+            print(f"table after a trial POST:      {r['table_after_write_ms']:8.1f} ms p50 "
+                  "(success matrix, LaTeX)")
             print(f"SQL GROUP BY (n, HNS, k):      {r['group_by_p50_ms']:8.1f} ms   ratio "
                   f"leaderboard/GROUP BY: cached {r['leaderboard_p50_ms'] / r['group_by_p50_ms']:.3f}"
                   f", after a write {r['leaderboard_cold_ms'] / r['group_by_p50_ms']:.1f}")
@@ -254,10 +326,10 @@ def main() -> None:
                   f"(success matrix, LaTeX; after a write {r['table_cold_ms']:.1f} ms)")
             print(f"single trial POST p50:         {r['post_p50_ms']:8.2f} ms   "
                   f"(GET /health p50 {r['health_p50_ms']:.2f} ms: the HTTP floor)")
-    print("\nleaderboard growth (after a write / cached):")
+    print(f"\nleaderboard growth on {engine_name} (after a trial POST / cached / SQL GROUP BY):")
     for r in results:
-        print(f"  {r['trials']:>9,} trials: {r['leaderboard_cold_ms']:9.1f} ms / "
-              f"{r['leaderboard_p50_ms']:.2f} ms")
+        print(f"  {r['trials']:>9,} trials: {r['after_write_p50_ms']:9.1f} ms / "
+              f"{r['leaderboard_p50_ms']:.2f} ms / {r['group_by_after_p50_ms']:.1f} ms")
 
 
 if __name__ == "__main__":

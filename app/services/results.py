@@ -108,23 +108,35 @@ def count_frame(session: Session, *, benchmark_id: int,
     where = f" AND c.task_id IN ({_ints(task_ids)})" if task_ids is not None else ""
     rows = session.connection().exec_driver_sql(
         _COUNTS_SQL.format(benchmark_id=int(benchmark_id), where=where)).all()
+    columns = ["task", "policy", "trial", "stage", "score", "intervention", "count"]
+    if not rows:
+        return pd.DataFrame({c: [] for c in columns})
     tasks = dict(session.execute(select(Task.id, Task.slug)).all())
     policies = dict(session.execute(select(Policy.id, Policy.name)).all())
-    out: dict[str, list] = {k: [] for k in ("task", "policy", "trial", "stage", "score",
-                                            "intervention", "count")}
-    number: dict[tuple[int, int], int] = {}
-    for task_id, policy_id, outcome, n in rows:
-        scores, flags = outcome.split("/")
-        trial = number[(task_id, policy_id)] = number.get((task_id, policy_id), 0) + 1
-        k = len(scores)
-        out["task"] += [tasks[task_id]] * k
-        out["policy"] += [policies[policy_id]] * k
-        out["trial"] += [trial] * k
-        out["stage"] += range(1, k + 1)
-        out["score"] += [int(s) for s in scores]
-        out["intervention"] += [f == "1" for f in flags]
-        out["count"] += [int(n)] * k
-    return pd.DataFrame(out)
+    task_id, policy_id, outcome, n = zip(*rows, strict=True)  # columns: no Row objects in pandas
+    df = pd.DataFrame({"task_id": np.array(task_id, dtype=np.int64),
+                       "policy_id": np.array(policy_id, dtype=np.int64),
+                       "outcome": np.array(outcome, dtype=object), "n": np.array(n, dtype=np.int64)})
+    parts = [_expand(group, tasks, policies) for _, group in df.groupby("task_id", sort=False)]
+    return pd.concat(parts, ignore_index=True)[columns]
+
+
+def _expand(group: pd.DataFrame, tasks: dict, policies: dict) -> pd.DataFrame:
+    """One task's outcomes ("32/01") as stage rows: the digits decoded in one numpy pass."""
+    text = group["outcome"].to_numpy(dtype=str)
+    k = len(text[0]) // 2
+    chars = np.frombuffer("".join(text).encode("ascii"), dtype=np.uint8).reshape(len(text), -1)
+    if chars.shape[1] != 2 * k + 1:
+        raise InvalidData("stored outcome counts disagree on the number of stages; run "
+                          "'vitaceval db check-counts --repair'", code="bad_outcome_counts")
+    trial = group.groupby("policy_id", sort=False).cumcount().to_numpy() + 1
+    return pd.DataFrame({
+        "task": tasks[int(group["task_id"].iloc[0])],
+        "policy": np.repeat(group["policy_id"].map(policies).to_numpy(dtype=object), k),
+        "trial": np.repeat(trial, k), "stage": np.tile(np.arange(1, k + 1), len(text)),
+        "score": (chars[:, :k] - 48).ravel().astype(np.int64),
+        "intervention": (chars[:, k + 1:] == 49).ravel(),
+        "count": np.repeat(group["n"].to_numpy(dtype=np.int64), k)})
 
 
 def _int_matrix(session: Session, sql: str, width: int) -> np.ndarray:
