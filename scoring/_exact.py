@@ -98,6 +98,22 @@ def _log_comb(n: int) -> np.ndarray:
     return gammaln(n + 1) - gammaln(k + 1) - gammaln(n - k + 1)
 
 
+def fisher_pvalues(k1, n1, k2, n2, alternative: str) -> np.ndarray:
+    """Fisher's exact p-values for single tables (vectorised), without the design's table.
+
+    less: P(K1 ≤ k1 | K1 + K2 = k1 + k2) (hypergeometric); greater: P(K1 ≥ k1 | …);
+    two-sided: twice the smaller, capped at 1 (the same definition as Boschloo's here).
+    """
+    k1, n1, k2, n2 = (np.asarray(x, dtype=np.int64) for x in (k1, n1, k2, n2))
+    less = stats.hypergeom.cdf(k1, n1 + n2, k1 + k2, n1)
+    greater = stats.hypergeom.sf(k1 - 1, n1 + n2, k1 + k2, n1)
+    if alternative == "less":
+        return np.minimum(less, 1.0)
+    if alternative == "greater":
+        return np.minimum(greater, 1.0)
+    return np.minimum(1.0, 2 * np.minimum(less, greater))
+
+
 def exact_power(p_a: float, p_b: float, n: int, alpha: float) -> float:
     """Σ Binom(k_a; n, p_a)·Binom(k_b; n, p_b) over the outcomes the two-sided test rejects."""
     reject = two_sided_pvalues(n, n) <= alpha

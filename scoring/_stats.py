@@ -138,8 +138,14 @@ def compare_rates(k1, n1, k2, n2, *, alternative: str = "two-sided") -> np.ndarr
     ok = (n1 > 0) & (n2 > 0)
     if alternative == "two-sided":
         ok &= k1 * n2 != k2 * n1
-    for i in np.flatnonzero(ok):
+    if alternative not in ("two-sided", "less", "greater"):
+        raise ValueError("alternative must be 'two-sided', 'less' or 'greater'")
+    small = ok & ((n1 + 1) * (n2 + 1) <= _exact.BOSCHLOO_MAX_TABLES)
+    for i in np.flatnonzero(small):
         p[i] = _design_pvalues(int(n1[i]), int(n2[i]), alternative)[k1[i], k2[i]]
+    large = ok & ~small  # Fisher, table by table: cost independent of n
+    if large.any():
+        p[large] = _exact.fisher_pvalues(k1[large], n1[large], k2[large], n2[large], alternative)
     return p
 
 
