@@ -66,7 +66,7 @@ WITH per_trial AS (
   WHERE c.task_id = :task_id AND tr.deleted_at IS NULL AND c.deleted_at IS NULL
   GROUP BY c.policy_id, tr.id
 )
-SELECT p.name, COUNT(*) AS n, AVG(hns) AS hns, SUM(success) AS k
+SELECT p.name, COUNT(*) AS n, AVG(hns) AS hns, SUM(CASE WHEN success THEN 1 ELSE 0 END) AS k
 FROM per_trial JOIN policy p ON p.id = per_trial.policy_id
 GROUP BY p.name
 """
@@ -218,7 +218,7 @@ def run_size(n_trials: int, repeat: int, folder: Path, database_url: str | None 
 
         sql_rows = group_by()
         for name, n, hns, k in sql_rows:  # the two agree where they compute the same thing
-            assert rows[name]["n"] == n and abs(rows[name]["hns"] - hns) < 1e-9
+            assert rows[name]["n"] == n and abs(rows[name]["hns"] - float(hns)) < 1e-9
             assert rows[name]["success"]["success"]["k"] == k
         out["group_by_p50_ms"] = p50(timed(group_by, max(3, repeat // 5)))
 

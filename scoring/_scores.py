@@ -37,9 +37,8 @@ class Rate:
 class CellSummary:
     """Everything the tables report for one (task, policy): n trials, stage means, HNS, success.
 
-    ``hns_values`` keeps the raw per-trial points so a reader can see what the mean hides
-    (trial order; expanded from the counts when the data came as outcome counts), and
-    ``hns_histogram`` the same points as distinct values with counts. Standard deviations of
+    ``hns_values`` keeps the raw per-trial points (ascending) so a reader can see what the
+    mean hides, and ``hns_histogram`` the same points as distinct values with counts. Standard deviations of
     one trial are NaN. ``interventions`` counts trials with at least one intervention;
     ``intervention_stages`` counts intervened stages.
     """
@@ -112,8 +111,9 @@ def summarize(
 ) -> list[CellSummary]:
     """Summaries per (task, policy) for the chosen tasks and policies, in benchmark order.
 
-    Stage means and HNS are means over trials of effective scores (rows weighted by their
-    count); HNS intervals are betting intervals computed from each cell's HNS histogram,
+    Stage means and HNS are means over trials of effective scores, computed from each
+    task's canonical outcome counts (:attr:`TaskScores.outcomes`), so trials and their
+    outcome counts give identical numbers; HNS intervals are betting intervals computed from each cell's HNS histogram,
     success intervals Clopper–Pearson. ``intervals=False`` leaves intervals NaN;
     ``bootstrap=False`` skips only the HNS intervals (the name is kept for callers;
     ``n_resamples`` and ``seed`` are accepted and unused: the betting interval is exact).
@@ -123,7 +123,8 @@ def summarize(
         if slug not in trials.blocks:
             trials.benchmark.task(slug)
             continue
-        cells.extend(_summarize_block(trials.blocks[slug], policies, intervals, confidence))
+        cells.extend(_summarize_block(trials.blocks[slug].outcomes, policies, intervals,
+                                      confidence))
     if intervals and bootstrap and cells:
         low, high = mean_interval([c.hns_histogram for c in cells], confidence)
         cells = [replace(c, hns_ci_low=float(lo), hns_ci_high=float(hi))
@@ -168,7 +169,7 @@ def _summarize_block(block: TaskScores, policies, intervals: bool, confidence: f
         yield CellSummary(
             task=block.task.slug, policy=policy, n=ni, stage_means=tuple(means_l[i]),
             stage_stds=tuple(stds_l[i]), hns=h_mean_l[i], hns_std=h_std_l[i],
-            hns_ci_low=nan, hns_ci_high=nan, hns_values=_points(block, hns, i),
+            hns_ci_low=nan, hns_ci_high=nan, hns_values=np.repeat(hists[i][0], hists[i][1].astype(np.int64)),
             success={c: Rate(int(k), ni, a, z) for c, k, a, z in
                      zip(names, k_cols[i], lo_cols[i], hi_cols[i], strict=True)},
             interventions=int(any_l[i]), intervention_stages=int(ivs_l[i]),
@@ -198,14 +199,6 @@ def _hns_histograms(block: TaskScores) -> list[Histogram]:
     counts = np.add.reduceat(w, starts) if len(starts) else np.array([])
     cut = np.searchsorted(codes[starts], np.arange(len(block.policies) + 1))
     return [(values[starts][a:z], counts[a:z]) for a, z in zip(cut[:-1], cut[1:], strict=True)]
-
-
-def _points(block: TaskScores, hns: np.ndarray, i: int) -> np.ndarray:
-    """Per-trial HNS of policy i, in trial order (rows repeated by their count)."""
-    s = slice(int(block.bounds[i]), int(block.bounds[i + 1]))
-    if block.count is None:
-        return hns[s]
-    return np.repeat(hns[s], block.count[s])
 
 
 def _num(x: float) -> float | None:

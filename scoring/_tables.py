@@ -379,14 +379,13 @@ def _combine(fps: dict[str, str]) -> str:
 
 
 def _cells_hash(trials: TrialSet, cells: list[CellSummary]) -> str:
-    """sha256 of the trials behind the table's cells (other tasks/policies do not change it)."""
+    """sha256 of the outcome counts behind the table's cells (other tasks/policies do not
+    change it; trial numbers do not either, so trials and their counts hash alike)."""
     h = hashlib.sha256()
     for task, policy in sorted({(c.task, c.policy) for c in cells}):
-        b = trials.blocks[task]
+        b = trials.blocks[task].outcomes
         s = b.policy_slice(policy)
         h.update(f"{task}\x1f{policy}\x1e".encode())
-        for arr, dtype in ((b.trial[s], "<i8"), (b.raw[s], "i1"), (b.intervention[s], "?")):
+        for arr, dtype in ((b.raw[s], "i1"), (b.intervention[s], "?"), (b.count[s], "<i8")):
             h.update(np.ascontiguousarray(arr, dtype=dtype).tobytes())
-        if b.count is not None:
-            h.update(np.ascontiguousarray(b.count[s], dtype="<i8").tobytes())
     return h.hexdigest()

@@ -89,6 +89,27 @@ class TaskScores:
         counts = np.bincount(self.policy_codes, minlength=len(self.policies))
         return np.concatenate([[0], np.cumsum(counts)])
 
+    @cached_property
+    def outcomes(self) -> TaskScores:
+        """The same trials as distinct outcomes per policy with counts, in a canonical order.
+
+        Rows are sorted by (policy, raw scores, interventions) and ``count`` says how many
+        trials had each, so trials and their outcome counts collapse to the identical block:
+        every statistic computed from it is the same number on either path, bit for bit.
+        """
+        codes = self.policy_codes.astype(np.int64)
+        rows = np.concatenate([codes[:, None], self.raw.astype(np.int64),
+                               self.intervention.astype(np.int64)], axis=1)
+        distinct, inverse = np.unique(rows, axis=0, return_inverse=True)
+        count = np.bincount(inverse.ravel(), weights=self.weights, minlength=len(distinct))
+        k = self.task.n_stages
+        raw = distinct[:, 1:1 + k].astype(self.raw.dtype)
+        iv = distinct[:, 1 + k:].astype(bool)
+        return TaskScores(task=self.task, policies=self.policies, policy_codes=distinct[:, 0],
+                          trial=np.arange(1, len(distinct) + 1), raw=raw, intervention=iv,
+                          effective=_apply_penalties(self.task, raw, iv),
+                          count=np.rint(count).astype(np.int64))
+
     def policy_slice(self, policy: str) -> slice:
         """The rows of one policy."""
         i = self.policies.index(policy)
