@@ -105,7 +105,7 @@ def linked_results(session: Session, *, checkpoint_id: int, viewer: User | None,
 def _scored(session: Session, task: Task, campaign_ids: list[int], policy_id: int,
             cache: ResultCache | None) -> tuple[dict[str, Any] | None, dict[str, Any]]:
     """The leaderboard row of the checkpoint's policy over the linked campaigns' trials."""
-    frame = results.trial_frame(session, benchmark_id=task.benchmark_id, task_ids=[task.id],
+    frame = results.count_frame(session, benchmark_id=task.benchmark_id, task_ids=[task.id],
                                 policy_ids=[policy_id], campaign_ids=campaign_ids)
     if not len(frame):
         return None, {}

@@ -101,11 +101,16 @@ ORDER BY c.task_id, c.policy_id, o.outcome
 """
 
 
-def count_frame(session: Session, *, benchmark_id: int,
-                task_ids: Sequence[int] | None = None) -> pd.DataFrame:
+def count_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
+                policy_ids: Sequence[int] | None = None,
+                campaign_ids: Sequence[int] | None = None) -> pd.DataFrame:
     """The tidy frame of outcome counts: one trial row per distinct outcome of each (task,
     policy), with ``count``; ``trial`` numbers the outcomes, not real trials."""
     where = f" AND c.task_id IN ({_ints(task_ids)})" if task_ids is not None else ""
+    if policy_ids is not None:
+        where += f" AND c.policy_id IN ({_ints(policy_ids)})"
+    if campaign_ids is not None:
+        where += f" AND c.id IN ({_ints(campaign_ids)})"
     rows = session.connection().exec_driver_sql(
         _COUNTS_SQL.format(benchmark_id=int(benchmark_id), where=where)).all()
     columns = ["task", "policy", "trial", "stage", "score", "intervention", "count"]
