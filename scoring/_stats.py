@@ -34,7 +34,6 @@ from ._histogram import Histogram, bca_diff_interval, bca_interval, histogram, p
 
 CONFIDENCE = 0.95
 N_RESAMPLES = 4999
-EXACT_MAX_N = 100  # kept for callers; the switch is by table count, see _exact
 WILSON = "Wilson score interval"
 CLOPPER_PEARSON = "Clopper–Pearson exact interval"
 BETTING = "betting interval for a bounded mean (Waudby-Smith & Ramdas 2024), valid at every n"
