@@ -90,8 +90,7 @@ def db_check_counts(
             typer.echo(f"campaign {d['campaign_id']} outcome {d['outcome']}: stored {d['stored']}, "
                        f"trials {d['trials']}")
         if diffs and repair:
-            outcomes.rebuild(session)
-            session.commit()
+            outcomes.repair(session)
             typer.echo(f"rebuilt the outcome counts ({len(diffs)} difference(s) repaired)")
             return
         typer.echo(f"{len(diffs)} difference(s) between the outcome counts and the trials")

@@ -19,6 +19,7 @@ from sqlalchemy import delete, text
 from sqlmodel import Session, select
 
 from app.models import OutcomeCount, StageScore, Trial
+from app.services._base import commit
 
 
 def outcome_key(scores: Iterable[tuple[int, bool]]) -> str:
@@ -97,6 +98,13 @@ def differences(session: Session) -> list[dict]:
     return [{"campaign_id": c, "outcome": o, "stored": have.get((c, o), 0),
              "trials": want.get((c, o), 0)}
             for c, o in sorted(set(want) | set(have)) if want.get((c, o), 0) != have.get((c, o), 0)]
+
+
+def repair(session: Session) -> int:
+    """Rewrite every count from the trials and commit; returns the rows written."""
+    written = rebuild(session)
+    commit(session)
+    return written
 
 
 def rebuild(session: Session, campaign_ids: Sequence[int] | None = None) -> int:
