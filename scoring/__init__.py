@@ -13,6 +13,7 @@ from ._benchmarks import (
     load_benchmark,
     parse_benchmark,
 )
+from ._comparison import ComparisonRule
 from ._errors import (
     BenchmarkError,
     Problem,
@@ -21,6 +22,7 @@ from ._errors import (
     UnknownNameError,
 )
 from ._export import HIGHLIGHTS, ExportOptions, latex_escape
+from ._histogram import histogram
 from ._registry import (
     FORMAT_SPECS,
     FORMATS,
@@ -38,12 +40,18 @@ from ._rubric import MAX_SCORE, Benchmark, Criterion, Penalty, Policy, Stage, Ta
 from ._scores import CellSummary, Rate, stage_funnel, summarize, trial_results
 from ._stats import (
     PowerResult,
+    bootstrap_diff_ci,
     bootstrap_mean_ci,
+    clopper_pearson_interval,
     compare_rates,
+    equivalence_pvalue,
     exact_test_pvalue,
     holm_adjust,
+    mean_diff_interval,
+    mean_interval,
     newcombe_diff_ci,
     power_exact,
+    rate_diff_interval,
     sample_size,
     wilson_interval,
 )
@@ -70,6 +78,7 @@ __all__ = [
     "Benchmark",
     "BenchmarkError",
     "CellSummary",
+    "ComparisonRule",
     "Criterion",
     "ExportOptions",
     "FormatSpec",
@@ -92,23 +101,30 @@ __all__ = [
     "ablation",
     "audit_tables",
     "benchmark_from_dict",
+    "bootstrap_diff_ci",
     "bootstrap_mean_ci",
     "build_table",
+    "clopper_pearson_interval",
     "compare_rates",
+    "equivalence_pvalue",
     "exact_test_pvalue",
     "export",
     "format_for_extension",
     "format_spec",
+    "histogram",
     "holm_adjust",
     "latex_escape",
     "leaderboard",
     "load_benchmark",
     "load_paper_tables",
     "long_horizon",
+    "mean_diff_interval",
+    "mean_interval",
     "newcombe_diff_ci",
     "parse_benchmark",
     "power_exact",
     "rank_agreement",
+    "rate_diff_interval",
     "read_trials_csv",
     "sample_size",
     "stage_funnel",

@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from ._comparison import ComparisonRule
 from ._errors import UnknownNameError
 from ._export import (
     ExportOptions,
@@ -49,8 +50,9 @@ class FormatSpec:
     render: Callable[[Table, ExportOptions], str]
 
 
-def _matrix(trials, *, tasks, policies, criterion, **opts) -> Table:
-    return success_matrix(trials, tasks=tasks, policies=policies, criterion=criterion, **opts)
+def _matrix(trials, *, tasks, policies, criterion, rule=None, **opts) -> Table:
+    return success_matrix(trials, tasks=tasks, policies=policies, criterion=criterion, rule=rule,
+                          **opts)
 
 
 def _detail(trials, *, task, policies, **opts) -> Table:
@@ -111,14 +113,16 @@ def build_table(
     name: str, trials: TrialSet, *, task: str | None = None, tasks: Sequence[str] | None = None,
     policies: Sequence[str] | None = None, reference: str | None = None,
     criterion: str = "success", intervals: bool = True, confidence: float = CONFIDENCE,
-    n_resamples: int = N_RESAMPLES, seed: int = 0,
+    n_resamples: int = N_RESAMPLES, seed: int = 0, rule: ComparisonRule | None = None,
 ) -> Table:
-    """Build one of :data:`TABLES` from validated trials (arguments its scope does not use
-    are ignored)."""
+    """Build one of :data:`TABLES` from validated trials or outcome counts (see TrialSet);
+    arguments its scope does not use are ignored, ``rule`` applies to the success matrix."""
     spec = table_spec(name)
     given: dict[str, Any] = dict(task=task, tasks=tasks, policies=policies, reference=reference,
                                  criterion=criterion)
     chosen = {k: given[k] for k in _BUILD_ARGS[spec.scope]}
+    if spec.scope == "tasks":
+        chosen["rule"] = rule
     return spec.builder(trials, intervals=intervals, confidence=confidence,
                         n_resamples=n_resamples, seed=seed, **chosen)
 

@@ -28,7 +28,7 @@ import scoring
 from app.errors import Conflict, Forbidden, InvalidData
 from app.models import Benchmark, Campaign, ImportBatch, Policy, StageScore, Task, Trial, User
 from app.models._types import SLUG_RE, check_name, utcnow
-from app.services import campaigns
+from app.services import campaigns, outcomes
 from app.services._base import commit, lock_benchmark, unit_of_work
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
@@ -91,6 +91,7 @@ def import_trials(
     session.flush()
     targets = _target_campaigns(session, frame, task_ids, policy_ids, actor)
     n_trials, n_scores = _insert(session, frame, targets, batch, actor)
+    outcomes.add(session, outcomes.frame_outcomes(frame, targets))
     batch.n_trials, batch.n_scores = n_trials, n_scores
     commit(session)
     return ImportReport(import_id=batch.id, benchmark=bench.name, trials=n_trials,

@@ -91,6 +91,62 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
     return out
 
 
+_COUNTS_SQL = """
+SELECT c.task_id, c.policy_id, o.outcome, SUM(o.n)
+FROM outcome_count o
+JOIN campaign c ON c.id = o.campaign_id
+JOIN task t ON t.id = c.task_id
+JOIN policy p ON p.id = c.policy_id
+WHERE t.benchmark_id = {benchmark_id} AND c.deleted_at IS NULL AND t.deleted_at IS NULL
+  AND p.deleted_at IS NULL{where}
+GROUP BY c.task_id, c.policy_id, o.outcome
+ORDER BY c.task_id, c.policy_id, o.outcome
+"""
+
+
+def count_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
+                policy_ids: Sequence[int] | None = None,
+                campaign_ids: Sequence[int] | None = None) -> pd.DataFrame:
+    """The tidy frame of outcome counts: one trial row per distinct outcome of each (task,
+    policy), with ``count``; ``trial`` numbers the outcomes, not real trials."""
+    where = f" AND c.task_id IN ({_ints(task_ids)})" if task_ids is not None else ""
+    if policy_ids is not None:
+        where += f" AND c.policy_id IN ({_ints(policy_ids)})"
+    if campaign_ids is not None:
+        where += f" AND c.id IN ({_ints(campaign_ids)})"
+    rows = session.connection().exec_driver_sql(
+        _COUNTS_SQL.format(benchmark_id=int(benchmark_id), where=where)).all()
+    columns = ["task", "policy", "trial", "stage", "score", "intervention", "count"]
+    if not rows:
+        return pd.DataFrame({c: [] for c in columns})
+    tasks = dict(session.execute(select(Task.id, Task.slug)).all())
+    policies = dict(session.execute(select(Policy.id, Policy.name)).all())
+    task_id, policy_id, outcome, n = zip(*rows, strict=True)  # columns: no Row objects in pandas
+    df = pd.DataFrame({"task_id": np.array(task_id, dtype=np.int64),
+                       "policy_id": np.array(policy_id, dtype=np.int64),
+                       "outcome": np.array(outcome, dtype=object), "n": np.array(n, dtype=np.int64)})
+    parts = [_expand(group, tasks, policies) for _, group in df.groupby("task_id", sort=False)]
+    return pd.concat(parts, ignore_index=True)[columns]
+
+
+def _expand(group: pd.DataFrame, tasks: dict, policies: dict) -> pd.DataFrame:
+    """One task's outcomes ("32/01") as stage rows: the digits decoded in one numpy pass."""
+    text = group["outcome"].to_numpy(dtype=str)
+    k = len(text[0]) // 2
+    chars = np.frombuffer("".join(text).encode("ascii"), dtype=np.uint8).reshape(len(text), -1)
+    if chars.shape[1] != 2 * k + 1:
+        raise InvalidData("stored outcome counts disagree on the number of stages; run "
+                          "'vitaceval db check-counts --repair'", code="bad_outcome_counts")
+    trial = group.groupby("policy_id", sort=False).cumcount().to_numpy() + 1
+    return pd.DataFrame({
+        "task": tasks[int(group["task_id"].iloc[0])],
+        "policy": np.repeat(group["policy_id"].map(policies).to_numpy(dtype=object), k),
+        "trial": np.repeat(trial, k), "stage": np.tile(np.arange(1, k + 1), len(text)),
+        "score": (chars[:, :k] - 48).ravel().astype(np.int64),
+        "intervention": (chars[:, k + 1:] == 49).ravel(),
+        "count": np.repeat(group["n"].to_numpy(dtype=np.int64), k)})
+
+
 def _int_matrix(session: Session, sql: str, width: int) -> np.ndarray:
     """Rows of integers (booleans included) as an (n, width) int64 array."""
     cursor = session.connection().connection.driver_connection.cursor()
@@ -125,10 +181,11 @@ def load_trials(
     session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
     cache: ResultCache | None = None,
 ) -> tuple[scoring.TrialSet | None, int, bool]:
-    """The stored trials as a validated TrialSet (None if there are none), the data version
-    it reflects, and whether that version held while reading (only then is it cacheable)."""
+    """The stored trials as a validated TrialSet of outcome counts (None if there are none),
+    the data version it reflects, and whether that version held while reading (only then
+    is it cacheable). Reads ``outcome_count`` (see ``app.services.outcomes``), not trials."""
     bench, version = scoring_benchmark(session, benchmark_id=benchmark_id, cache=cache)
-    frame = trial_frame(session, benchmark_id=benchmark_id, task_ids=task_ids)
+    frame = count_frame(session, benchmark_id=benchmark_id, task_ids=task_ids)
     after = _version(session, benchmark_id)
     trials = scoring.TrialSet.from_frame(frame, bench, source="database") if len(frame) else None
     return trials, version, after == version
@@ -373,7 +430,7 @@ def matrix_rows(rows: list[dict[str, Any]], *, criterion: str,
             task_order.append(r["task"])
         by.setdefault(r["policy"], {})[r["task"]] = {
             **r["success"][criterion], "best": r.get("best"),
-            "tied_with_best": r.get("tied_with_best"), "p_adj": r.get("p_adj")}
+            "not_shown_worse": r.get("not_shown_worse"), "p_adj": r.get("p_adj")}
     policies = [p for p in order if p in by] + sorted(set(by) - set(order))
     return {"tasks": task_order, "rows": [{"policy": p, "cells": by[p]} for p in policies]}
 
