@@ -37,11 +37,13 @@ def test_create_edit_delete_keep_the_counts_exact(client, grader, campaign, db):
                      json={"version": 1, "scores": _scores(0, 0, intervention=True),
                            "reason": "regraded"})
     assert r.status_code == 200, r.text
-    r = client.patch(f"{API}/trials/{ids[1]}", headers=grader, json={"version": 1, "notes": "x"})
+    r = client.patch(f"{API}/trials/{ids[1]}", headers=grader, json={"version": 1, "notes": "x", "reason": "note"})
     assert r.status_code == 200, r.text
     _check(db)
     assert outcomes.stored(db)[(cid, "32/00")] == 1 and outcomes.stored(db)[(cid, "00/11")] == 1
-    assert client.delete(f"{API}/trials/{ids[2]}", headers=grader).status_code == 204
+    gone = client.delete(f"{API}/trials/{ids[2]}?reason=aborted%20run",
+                         headers={**grader, "If-Match": "1"})
+    assert gone.status_code == 204, gone.text
     _check(db)
     assert (cid, "10/00") not in outcomes.stored(db)
     board = client.get(f"{API}/tasks/peg_insertion/leaderboard", headers=grader).json()
