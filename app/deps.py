@@ -1,8 +1,14 @@
 """FastAPI dependencies as ``Annotated`` aliases: the session, settings, cache and who is asking.
 
-Credentials: ``Authorization: Bearer <token>`` or the signed session cookie. No or bad
-credentials give 401, a role that is too low 403. A cookie-authenticated request that changes
-something must carry the session's CSRF token in ``X-CSRF-Token``.
+One identity stack for the API and the pages: ``Authorization: Bearer <token>`` or the
+session cookie (read in :func:`current_session_user` only), and one set of role guards
+(``Reader``, ``CurrentUser``, ``GraderUser``, ``ResearcherUser``, ``AdminUser``). No or bad
+credentials give 401 (pages redirect to sign in), a role that is too low 403. A
+cookie-authenticated request that changes something must carry the session's CSRF token in
+``X-CSRF-Token`` or, for a form, in the hidden ``csrf_token`` field.
+
+Nothing here touches the database on the event loop: the lookups are sync dependencies
+(FastAPI runs them in its threadpool); only the form's CSRF field is awaited, without a query.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Request
 from sqlmodel import Session
+from starlette.datastructures import FormData
 
 from app import auth
 from app.errors import AppError, Forbidden, Unauthenticated, UnsupportedMediaType
@@ -20,6 +27,8 @@ from app.models import Role, User
 from app.services import users
 from app.services._cache import ResultCache
 from app.settings import Settings
+
+_FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
 
 
 def get_settings(request: Request) -> Settings:
@@ -33,6 +42,15 @@ def get_session(request: Request) -> Iterator[Session]:
         yield session
 
 
+def get_secret(request: Request) -> str:
+    """The app's signing key (read once per process): it keys the blind codes."""
+    state = request.app.state
+    value = getattr(state, "secret", None)
+    if value is None:
+        value = state.secret = state.settings.secret()
+    return value
+
+
 def get_cache(request: Request) -> ResultCache:
     """The app's result cache."""
     return request.app.state.cache
@@ -41,30 +59,72 @@ def get_cache(request: Request) -> ResultCache:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
 CacheDep = Annotated[ResultCache, Depends(get_cache)]
+SecretDep = Annotated[str, Depends(get_secret)]
 
 
-def get_optional_user(request: Request, session: SessionDep) -> User | None:
-    """The signed-in user, or None for an anonymous request."""
+def bearer_user(request: Request, session: Session) -> User | None:
+    """The owner of the request's bearer token; None without an Authorization header."""
     header = request.headers.get("authorization")
-    if header is not None:
-        scheme, _, token = header.partition(" ")
-        if scheme.lower() != "bearer" or not token.strip():
-            raise Unauthenticated("use 'Authorization: Bearer <token>' (create a token with "
-                                  "`vitaceval token create USER`)")
-        user = users.user_for_token(session, token=token.strip())
-        if user is None:
-            raise Unauthenticated("this API token is unknown, revoked or expired")
-        return user
+    if header is None:
+        return None
+    scheme, _, token = header.partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        raise Unauthenticated("use 'Authorization: Bearer <token>' (create a token with "
+                              "`vitaceval token create USER`)")
+    user = users.user_for_token(session, token=token.strip())
+    if user is None:
+        raise Unauthenticated("this API token is unknown, revoked or expired")
+    return user
+
+
+def current_session_user(request: Request, session: Session) -> tuple[User, str] | None:
+    """The user of the session cookie and the session's CSRF token; None when the cookie is
+    missing, forged, or its server-side session ended or went idle (``identity.cookie_identity``,
+    the one place that reads the cookie)."""
     found = cookie_identity(request, session)
+    return None if found is None else (found.user, found.csrf)
+
+
+def _credentials(request: Request, session: SessionDep) -> tuple[User, str | None] | None:
+    """The bearer token's user (no CSRF token) or the cookie's user with its CSRF token."""
+    user = bearer_user(request, session)
+    if user is not None:
+        return user, None
+    return current_session_user(request, session)
+
+
+Credentials = Annotated[tuple[User, str | None] | None, Depends(_credentials)]
+
+
+async def _sent_csrf(request: Request, found: Credentials) -> str | None:
+    """The CSRF token an unsafe cookie request carries: the X-CSRF-Token header, or a form's
+    hidden field (the form is parsed only then; no database work happens here)."""
+    if found is None or found[1] is None or request.method not in auth.UNSAFE_METHODS:
+        return None
+    sent = request.headers.get(auth.CSRF_HEADER)
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if sent is None and ctype in _FORM_TYPES:
+        field = (await request.form()).get(auth.CSRF_FIELD)
+        sent = field if isinstance(field, str) else None
+    return sent
+
+
+def get_optional_user(request: Request, found: Credentials,
+                      sent: Annotated[str | None, Depends(_sent_csrf)]) -> User | None:
+    """Who is asking, for the API and the pages alike: a bearer token, or the session cookie
+    (then an unsafe request must carry the session's CSRF token); None when anonymous."""
+    request.state.user, request.state.csrf_token = None, ""
     if found is None:
         return None
-    if request.method in auth.UNSAFE_METHODS and not auth.same_token(
-        request.headers.get(auth.CSRF_HEADER), found.csrf
-    ):
-        raise Forbidden("missing or wrong CSRF token: send the session's token in X-CSRF-Token",
-                        code="csrf_failed")
-    request.state.csrf_token = found.csrf
-    return found.user
+    user, csrf = found
+    if csrf is not None:
+        if request.method in auth.UNSAFE_METHODS and not auth.same_token(sent, csrf):
+            raise Forbidden("This form's security token is missing or out of date, so it was "
+                            "not accepted. Reload the page and send it again (a script sends "
+                            "the session's token in X-CSRF-Token).", code="csrf_failed")
+        request.state.csrf_token = csrf
+    request.state.user = user
+    return user
 
 
 OptionalUser = Annotated[User | None, Depends(get_optional_user)]
@@ -91,12 +151,13 @@ Reader = Annotated[User | None, Depends(get_reader)]
 
 
 def require_role(role: Role):
-    """A dependency that lets through users of ``role`` or above (403 otherwise)."""
+    """A guard that lets through signed-in users of ``role`` or above (403 otherwise)."""
 
     def dependency(user: CurrentUser) -> User:
         if Role(user.role).rank < role.rank:
-            raise Forbidden(f"this needs the {role.value} role or above; you are "
-                            f"{Role(user.role).value}")
+            raise Forbidden(f"this needs the {role.value} role or above; you are signed in as "
+                            f"{user.username} ({Role(user.role).value}). Ask an admin if you "
+                            "need more access.")
         return user
 
     return dependency
@@ -131,3 +192,11 @@ def require_json(request: Request) -> None:
     if has_body and ctype != "application/json":
         raise UnsupportedMediaType(
             f"send JSON with 'Content-Type: application/json' (got '{ctype or 'none'}')")
+
+
+async def _form(request: Request) -> FormData:
+    """The submitted form, parsed on the event loop (no database work) for a sync page handler."""
+    return await request.form()
+
+
+PageForm = Annotated[FormData, Depends(_form)]

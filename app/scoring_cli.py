@@ -12,25 +12,10 @@ import typer
 
 import scoring
 
-
-class TableName(StrEnum):
-    success_matrix = "success-matrix"
-    task_detail = "task-detail"
-    long_horizon = "long-horizon"
-    ablation = "ablation"
-
-
-class Format(StrEnum):
-    csv = "csv"
-    latex = "latex"
-    md = "md"
-    json = "json"
-
-
-class Highlight(StrEnum):
-    bold = "bold"
-    paper = "paper"
-    none = "none"
+# Names and formats come from the scoring library's registry (the API and pages use it too).
+TableName = StrEnum("TableName", {name.replace("-", "_"): name for name in scoring.TABLES})
+Format = StrEnum("Format", {name: name for name in scoring.FORMATS})
+Highlight = StrEnum("Highlight", {name: name for name in scoring.HIGHLIGHTS})
 
 
 def _fail(message: str) -> typer.Exit:
@@ -62,6 +47,12 @@ def table(
     ] = Highlight.bold,
     caption: Annotated[str | None, typer.Option(help="Caption (default states n per cell and methods).")] = None,
     seed: Annotated[int, typer.Option(help="Bootstrap seed.")] = 0,
+    family: Annotated[str, typer.Option(
+        help="Holm family for 'not shown worse than the best': task (each column) or table.")] = "task",
+    min_n: Annotated[int | None, typer.Option(
+        help="Trials a cell needs to be 'best' (default: the column's median n, at least 5).")] = None,
+    margin: Annotated[float | None, typer.Option(
+        help="Also test equivalence to the best within this rate difference (TOST).")] = None,
 ) -> None:
     """Build one of the paper's tables from a trial CSV and print it."""
     try:
@@ -76,6 +67,7 @@ def table(
             reference=reference,
             criterion=criterion,
             seed=seed,
+            rule=scoring.ComparisonRule(family=family, min_n=min_n, equivalence_margin=margin),
         )
         out = scoring.export(
             built, fmt.value, ci=ci, digits=digits, truncate=truncate, highlight=highlight.value, caption=caption

@@ -21,7 +21,9 @@ from app.settings import Settings, get_settings
 def register(cli: typer.Typer) -> None:
     """Add the service's commands to the root command line."""
     cli.command("serve")(serve)
-    _group(cli, "db", "The database: create and migrate.").command("upgrade")(db_upgrade)
+    db = _group(cli, "db", "The database: create and migrate.")
+    db.command("upgrade")(db_upgrade)
+    db.command("check-counts")(db_check_counts)
     _group(cli, "seed", "Ready-made data.").command("paper")(seed_paper)
     _group(cli, "user", "Accounts.").command("add")(user_add)
     _group(cli, "token", "API tokens.").command("create")(token_create)
@@ -74,6 +76,27 @@ def db_upgrade() -> None:
     settings = get_settings()
     revision = _upgrade(settings)
     typer.echo(f"database {_safe_url(settings)} is at revision {revision}")
+
+
+def db_check_counts(
+    repair: Annotated[bool, typer.Option("--repair", help="Rewrite the counts from the trials.")] = False,
+) -> None:
+    """Recount outcomes from the trials and compare with the stored counts (exit 1 on a difference)."""
+    from app.services import outcomes
+
+    settings = get_settings()
+    with _session(settings) as session:
+        diffs = outcomes.differences(session)
+        for d in diffs[:50]:
+            typer.echo(f"campaign {d['campaign_id']} outcome {d['outcome']}: stored {d['stored']}, "
+                       f"trials {d['trials']}")
+        if diffs and repair:
+            outcomes.repair(session)
+            typer.echo(f"rebuilt the outcome counts ({len(diffs)} difference(s) repaired)")
+            return
+        typer.echo(f"{len(diffs)} difference(s) between the outcome counts and the trials")
+    if diffs:
+        raise typer.Exit(code=1)
 
 
 def seed_paper(
@@ -164,10 +187,11 @@ def export_trials(
     policy: Annotated[str | None, typer.Option(help="Only this policy.")] = None,
 ) -> None:
     """Export stored trials as the tidy CSV."""
-    from app.services import imports
+    from app.services import campaigns, imports
 
     with _session(get_settings()) as session, _errors():
-        text = imports.export_trials_csv(session, benchmark=benchmark, task=task, policy=policy)
+        text = imports.export_trials_csv(session, benchmark=benchmark, task=task, policy=policy,
+                                         viewer=campaigns.OPERATOR)
     if output is None:
         sys.stdout.write(text)
     else:
@@ -227,8 +251,7 @@ def _session(settings: Settings) -> Iterator[Session]:
 def _errors() -> Iterator[None]:
     """Print a domain or scoring error the way the API would word it, and exit 1."""
     import scoring
-    from app.errors import AppError
-    from app.main import to_app_error
+    from app.errors import AppError, to_app_error
 
     try:
         yield

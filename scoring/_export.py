@@ -14,7 +14,6 @@ from ._csvsafe import neutralise_formulas
 from ._errors import UnknownNameError
 from ._tables import Column, Table
 
-FORMATS = ("csv", "latex", "md", "json")
 HIGHLIGHTS = ("bold", "paper", "none")
 _LATEX_SPECIAL = {
     "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
@@ -47,21 +46,10 @@ class ExportOptions:
     comment: bool = True
 
 
-def export(table: Table, fmt: str, **options) -> str:
-    """The table in ``fmt`` (csv, latex, md, json); see :class:`ExportOptions` for options."""
-    opts = ExportOptions(**options)
+def check_options(opts: ExportOptions) -> None:
+    """Refuse an unknown highlight style before anything is rendered."""
     if opts.highlight not in HIGHLIGHTS:
         raise UnknownNameError("highlight", opts.highlight, list(HIGHLIGHTS))
-    if fmt == "json":
-        return json.dumps({"rows": table.rows, "meta": table.meta}, indent=2, ensure_ascii=False,
-                          allow_nan=False) + "\n"
-    if fmt == "csv":
-        return _csv(table, opts)
-    if fmt == "latex":
-        return _latex(table, opts)
-    if fmt == "md":
-        return _markdown(table, opts)
-    raise UnknownNameError("format", fmt, list(FORMATS))
 
 
 def display_frame(table: Table, opts: ExportOptions) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -75,7 +63,8 @@ def display_frame(table: Table, opts: ExportOptions) -> tuple[pd.DataFrame, pd.D
             c = cells[j]
             row.append(_cell_text(col, c, opts) if c is not None else "–")
             mask.append(c is not None and winners[j] is not None
-                        and _rounded(col, col.value(c), opts) == winners[j])
+                        and _rounded(col, col.value(c), opts) == winners[j]
+                        and (col.kind != "rate" or c.extra.get("best", True)))  # rule's min n
         text.append(row)
         best.append(mask)
     return (pd.DataFrame(text, columns=_unique(headers)),
@@ -110,8 +99,16 @@ def provenance_comment(table: Table) -> str:
 # --- formats ---------------------------------------------------------------------------------
 
 
-def _csv(table: Table, opts: ExportOptions) -> str:
-    frame = table.frame.copy()
+def render_json(table: Table, opts: ExportOptions) -> str:
+    """``{"rows": [...], "meta": {...}}``, unrounded."""
+    return json.dumps({"rows": table.rows, "meta": table.meta}, indent=2, ensure_ascii=False,
+                      allow_nan=False) + "\n"
+
+
+def render_csv(table: Table, opts: ExportOptions) -> str:
+    """The table's frame; counts (``n``, ``k``, ``*:n``, ``*:k``) are whole numbers even where
+    a cell is missing."""
+    frame = _whole_counts(table.frame.copy())
     if not opts.ci:
         frame = frame[[c for c in frame.columns if "ci_low" not in c and "ci_high" not in c]]
     if opts.digits is not None:
@@ -123,7 +120,8 @@ def _csv(table: Table, opts: ExportOptions) -> str:
     return (f"# {provenance_comment(table)}\n" if opts.comment else "") + body
 
 
-def _latex(table: Table, opts: ExportOptions) -> str:
+def render_latex(table: Table, opts: ExportOptions) -> str:
+    """booktabs LaTeX through pandas' Styler, best cells highlighted."""
     text, best = display_frame(table, opts)
     styler = text.style.hide(axis="index").format(escape="latex").format_index(
         escape="latex", axis=1)
@@ -142,7 +140,8 @@ def _latex(table: Table, opts: ExportOptions) -> str:
     return head + body
 
 
-def _markdown(table: Table, opts: ExportOptions) -> str:
+def render_markdown(table: Table, opts: ExportOptions) -> str:
+    """A Markdown table (best cells in bold)."""
     text, best = display_frame(table, opts)
     text = text.map(_markdown_text)
     text.columns = [_markdown_text(c) for c in text.columns]
@@ -164,6 +163,14 @@ def _inert_header(name: str) -> str:
 
 
 # --- cells -----------------------------------------------------------------------------------
+
+
+def _whole_counts(frame: pd.DataFrame) -> pd.DataFrame:
+    for c in frame.columns:
+        if str(c).split(":")[-1] in ("n", "k", "interventions") and \
+                pd.api.types.is_float_dtype(frame[c]):
+            frame[c] = frame[c].astype("Int64")
+    return frame
 
 
 def _row_header(table: Table) -> str:
@@ -197,7 +204,11 @@ def _best_values(table: Table, j: int, col: Column, opts: ExportOptions) -> str 
     """The printed text of the column's best value (ties share it), or None."""
     if col.best is None:
         return None
-    values = [col.value(cells[j]) for _, cells in table.display_rows if cells[j] is not None]
+    column = [cells[j] for _, cells in table.display_rows if cells[j] is not None]
+    if col.kind == "rate" and any("best" in c.extra for c in column):  # the comparison rule decides
+        best = [col.value(c) for c in column if c.extra.get("best")]
+        return _rounded(col, max(best), opts) if best and len(column) > 1 else None
+    values = [col.value(c) for c in column]
     values = [v for v in values if v is not None and not math.isnan(v)]
     if len(values) < 2:
         return None

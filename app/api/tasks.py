@@ -61,10 +61,12 @@ def task_history(slug: SlugPath, session: SessionDep, _: Reader):
 
 @router.get("/{slug}/leaderboard", responses={200: {"content": {"application/json": {}}}})
 def leaderboard(
-    slug: SlugPath, session: SessionDep, cache: CacheDep, _: Reader,
+    slug: SlugPath, session: SessionDep, cache: CacheDep, user: Reader,
     criterion: Annotated[str | None, Query(pattern=SLUG_PATTERN)] = None,
 ):
-    """Policies ranked on one task: n, HNS with its BCa interval, success k/n with its Wilson
-    interval, and whether each is tied with the best (Holm-adjusted exact test)."""
-    out = results.leaderboard(session, task=slug, criterion=criterion, cache=cache)
+    """Policies ranked on one task: n, HNS with its betting interval, success k/n with its
+    Clopper–Pearson interval, and whether each is ``not_shown_worse`` than the best (one-sided
+    exact test, Holm over this task's comparisons; ``meta.comparison_rule`` names the rule).
+    403 for graders and viewers while a blind campaign of the task is open."""
+    out = results.leaderboard(session, task=slug, criterion=criterion, cache=cache, viewer=user)
     return Response(content=out.body, media_type=out.media_type)

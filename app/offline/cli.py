@@ -1,4 +1,4 @@
-"""Commands of the offline-evaluation area: ``train``, ``evaluate`` and ``dataset synth``.
+"""Commands of the offline-evaluation area: ``train``, ``evaluate``, ``dataset synth`` and ``inspect``.
 
 Imports of torch happen inside the command functions, so ``vitaceval --help`` stays light.
 Every command prints ``error: <one line>`` on stderr and exits 1 when it refuses its input.
@@ -22,6 +22,13 @@ class PolicyName(StrEnum):
     vitacformer = "vitacformer"
     act = "act"
     act_tactile = "act-tactile"
+
+
+class CameraStorage(StrEnum):
+    """How ``dataset synth --format lerobot`` stores cameras."""
+
+    video = "video"
+    image = "image"
 
 
 class DatasetFormat(StrEnum):
@@ -131,13 +138,23 @@ def evaluate(
         typer.Option("--allow-training-episodes", help="Allow episodes the checkpoint trained on."),
     ] = False,
     batch_size: Annotated[int, typer.Option(min=1, help="Windows per forward pass.")] = 256,
+    stride: Annotated[
+        int | None,
+        typer.Option(min=1, help="Official checkpoints: every N-th frame (default 10 on CPU; 1 = all)."),
+    ] = None,
 ) -> None:
     """Evaluate a checkpoint offline on held-out episodes, next to a trivial predictor."""
     chosen = parse_episodes(episodes)
     from app.offline.errors import OfflineError
     from app.offline.evaluate import run_evaluation
+    from app.offline.official.cli import evaluate_official, summary
 
     try:
+        official = evaluate_official(checkpoint, dataset, chosen, stride, batch_size)
+        if official is not None:
+            _write_json(json_out, official)
+            typer.echo(summary(official), err=json_out == "-")
+            return
         report = run_evaluation(
             checkpoint, dataset, chosen, allow_training_episodes, batch_size=batch_size
         )
@@ -171,21 +188,50 @@ def synth(
     episodes: Annotated[int, typer.Option(min=1, help="Number of episodes.")] = 12,
     seed: Annotated[int, typer.Option(help="Seed of the random scenes.")] = 0,
     frames: Annotated[int, typer.Option(min=8, help="Frames per episode.")] = 64,
+    cameras: Annotated[
+        CameraStorage,
+        typer.Option(help="LeRobot cameras as AV1 videos (lerobot's default) or PNG images."),
+    ] = CameraStorage.video,
 ) -> None:
     """Write a small synthetic visuo-tactile dataset (touch depends on contact)."""
     from app.offline.synth import synthesize
 
     try:
-        synthesize(out, fmt=fmt.value, episodes=episodes, seed=seed, frames=frames)
+        synthesize(
+            out, fmt=fmt.value, episodes=episodes, seed=seed, frames=frames, cameras=cameras.value
+        )
     except (OSError, ValueError) as error:
         raise _fail(error) from None
-    typer.echo(f"wrote {episodes} episodes ({fmt.value}) to {out}")
+    stored = f", cameras as {cameras.value}s" if fmt is DatasetFormat.lerobot else ""
+    typer.echo(f"wrote {episodes} episodes ({fmt.value}{stored}) to {out}")
+
+
+def inspect(
+    directory: Annotated[Path, typer.Argument(help="LeRobot v3 or ACT episode_N.hdf5 directory.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the description as JSON.")] = False,
+) -> None:
+    """Describe a dataset: format, episodes, features and their storage, decoders, statistics."""
+    from app.offline.errors import OfflineError
+    from app.offline.inspection import format_inspection, inspect_dataset
+
+    try:
+        report = inspect_dataset(directory)
+    except OfflineError as error:
+        raise _fail(error) from None
+    if as_json:
+        _write_json("-", report)
+    else:
+        typer.echo(format_inspection(report))
 
 
 def register(cli: typer.Typer) -> None:
     """Add this area's commands to the root command line."""
     cli.command("train")(train)
     cli.command("evaluate")(evaluate)
+    from app.offline.official.cli import predict
+
+    cli.command("predict")(predict)
     datasets = typer.Typer(help="Datasets for offline evaluation.", no_args_is_help=True)
     datasets.command("synth")(synth)
+    datasets.command("inspect")(inspect)
     cli.add_typer(datasets, name="dataset")

@@ -8,10 +8,9 @@ from fastapi import APIRouter, Form, Request
 from fastapi.responses import Response
 
 from app import auth
-from app.deps import SessionDep
+from app.deps import OptionalUser, SessionDep
 from app.errors import TooManyRequests
 from app.identity import cookie_is_secure
-from app.pages._deps import PageUser
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import sessions, users
@@ -40,7 +39,7 @@ def _login_form(request: Request, *, next_url: str, error: str | None = None,
 
 
 @router.get("/login", include_in_schema=False)
-def login_page(request: Request, user: PageUser, next: str | None = None):
+def login_page(request: Request, user: OptionalUser, next: str | None = None):
     """The sign-in form (already signed in: straight on)."""
     if user is not None:
         return redirect(request, safe_next(next))
@@ -87,7 +86,7 @@ def login(
 
 
 @router.post("/logout", include_in_schema=False)
-def logout(request: Request, session: SessionDep, user: PageUser):
+def logout(request: Request, session: SessionDep, user: OptionalUser):
     """End the session on the server (the form carries the CSRF token like every other)."""
     key = request.app.state.signer.load(request.cookies.get(auth.SESSION_COOKIE))
     if user is not None and key is not None:

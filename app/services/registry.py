@@ -33,7 +33,7 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
-from app.services._base import commit, record
+from app.services._base import commit, record, unit_of_work
 from app.services.benchmarks import get_benchmark
 from app.services.policies import policy_by_name
 from app.settings import Settings
@@ -56,6 +56,7 @@ def check_filename(name: str) -> str:
     return base
 
 
+@unit_of_work
 def store_upload(
     session: Session, *, settings: Settings, files: list[tuple[str, Iterable[bytes]]],
     policy: str, benchmark: str, name: str | None, task: str | None, aliases: list[str],
@@ -95,6 +96,7 @@ def store_upload(
         shutil.rmtree(staging, ignore_errors=True)
 
 
+@unit_of_work
 def register_path(session: Session, *, settings: Settings, data: CheckpointRegister,
                   actor: User | None) -> CheckpointFilePublic:
     """Register a checkpoint already on shared storage; it must lie under an allowed root."""
@@ -139,6 +141,7 @@ def list_checkpoint_files(session: Session, *, policy_id: int | None = None,
     return [c for c in out if alias is None or alias in c.aliases]
 
 
+@unit_of_work
 def set_aliases(session: Session, *, checkpoint_id: int, aliases: list[str],
                 actor: User | None) -> CheckpointFilePublic:
     """Give a checkpoint its aliases ("paper", "best"); an alias names one checkpoint per policy."""
@@ -171,25 +174,33 @@ def apply_inspection(session: Session, *, checkpoint_id: int, result: dict | Non
     session.add(art)
 
 
+@unit_of_work
 def register_dataset(session: Session, *, settings: Settings, data: DatasetRegister,
                      actor: User | None) -> DatasetPublic:
     """Register a held-out dataset folder (LeRobot v3 or ACT hdf5): episodes and content hash."""
-    from app.offline.datasets import open_dataset  # numpy/pyarrow/h5py only, never torch
+    from app.offline.datasets import open_dataset  # numpy/pyarrow/h5py/av only, never torch
     from app.offline.errors import OfflineError
+    from app.offline.inspection import describe
 
     path = _trusted(storage.check_tree, _allowed(settings, data.path, what="dataset"), settings)
     try:
-        rec = open_dataset(path).record
+        source = open_dataset(path)
+        rec, inspection = source.record, describe(source)
     except OfflineError as exc:
         raise InvalidData(f"cannot read the dataset at {path}: {exc}", code="bad_dataset") from None
+    except ImportError as exc:
+        raise InvalidData(f"this server cannot read datasets: {exc.name or exc} is not installed; "
+                          "install the offline extra (pip install 'vitaceval[offline]') and restart it",
+                          code="offline_extra_missing") from None
     name = data.name or path.name
     if session.exec(select(Dataset).where(Dataset.name == name)).first() is not None:
         raise Conflict(f"a dataset named {name!r} exists; choose another name")
     info = rec.to_dict()
     row = Dataset(name=name, path=str(path), format=rec.format, episodes=list(rec.episodes),
                   lengths=info["lengths"], content_hash=rec.content_hash,
-                  details={k: info[k] for k in ("state_dim", "action_dim", "tactile_dim",
-                                                 "cameras", "fps", "features") if k in info},
+                  details={**{k: info[k] for k in ("state_dim", "action_dim", "tactile_dim",
+                                                   "cameras", "fps", "features") if k in info},
+                           "inspection": inspection},
                   created_by_id=actor.id if actor else None)
     session.add(row)
     commit(session)

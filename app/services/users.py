@@ -20,9 +20,10 @@ from app.models import (
 )
 from app.models._types import USERNAME_PATTERN, utcnow
 from app.services import sessions
-from app.services._base import apply_changes, commit, jsonable, paginate, record
+from app.services._base import apply_changes, commit, jsonable, paginate, record, unit_of_work
 
 
+@unit_of_work
 def create_user(
     session: Session, *, data: UserCreate | None = None, username: str = "",
     role: Role = Role.viewer, password: str | None = None, actor: User | None = None,
@@ -60,6 +61,7 @@ def list_users(session: Session, *, offset: int = 0, limit: int = 100) -> tuple[
     return paginate(session, stmt, offset=offset, limit=limit)
 
 
+@unit_of_work
 def update_user(session: Session, *, username: str, data: UserUpdate, actor: User | None) -> User:
     """Change a user's name, role, password or active flag (recorded without the password)."""
     user = get_user(session, username=username)
@@ -87,6 +89,7 @@ def update_user(session: Session, *, username: str, data: UserUpdate, actor: Use
     return user
 
 
+@unit_of_work
 def set_password(session: Session, *, username: str, password: str,
                  keep_tokens: bool = False) -> User:
     """Set a user's password (the CLI and the demo use this); ends sessions, revokes tokens."""
@@ -119,6 +122,7 @@ def _revoke_all_tokens(session: Session, user: User, actor: User | None) -> int:
     return len(rows)
 
 
+@unit_of_work
 def deactivate_user(session: Session, *, username: str, actor: User | None) -> User:
     """Soft-delete a user: they can no longer sign in; what they did stays attributed."""
     user = get_user(session, username=username)
@@ -169,6 +173,7 @@ def user_for_token(session: Session, *, token: str) -> User | None:
     return user
 
 
+@unit_of_work
 def create_token(
     session: Session, *, user: User, name: str = "api", expires_in_days: int | None = None,
     actor: User | None = None,
@@ -195,6 +200,7 @@ def list_tokens(session: Session, *, user: User) -> list[ApiTokenPublic]:
     return [_token_public(r, user) for r in rows]
 
 
+@unit_of_work
 def revoke_token(session: Session, *, token_id: int, actor: User) -> ApiTokenPublic:
     """Revoke one of your tokens (admins: anyone's)."""
     row = session.get(ApiToken, token_id)
