@@ -1,6 +1,6 @@
 """outcome counts per campaign, filled from the live trials
 
-Revision ID: stats_0003
+Revision ID: 0003
 Revises: 0002
 Create Date: 2026-12-16 03:55:00
 """
@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "stats_0003"
+revision: str = "0003"
 down_revision: str | None = "0002"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None

@@ -1,7 +1,7 @@
-"""harden: server-side sessions; history rows that no statement can replace or remove
+"""Server-side sessions; history rows that no statement can replace or remove
 
-Revision ID: harden_0003
-Revises: 0002
+Revision ID: 0004
+Revises: 0003
 Create Date: 2026-12-16 03:50:00
 """
 
@@ -10,8 +10,8 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "harden_0003"
-down_revision: str | None = "0002"
+revision: str = "0004"
+down_revision: str | None = "0003"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

@@ -3,6 +3,7 @@ uvicorn process on a free port with a fresh SQLite data dir, driven by Playwrigh
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import socket
@@ -76,6 +77,7 @@ class LiveServer:
     campaign_id: int
     blind_campaign_id: int
     admin_token: str
+    storage_root: Path  # shared storage whose datasets and checkpoints may be registered
 
 
 def _free_port() -> int:
@@ -112,7 +114,9 @@ def live_server(tmp_path_factory) -> Iterator[LiveServer]:
     data_dir = tmp_path_factory.mktemp("live-data")
     campaign_id, blind_id, token = _prepare(data_dir)
     port = _free_port()
-    env = {**os.environ, "VITACEVAL_DATA_DIR": str(data_dir), "PYTHONPATH": str(ROOT)}
+    storage_root = tmp_path_factory.mktemp("live-storage")
+    env = {**os.environ, "VITACEVAL_DATA_DIR": str(data_dir), "PYTHONPATH": str(ROOT),
+           "VITACEVAL_STORAGE_ROOTS": json.dumps([str(storage_root)])}
     log = (data_dir / "server.log").open("w")
     proc = subprocess.Popen(
         [sys.executable, "-m", "uvicorn", "--factory", "app.main:create_app", "--host",
@@ -121,7 +125,7 @@ def live_server(tmp_path_factory) -> Iterator[LiveServer]:
     url = f"http://127.0.0.1:{port}"
     try:
         _wait_until_up(url, proc)
-        yield LiveServer(url, data_dir, campaign_id, blind_id, token)
+        yield LiveServer(url, data_dir, campaign_id, blind_id, token, storage_root)
     finally:
         proc.terminate()
         try:

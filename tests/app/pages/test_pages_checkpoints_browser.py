@@ -17,7 +17,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("browser")]
 
 def run_jobs(live_server) -> None:
     """Run every queued job, as ``vitaceval worker`` would."""
-    worker = Worker(Settings(data_dir=live_server.data_dir))
+    worker = Worker(Settings(data_dir=live_server.data_dir, storage_roots=[live_server.storage_root]))
     try:
         while worker.run_once():
             pass
@@ -27,7 +27,7 @@ def run_jobs(live_server) -> None:
 
 def test_researcher_uploads_evaluates_and_reads_the_report(page_for, live_server, shot,
                                                            tiny_checkpoint, synth_dataset):
-    data = live_server.data_dir / "datasets" / "synthetic"
+    data = live_server.storage_root / "synthetic"
     shutil.copytree(synth_dataset, data)
     page = page_for("rhea")
     page.goto("/checkpoints")
