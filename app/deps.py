@@ -6,6 +6,9 @@ session cookie (read in :func:`current_session_user` only), and one set of role 
 credentials give 401 (pages redirect to sign in), a role that is too low 403. A
 cookie-authenticated request that changes something must carry the session's CSRF token in
 ``X-CSRF-Token`` or, for a form, in the hidden ``csrf_token`` field.
+
+Nothing here touches the database on the event loop: the lookups are sync dependencies
+(FastAPI runs them in its threadpool); only the form's CSRF field is awaited, without a query.
 """
 
 from __future__ import annotations
@@ -15,9 +18,11 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Request
 from sqlmodel import Session
+from starlette.datastructures import FormData
 
 from app import auth
 from app.errors import AppError, Forbidden, Unauthenticated, UnsupportedMediaType
+from app.identity import cookie_identity
 from app.models import Role, User
 from app.services import users
 from app.services._cache import ResultCache
@@ -74,19 +79,28 @@ def bearer_user(request: Request, session: Session) -> User | None:
 
 def current_session_user(request: Request, session: Session) -> tuple[User, str] | None:
     """The user of the session cookie and the session's CSRF token; None when the cookie is
-    missing, tampered with, expired, or its password changed since. (The one place that reads
-    the cookie.)"""
-    data = request.app.state.signer.load(request.cookies.get(auth.SESSION_COOKIE))
-    if data is None:
-        return None
-    user = users.user_by_id(session, user_id=data.user_id)
-    if user is None or auth.password_fingerprint(user.password_hash) != data.fingerprint:
-        return None
-    return user, data.csrf
+    missing, forged, or its server-side session ended or went idle (``identity.cookie_identity``,
+    the one place that reads the cookie)."""
+    found = cookie_identity(request, session)
+    return None if found is None else (found.user, found.csrf)
 
 
-async def _sent_csrf(request: Request) -> str | None:
-    """The CSRF token a request carries: the X-CSRF-Token header, or a form's hidden field."""
+def _credentials(request: Request, session: SessionDep) -> tuple[User, str | None] | None:
+    """The bearer token's user (no CSRF token) or the cookie's user with its CSRF token."""
+    user = bearer_user(request, session)
+    if user is not None:
+        return user, None
+    return current_session_user(request, session)
+
+
+Credentials = Annotated[tuple[User, str | None] | None, Depends(_credentials)]
+
+
+async def _sent_csrf(request: Request, found: Credentials) -> str | None:
+    """The CSRF token an unsafe cookie request carries: the X-CSRF-Token header, or a form's
+    hidden field (the form is parsed only then; no database work happens here)."""
+    if found is None or found[1] is None or request.method not in auth.UNSAFE_METHODS:
+        return None
     sent = request.headers.get(auth.CSRF_HEADER)
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if sent is None and ctype in _FORM_TYPES:
@@ -95,18 +109,16 @@ async def _sent_csrf(request: Request) -> str | None:
     return sent
 
 
-async def get_optional_user(request: Request, session: SessionDep) -> User | None:
+def get_optional_user(request: Request, found: Credentials,
+                      sent: Annotated[str | None, Depends(_sent_csrf)]) -> User | None:
     """Who is asking, for the API and the pages alike: a bearer token, or the session cookie
     (then an unsafe request must carry the session's CSRF token); None when anonymous."""
     request.state.user, request.state.csrf_token = None, ""
-    user = bearer_user(request, session)
-    if user is None:
-        found = current_session_user(request, session)
-        if found is None:
-            return None
-        user, csrf = found
-        if request.method in auth.UNSAFE_METHODS and not auth.same_token(
-                await _sent_csrf(request), csrf):
+    if found is None:
+        return None
+    user, csrf = found
+    if csrf is not None:
+        if request.method in auth.UNSAFE_METHODS and not auth.same_token(sent, csrf):
             raise Forbidden("This form's security token is missing or out of date, so it was "
                             "not accepted. Reload the page and send it again (a script sends "
                             "the session's token in X-CSRF-Token).", code="csrf_failed")
@@ -180,3 +192,11 @@ def require_json(request: Request) -> None:
     if has_body and ctype != "application/json":
         raise UnsupportedMediaType(
             f"send JSON with 'Content-Type: application/json' (got '{ctype or 'none'}')")
+
+
+async def _form(request: Request) -> FormData:
+    """The submitted form, parsed on the event loop (no database work) for a sync page handler."""
+    return await request.form()
+
+
+PageForm = Annotated[FormData, Depends(_form)]

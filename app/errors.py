@@ -12,7 +12,9 @@ exception (validation, HTTP, scoring, database) to one of them.
     ├── PayloadTooLarge         413 payload_too_large
     ├── UnsupportedMediaType    415 unsupported_media_type
     ├── InvalidData             422 invalid
-    └── PreconditionRequired    428 precondition_required
+    ├── PreconditionRequired    428 precondition_required
+    ├── TooManyRequests         429 too_many_requests (with Retry-After)
+    └── Busy                    503 busy (with Retry-After)
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from typing import Any
 from fastapi.exceptions import RequestValidationError
 from sqlalchemy.exc import IntegrityError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 import scoring
 
@@ -88,6 +91,25 @@ class PreconditionRequired(AppError):
     code = "precondition_required"
 
 
+class TooManyRequests(AppError):
+    """Too many attempts; ``retry_after_s`` says when the next one is allowed."""
+
+    status_code = 429
+    code = "too_many_requests"
+
+    def __init__(self, message: str, *, retry_after_s: int, **kwargs: Any) -> None:
+        super().__init__(message, **kwargs)
+        self.retry_after_s = max(1, int(retry_after_s))
+
+
+class Busy(AppError):
+    """The database stayed busy with other writers; retrying soon will work."""
+
+    status_code = 503
+    code = "busy"
+    retry_after_s = 1
+
+
 def error_payload(exc: AppError) -> dict[str, Any]:
     """The one JSON shape of every error response."""
     return {"error": {"code": exc.code, "message": exc.message, "details": exc.details}}
@@ -118,6 +140,8 @@ def to_app_error(exc: Exception) -> AppError:
         return InvalidData(str(exc), code="invalid_rubric", details={"key": exc.key})
     if isinstance(exc, scoring.ScoringError):
         return InvalidData(str(exc), code="cannot_compute")
+    if isinstance(exc, ClientDisconnect):  # e.g. a body cut off at its size limit
+        return AppError("the client went away before its request was read", code="disconnected")
     if isinstance(exc, IntegrityError):
         return Conflict("this conflicts with something stored at the same time; retry",
                         code="conflict")

@@ -25,8 +25,16 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
     public_read: bool = False
     session_max_age_s: int = 14 * 24 * 3600
-    cookie_secure: bool = False
+    session_idle_timeout_s: int = Field(default=12 * 3600, ge=60, description=(
+        "A browser session unused this long is ended."))
+    cookie_secure: bool = Field(default=False, description=(
+        "Always mark cookies Secure (they are anyway on requests that arrive over HTTPS)."))
+    trusted_proxies: str = Field(default="127.0.0.1", description=(
+        "Addresses whose X-Forwarded-Proto/-For headers are believed (uvicorn's "
+        "forwarded_allow_ips)."))
     sqlite_busy_timeout_ms: int = 15_000
+    concurrent_writes: int = Field(default=2, ge=1, le=64, description=(
+        "Writing requests handled at once; the rest queue without holding a thread."))
     cache_entries: int = 256
     debug_sql: bool = False
     # Offline evaluation: checkpoint store, shared storage, and the job backend.
@@ -60,8 +68,9 @@ class Settings(BaseSettings):
         return self.data_dir / "checkpoints"
 
     def allowed_roots(self) -> list[Path]:
-        """Folders registered paths must lie under: the data directory and ``storage_roots``."""
-        return [self.data_dir.resolve(), *(Path(r).resolve() for r in self.storage_roots)]
+        """Folders registered paths must lie under: ``storage_roots`` and, of the data
+        directory, only the checkpoint store (never the database or the signing key)."""
+        return [self.checkpoint_store.resolve(), *(Path(r).resolve() for r in self.storage_roots)]
 
     @property
     def is_sqlite(self) -> bool:
@@ -75,7 +84,7 @@ class Settings(BaseSettings):
         path = self.data_dir / SECRET_FILE
         if path.is_file():
             return path.read_text(encoding="utf-8").strip()
-        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.data_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
         key = secrets.token_urlsafe(48)
         # Write aside, then link into place: two processes starting at once agree on one key.
         tmp = path.with_name(f".{SECRET_FILE}.{os.getpid()}")

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ._csvsafe import neutralise_formulas, restore_formulas
 from ._errors import Problem, TrialDataError
 from ._rubric import MAX_SCORE, Benchmark, Task
 
@@ -160,7 +161,7 @@ class TrialSet:
         """The tidy CSV interchange format (round-trips through :func:`read_trials_csv`)."""
         out = self._frame.copy()
         out["intervention"] = out["intervention"].map({True: "true", False: "false"})
-        return out.to_csv(index=False, lineterminator="\n")
+        return neutralise_formulas(out).to_csv(index=False, lineterminator="\n")
 
     @cached_property
     def data_hash(self) -> str:
@@ -199,7 +200,7 @@ def read_trials_csv(
         if not isinstance(handle, str) and isinstance(src, str | Path) and hasattr(handle, "close"):
             handle.close()
     df.columns = [str(c).strip().lower() for c in df.columns]
-    return _build(df, benchmark, source=name, line_offset=2)
+    return _build(restore_formulas(df), benchmark, source=name, line_offset=2)
 
 
 class _Problems:
@@ -247,7 +248,9 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     p.add_rows(bad_name[policy_codes], "policy", "policy name must be 1–200 printable characters")
     task = pd.Series(task_names[task_codes], dtype=object)
     policy = pd.Series(policy_names[policy_codes], dtype=object)
-    trial = _integers(df["trial"], p, "trial", low=1, high=10**12, what="a trial number ≥ 1")
+    # Bounded like the service's trial index (a PostgreSQL integer).
+    trial = _integers(df["trial"], p, "trial", low=1, high=2**31 - 1,
+                      what="a trial number 1–2147483647")
     stage = _integers(df["stage"], p, "stage", low=1, high=10**6, what="a stage number ≥ 1")
     score = _integers(df["score"], p, "score", low=0, high=MAX_SCORE, what="an integer score 0–3")
     intervention = _booleans(df["intervention"], p)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 from pathlib import Path
 from typing import Annotated
@@ -21,7 +22,7 @@ def worker(
 ) -> None:
     """Run queued offline jobs until stopped (Ctrl-C or SIGTERM finishes the current one's record)."""
     from app.jobs.backends import missing_offline_packages, offline_install_hint
-    from app.jobs.worker import Worker
+    from app.jobs.worker import PARENT_ENV, Worker, stop_with_parent
     from app.migrate import upgrade
     from app.settings import get_settings
 
@@ -48,6 +49,8 @@ def worker(
             pass
         return
     signal.signal(signal.SIGTERM, lambda *_: w.stop())
+    if os.environ.get(PARENT_ENV, "").isdigit():
+        stop_with_parent(w, int(os.environ[PARENT_ENV]))
     typer.echo(f"worker {w.name} waiting for jobs")
     try:
         w.run_forever(poll_s=poll)

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 from starlette.datastructures import FormData
 
-from app.deps import AdminUser, OptionalUser, SessionDep
+from app.deps import AdminUser, OptionalUser, PageForm, SessionDep
 from app.errors import AppError, InvalidData, Unauthenticated
 from app.models import (
     ApiTokenCreate,
@@ -23,7 +23,7 @@ from app.models import (
 from app.pages._common import checked_id, form_error, form_values
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import benchmarks, history, policies, results, tasks, users
+from app.services import benchmarks, history, policies, results, sessions, tasks, users
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
@@ -48,9 +48,8 @@ def task_list(request: Request, session: SessionDep, user: AdminUser):
 
 
 @router.post("/admin/tasks")
-async def create_task(request: Request, session: SessionDep, user: AdminUser):
+def create_task(request: Request, session: SessionDep, user: AdminUser, form: PageForm):
     """Create a task from the form's lines (validated by the scoring library)."""
-    form = await request.form()
     values = form_values(form, "benchmark", "slug", "name", "horizon", "description", "stages",
                          "criteria", "penalties")
     try:
@@ -74,10 +73,9 @@ def task_edit(request: Request, slug: str, session: SessionDep, user: AdminUser)
 
 
 @router.post("/admin/tasks/{slug}")
-async def task_save(request: Request, slug: str, session: SessionDep, user: AdminUser):
+def task_save(request: Request, slug: str, session: SessionDep, user: AdminUser, form: PageForm):
     """Save the rubric; every number that depends on it recomputes."""
     task = tasks.get_task(session, slug=slug)
-    form = await request.form()
     try:
         data = TaskUpdate(
             name=str(form.get("name", task.name)).strip(),
@@ -110,9 +108,8 @@ def policy_list(request: Request, session: SessionDep, user: AdminUser):
 
 
 @router.post("/admin/policies")
-async def policy_create(request: Request, session: SessionDep, user: AdminUser):
+def policy_create(request: Request, session: SessionDep, user: AdminUser, form: PageForm):
     """Create a policy."""
-    form = await request.form()
     values = form_values(form, "benchmark", "name", "family", "role", "ablation_of", "description")
     values["uses_touch"] = bool(form.get("uses_touch"))
     try:
@@ -128,10 +125,9 @@ async def policy_create(request: Request, session: SessionDep, user: AdminUser):
 
 
 @router.post("/admin/policies/{policy_id}")
-async def policy_update(request: Request, policy_id: int, session: SessionDep,
-                        user: AdminUser):
+def policy_update(request: Request, policy_id: int, session: SessionDep,
+                        user: AdminUser, form: PageForm):
     """Change a policy's role, what it ablates, family or description."""
-    form = await request.form()
     try:
         data = PolicyUpdate(
             role=str(form.get("role", "")) or None,
@@ -159,9 +155,8 @@ def user_list(request: Request, session: SessionDep, user: AdminUser):
 
 
 @router.post("/admin/users")
-async def user_create(request: Request, session: SessionDep, user: AdminUser):
+def user_create(request: Request, session: SessionDep, user: AdminUser, form: PageForm):
     """Create an account."""
-    form = await request.form()
     values = form_values(form, "username", "full_name", "role")
     try:
         data = UserCreate(username=values["username"], full_name=values["full_name"] or None,
@@ -174,11 +169,14 @@ async def user_create(request: Request, session: SessionDep, user: AdminUser):
 
 
 @router.post("/admin/users/{username}")
-async def user_update(request: Request, username: str, session: SessionDep, user: AdminUser):
+def user_update(request: Request, username: str, session: SessionDep, user: AdminUser, form: PageForm):
     """Change a user's role, or deactivate the account."""
-    form = await request.form()
     try:
-        if form.get("action") == "deactivate":
+        if form.get("action") == "end_sessions":
+            n = sessions.end_sessions_of(session, user=users.get_user(session, username=username),
+                                         actor=user)
+            message = f"Ended {n} session(s) of “{username}”: they must sign in again."
+        elif form.get("action") == "deactivate":
             users.deactivate_user(session, username=username, actor=user)
             message = f"User “{username}” can no longer sign in."
         else:
@@ -200,11 +198,10 @@ def token_list(request: Request, session: SessionDep, user: OptionalUser):
 
 
 @router.post("/tokens")
-async def token_create(request: Request, session: SessionDep, user: OptionalUser):
+def token_create(request: Request, session: SessionDep, user: OptionalUser, form: PageForm):
     """A new token, shown once on the page that follows."""
     if user is None:
         raise Unauthenticated("sign in first")
-    form = await request.form()
     try:
         days = str(form.get("expires_in_days", "")).strip()
         data = ApiTokenCreate(name=str(form.get("name", "api")).strip() or "api",
@@ -212,7 +209,7 @@ async def token_create(request: Request, session: SessionDep, user: OptionalUser
                               expires_in_days=int(days) if days else None)
         owner = users.token_owner(session, actor=user, username=data.username)
         created = users.create_token(session, user=owner, name=data.name,
-                                     expires_in_days=data.expires_in_days)
+                                     expires_in_days=data.expires_in_days, actor=user)
     except (ValidationError, AppError, ValueError) as exc:
         return _tokens_page(request, session, user, error=form_error(exc)[0], status_code=422)
     return _tokens_page(request, session, user, created=created)

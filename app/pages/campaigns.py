@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
-from app.deps import Reader, ResearcherUser, SessionDep
+from app.deps import PageForm, Reader, ResearcherUser, SessionDep
 from app.errors import AppError, InvalidData
 from app.models import CampaignCreate, CampaignUpdate
 from app.pages._common import cache, checked_id, form_error, secret
@@ -51,9 +51,8 @@ def new_campaign(request: Request, session: SessionDep, user: ResearcherUser,
 
 
 @router.post("/campaigns/new")
-async def create_campaign(request: Request, session: SessionDep, user: ResearcherUser):
+def create_campaign(request: Request, session: SessionDep, user: ResearcherUser, form: PageForm):
     """Create the campaign; a refused form comes back filled in with the reason."""
-    form = await request.form()
     values = {
         "task": str(form.get("task", "")), "policy": str(form.get("policy", "")),
         "name": str(form.get("name", "")).strip(), "notes": str(form.get("notes", "")).strip(),
@@ -92,10 +91,9 @@ def campaign_page(request: Request, campaign_id: int, session: SessionDep, user:
 
 
 @router.post("/campaigns/{campaign_id}/status")
-async def set_status(request: Request, campaign_id: int, session: SessionDep,
-                     user: ResearcherUser):
+def set_status(request: Request, campaign_id: int, session: SessionDep,
+                     user: ResearcherUser, form: PageForm):
     """Freeze (no more trials or edits) or reopen a campaign."""
-    form = await request.form()
     status = str(form.get("status", ""))
     if status not in ("open", "frozen"):
         raise InvalidData("status must be 'open' or 'frozen'")

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 from starlette.datastructures import FormData
 
-from app.deps import GraderUser, SessionDep
+from app.deps import GraderUser, PageForm, SessionDep
 from app.errors import AppError
 from app.models import StageScoreBase, TrialCreate, TrialUpdate
 from app.models._types import MAX_ID
@@ -34,11 +34,10 @@ def grade_form(request: Request, campaign_id: int, session: SessionDep, user: Gr
 
 
 @router.post("/campaigns/{campaign_id}/trials")
-async def submit_trial(request: Request, campaign_id: int, session: SessionDep,
-                       user: GraderUser):
+def submit_trial(request: Request, campaign_id: int, session: SessionDep,
+                       user: GraderUser, form: PageForm):
     """Store a graded trial (retrying with the same form is safe: the client UUID dedupes)."""
     campaign_id = checked_id(campaign_id)
-    form = await request.form()
     ctx = grading.grading_context(session, campaign_id=campaign_id, viewer=user,
                                   secret=secret(request))
     values = _values(form, len(ctx.task.stages))
@@ -73,12 +72,11 @@ def edit_form(request: Request, trial_id: int, session: SessionDep, user: Grader
 
 
 @router.post("/trials/{trial_id}/edit")
-async def save_edit(request: Request, trial_id: int, session: SessionDep, user: GraderUser):
+def save_edit(request: Request, trial_id: int, session: SessionDep, user: GraderUser, form: PageForm):
     """Save an edit of a trial; the reason goes into its history."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
     ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
                                   secret=secret(request))
-    form = await request.form()
     values = _values(form, len(ctx.task.stages))
     values["reason"] = str(form.get("reason", "")).strip()
     errors = _missing(values, ctx)
