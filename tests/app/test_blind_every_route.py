@@ -106,6 +106,7 @@ def _build(url: str, tmp_path, swap: bool) -> World:
         "trial_id": [next(t["id"] for t in trials if t["campaign_id"] == cid) for cid in blind],
         "slug": ["cap_twist", "peg_insertion"], "name": ["vitacformer"], "job_id": [1],
         "dataset_id": [1], "username": ["gina"], "token_id": [3], "filename": ["x.pt"],
+        "session_id": [10**6],  # nobody's: ending a live session would sign the walk out
         "ext": ["csv", "tex", "md", "json"],
     }
     for name in ("gina", "vic"):

@@ -186,7 +186,7 @@ def page_for(browser, live_server) -> Iterator[Callable]:
 def login(page, username: str) -> None:
     """Sign in with the keyboard only: type, Tab, type, Enter."""
     page.goto("/login")
-    page.wait_for_function("document.activeElement && document.activeElement.id === 'username'")
+    page.wait_for_function("() => document.activeElement && document.activeElement.id === 'username'")
     page.keyboard.type(username)
     page.keyboard.press("Tab")
     page.keyboard.type(PASSWORDS[username])

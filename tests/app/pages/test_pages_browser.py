@@ -148,7 +148,7 @@ def test_main_pages_render_without_script_errors(page_for, live_server, shot):
     page.goto("/campaigns/new")
     page.fill("#p_a", "0.9")
     page.wait_for_function(
-        "document.querySelector('[data-planner-answer]').textContent.includes('power')",
+        "() => document.querySelector('[data-planner-answer]').textContent.includes('power')",
         timeout=60_000)
     assert "47%" in page.inner_text("[data-planner-answer]")
     shot(page, "campaign-new")
