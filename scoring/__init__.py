@@ -37,7 +37,7 @@ from ._registry import (
     table_spec,
 )
 from ._rubric import MAX_SCORE, Benchmark, Criterion, Penalty, Policy, Stage, Task
-from ._scores import CellSummary, Rate, stage_funnel, summarize, trial_results
+from ._scores import CellSummary, Rate, stage_funnel, summarize, summarize_tallies, trial_results
 from ._stats import (
     PowerResult,
     bootstrap_diff_ci,
@@ -55,6 +55,7 @@ from ._stats import (
     sample_size,
     wilson_interval,
 )
+from ._tally import CellTally, TallySet, TaskTallies, outcome_tally, tally_block, tally_rows
 from ._tables import (
     Table,
     ablation,
@@ -78,6 +79,7 @@ __all__ = [
     "Benchmark",
     "BenchmarkError",
     "CellSummary",
+    "CellTally",
     "ComparisonRule",
     "Criterion",
     "ExportOptions",
@@ -93,8 +95,10 @@ __all__ = [
     "Stage",
     "Table",
     "TableSpec",
+    "TallySet",
     "Task",
     "TaskScores",
+    "TaskTallies",
     "TrialDataError",
     "TrialSet",
     "UnknownNameError",
@@ -121,6 +125,7 @@ __all__ = [
     "mean_diff_interval",
     "mean_interval",
     "newcombe_diff_ci",
+    "outcome_tally",
     "parse_benchmark",
     "power_exact",
     "rank_agreement",
@@ -130,7 +135,10 @@ __all__ = [
     "stage_funnel",
     "success_matrix",
     "summarize",
+    "summarize_tallies",
     "table_spec",
+    "tally_block",
+    "tally_rows",
     "task_detail",
     "trial_results",
     "wilson_interval",

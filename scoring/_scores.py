@@ -10,7 +10,11 @@ import pandas as pd
 
 from ._histogram import Histogram
 from ._stats import BETTING, CLOPPER_PEARSON, CONFIDENCE, clopper_pearson_interval, mean_interval
-from ._trials import TaskScores, TrialSet
+from ._rubric import MAX_SCORE
+from ._tally import LEVELS, TaskTallies
+from ._trials import TrialSet
+
+MAX_POINTS = 1000  # per-trial HNS points a cell's JSON lists; above it, the histogram only
 
 
 @dataclass(frozen=True)
@@ -37,8 +41,9 @@ class Rate:
 class CellSummary:
     """Everything the tables report for one (task, policy): n trials, stage means, HNS, success.
 
-    ``hns_values`` keeps the raw per-trial points (ascending) so a reader can see what the
-    mean hides, and ``hns_histogram`` the same points as distinct values with counts. Standard deviations of
+    ``hns_histogram`` holds the per-trial HNS as distinct values with counts and
+    ``hns_values`` the points themselves (ascending), so a reader can see what the mean hides;
+    JSON lists the points for cells of at most ``MAX_POINTS`` trials. Standard deviations of
     one trial are NaN. ``interventions`` counts trials with at least one intervention;
     ``intervention_stages`` counts intervened stages.
     """
@@ -52,12 +57,17 @@ class CellSummary:
     hns_std: float
     hns_ci_low: float
     hns_ci_high: float
-    hns_values: np.ndarray  # per-trial HNS, read-only view
     success: dict[str, Rate]
     interventions: int
     intervention_stages: int
     hns_histogram: Histogram = field(default=(np.array([]), np.array([])))
     extra: dict = field(default_factory=dict)
+
+    @property
+    def hns_values(self) -> np.ndarray:
+        """Per-trial HNS, ascending (expanded from the histogram)."""
+        v, c = self.hns_histogram
+        return np.repeat(v, np.rint(c).astype(np.int64))
 
     @property
     def intervention_rate(self) -> float:
@@ -72,7 +82,7 @@ class CellSummary:
             "stage_stds": [_num(x) for x in self.stage_stds],
             "hns": _num(self.hns), "hns_std": _num(self.hns_std),
             "hns_ci_low": _num(self.hns_ci_low), "hns_ci_high": _num(self.hns_ci_high),
-            "hns_values": [float(x) for x in self.hns_values],
+            "hns_values": ([float(x) for x in self.hns_values] if self.n <= MAX_POINTS else None),
             "hns_histogram": {"values": [float(x) for x in self.hns_histogram[0]],
                               "counts": [int(x) for x in self.hns_histogram[1]]},
             "success": {name: r.to_dict() for name, r in self.success.items()},
@@ -105,26 +115,27 @@ def trial_results(trials: TrialSet) -> pd.DataFrame:
 
 
 def summarize(
-    trials: TrialSet, *, tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
+    trials, *, tasks: Sequence[str] | None = None, policies: Sequence[str] | None = None,
     intervals: bool = True, bootstrap: bool = True, confidence: float = CONFIDENCE,
     n_resamples: int | None = None, seed: int = 0,
 ) -> list[CellSummary]:
     """Summaries per (task, policy) for the chosen tasks and policies, in benchmark order.
 
-    Stage means and HNS are means over trials of effective scores, computed from each
-    task's canonical outcome counts (:attr:`TaskScores.outcomes`), so trials and their
-    outcome counts give identical numbers; HNS intervals are betting intervals computed from each cell's HNS histogram,
-    success intervals Clopper–Pearson. ``intervals=False`` leaves intervals NaN;
-    ``bootstrap=False`` skips only the HNS intervals (the name is kept for callers;
-    ``n_resamples`` and ``seed`` are accepted and unused: the betting interval is exact).
+    ``trials`` is a TrialSet or a TallySet. Every number comes from each cell's tally
+    (:mod:`scoring._tally`: stage score counts, the HNS histogram, success and intervention
+    counts), so trials, their outcome counts and stored tallies give identical numbers. HNS
+    intervals are betting intervals computed from each cell's HNS histogram, success intervals
+    Clopper–Pearson. ``intervals=False`` leaves intervals NaN; ``bootstrap=False`` skips only
+    the HNS intervals (the name is kept for callers; ``n_resamples`` and ``seed`` are accepted
+    and unused: the betting interval is exact).
     """
     cells: list[CellSummary] = []
     for slug in tasks if tasks is not None else trials.tasks:
         if slug not in trials.blocks:
             trials.benchmark.task(slug)
             continue
-        cells.extend(_summarize_block(trials.blocks[slug].outcomes, policies, intervals,
-                                      confidence))
+        cells.extend(summarize_tallies(trials.tallies(slug), policies=policies,
+                                       intervals=intervals, confidence=confidence))
     if intervals and bootstrap and cells:
         low, high = mean_interval([c.hns_histogram for c in cells], confidence)
         cells = [replace(c, hns_ci_low=float(lo), hns_ci_high=float(hi))
@@ -137,68 +148,61 @@ def interval_methods(*, confidence: float = CONFIDENCE, **_unused) -> dict[str, 
     return {"confidence": f"{confidence:.0%}", "success": CLOPPER_PEARSON, "hns": BETTING}
 
 
-def _summarize_block(block: TaskScores, policies, intervals: bool, confidence: float):
-    """Yield one cell per policy of one task; arithmetic is vectorised over policies."""
+def summarize_tallies(tallies: TaskTallies, *, policies: Sequence[str] | None = None,
+                      intervals: bool = True, confidence: float = CONFIDENCE) -> list[CellSummary]:
+    """One cell per policy of one task from its tallies (HNS intervals left NaN).
+
+    Stage mean = Σ_v v·c_sv / n and SD = √(Σ_v c_sv (v − mean)² / (n − 1)) from the stage's
+    score counts; mean HNS = Σ_s w_s·Σ_v v·c_sv / (3·Σ_s w_s·n), the same integer sums (HNS is
+    linear in the scores, so this is the mean of the per-trial HNS with one rounding), and its
+    SD over the HNS histogram; success k per criterion
+    with a Clopper–Pearson interval. SDs of one trial are NaN.
+    """
     wanted = None if policies is None else set(policies)
-    if wanted is not None and not wanted.intersection(block.policies):
-        return
-    b = block.bounds
-    starts = b[:-1]
-    w = block.weights
-    n = np.add.reduceat(w, starts)
-    means, stds = _weighted_moments(block.effective.astype(np.float64), w, starts, n)
-    hns = block.hns
-    h_mean, h_std = _weighted_moments(hns[:, None], w, starts, n)
-    names = block.task.criterion_names
-    k_all = np.stack([np.add.reduceat(block.success(c) * w, starts) for c in names]).round()
-    if intervals:
+    chosen = [(p, t) for p, t in zip(tallies.policies, tallies.cells, strict=True)
+              if wanted is None or p in wanted]
+    if not chosen:
+        return []
+    task = tallies.task
+    names = task.criterion_names
+    n = np.array([t.n for _, t in chosen], dtype=np.float64)
+    levels = np.arange(LEVELS, dtype=np.float64)
+    counts = np.stack([t.stage_counts for _, t in chosen]).astype(np.float64)  # (cells, stages, 4)
+    sums = counts @ levels  # (cells, stages): whole numbers, exact in float64
+    means = sums / n[:, None]
+    weights = np.asarray(task.weights, dtype=np.float64)
+    hns_means = (sums @ weights) / (MAX_SCORE * weights.sum() * n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        stds = np.sqrt((counts * (levels - means[..., None]) ** 2).sum(axis=2) / (n[:, None] - 1))
+    stds[n < 2] = np.nan
+    k_all = np.stack([t.success for _, t in chosen]).T if names else np.zeros((0, len(chosen)))
+    if intervals and names:
         lo_all, hi_all = clopper_pearson_interval(k_all, np.broadcast_to(n, k_all.shape), confidence)
     else:
         lo_all = hi_all = np.full(k_all.shape, np.nan)
-    any_iv = np.add.reduceat(block.intervention.any(axis=1) * w, starts).round()
-    iv_stages = np.add.reduceat(block.intervention.sum(axis=1) * w, starts).round()
-    hists = _hns_histograms(block)
-    k_cols, lo_cols, hi_cols = k_all.T.tolist(), lo_all.T.tolist(), hi_all.T.tolist()
-    means_l, stds_l, h_mean_l, h_std_l = means.tolist(), stds.tolist(), h_mean[:, 0].tolist(), h_std[:, 0].tolist()
-    any_l, ivs_l = any_iv.tolist(), iv_stages.tolist()
     nan = float("nan")
-    for i, policy in enumerate(block.policies):
-        if wanted is not None and policy not in wanted:
-            continue
-        ni = int(round(n[i]))
-        yield CellSummary(
-            task=block.task.slug, policy=policy, n=ni, stage_means=tuple(means_l[i]),
-            stage_stds=tuple(stds_l[i]), hns=h_mean_l[i], hns_std=h_std_l[i],
-            hns_ci_low=nan, hns_ci_high=nan, hns_values=np.repeat(hists[i][0], hists[i][1].astype(np.int64)),
-            success={c: Rate(int(k), ni, a, z) for c, k, a, z in
-                     zip(names, k_cols[i], lo_cols[i], hi_cols[i], strict=True)},
-            interventions=int(any_l[i]), intervention_stages=int(ivs_l[i]),
-            hns_histogram=hists[i],
-        )
+    out = []
+    for i, (policy, t) in enumerate(chosen):
+        hist = (t.hns_values, t.hns_counts.astype(np.float64))
+        h_mean, h_std = float(hns_means[i]), _hist_sd(hist, t.n, float(hns_means[i]))
+        out.append(CellSummary(
+            task=task.slug, policy=policy, n=t.n, stage_means=tuple(means[i].tolist()),
+            stage_stds=tuple(stds[i].tolist()), hns=h_mean, hns_std=h_std,
+            hns_ci_low=nan, hns_ci_high=nan,
+            success={c: Rate(int(k_all[j, i]), t.n, float(lo_all[j, i]), float(hi_all[j, i]))
+                     for j, c in enumerate(names)},
+            interventions=t.interventions, intervention_stages=t.intervention_stages,
+            hns_histogram=hist,
+        ))
+    return out
 
 
-def _weighted_moments(x: np.ndarray, w: np.ndarray, starts: np.ndarray, n: np.ndarray):
-    """Per-run weighted means and sample SDs (n − 1; NaN for one trial) of the columns of x."""
-    means = np.add.reduceat(x * w[:, None], starts, axis=0) / n[:, None]
-    dev = x - np.repeat(means, np.diff(np.append(starts, len(x))), axis=0)
-    ss = np.add.reduceat(dev * dev * w[:, None], starts, axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        stds = np.sqrt(ss / (n[:, None] - 1))
-    stds[n < 2] = np.nan
-    return means, stds
-
-
-def _hns_histograms(block: TaskScores) -> list[Histogram]:
-    """Each policy's HNS as distinct values with counts (one sort over the whole task)."""
-    keys = np.stack([block.policy_codes.astype(np.float64), block.hns])
-    order = np.lexsort(keys[::-1])
-    codes, values, w = block.policy_codes[order], block.hns[order], block.weights[order]
-    new = np.ones(len(values), dtype=bool)
-    new[1:] = (codes[1:] != codes[:-1]) | (values[1:] != values[:-1])
-    starts = np.flatnonzero(new)
-    counts = np.add.reduceat(w, starts) if len(starts) else np.array([])
-    cut = np.searchsorted(codes[starts], np.arange(len(block.policies) + 1))
-    return [(values[starts][a:z], counts[a:z]) for a, z in zip(cut[:-1], cut[1:], strict=True)]
+def _hist_sd(hist: Histogram, n: int, mean: float) -> float:
+    """Sample SD (n − 1; NaN for one trial) of a histogram of n trials around ``mean``."""
+    v, c = hist
+    if n < 2:
+        return float("nan")
+    return float(np.sqrt(((v - mean) ** 2) @ c / (n - 1)))
 
 
 def _num(x: float) -> float | None:
@@ -207,28 +211,23 @@ def _num(x: float) -> float | None:
     return None if np.isnan(x) else x
 
 
-def stage_funnel(trials: TrialSet, task: str) -> pd.DataFrame:
+def stage_funnel(trials, task: str) -> pd.DataFrame:
     """Share of each policy's trials of ``task`` that reached each stage.
 
     A trial reached stage i when its effective score there is ≥ 1; ``share = k / n`` with k
-    such trials of the policy's n. Columns: ``policy``, ``stage`` (1-based), ``name``,
-    ``share``, ``k``, ``n`` (whole numbers); empty when the task has no trials.
+    such trials of the policy's n, read from the stage's score counts (``trials`` is a
+    TrialSet or a TallySet). Columns: ``policy``, ``stage`` (1-based), ``name``, ``share``,
+    ``k``, ``n`` (whole numbers); empty when the task has no trials.
     """
     columns = ["policy", "stage", "name", "share", "k", "n"]
     if task not in trials.blocks:
         return pd.DataFrame(columns=columns)
-    per_trial = trial_results(trials)
-    per_trial = per_trial[per_trial["task"] == task]
-    stages = trials.benchmark.task(task).stages
-    reached = per_trial[[f"s{i + 1}" for i in range(len(stages))]].ge(1)
-    reached = reached.mul(per_trial["count"], axis=0)  # a row may stand for several trials
-    reached.columns = range(1, len(stages) + 1)
-    k = reached.groupby(per_trial["policy"], sort=False).sum()
-    n = per_trial.groupby("policy", sort=False)["count"].sum()
-    long = k.stack().rename("k").reset_index()
-    long.columns = ["policy", "stage", "k"]
-    long["k"] = long["k"].astype(int)
-    long["n"] = long["policy"].map(n).astype(int)
-    long["share"] = long["k"] / long["n"]
-    long["name"] = long["stage"].map(lambda i: stages[i - 1].name)
-    return long[columns]
+    tt = trials.tallies(task)
+    stages = tt.task.stages
+    rows = []
+    for policy, t in zip(tt.policies, tt.cells, strict=True):
+        reached = t.stage_counts[:, 1:].sum(axis=1)
+        for i, s in enumerate(stages):
+            rows.append({"policy": policy, "stage": i + 1, "name": s.name,
+                         "share": int(reached[i]) / t.n, "k": int(reached[i]), "n": t.n})
+    return pd.DataFrame(rows, columns=columns)

@@ -358,14 +358,12 @@ def _combine(fps: dict[str, str]) -> str:
     return hashlib.sha256("".join(f"{k}={v};" for k, v in sorted(fps.items())).encode()).hexdigest()
 
 
-def _cells_hash(trials: TrialSet, cells: list[CellSummary]) -> str:
-    """sha256 of the outcome counts behind the table's cells (other tasks/policies do not
-    change it; trial numbers do not either, so trials and their counts hash alike)."""
+def _cells_hash(trials, cells: list[CellSummary]) -> str:
+    """sha256 of the tallies behind the table's cells (other tasks/policies do not change it;
+    trials, their outcome counts and stored tallies hash alike: the hash names exactly the
+    counts the numbers come from)."""
     h = hashlib.sha256()
     for task, policy in sorted({(c.task, c.policy) for c in cells}):
-        b = trials.blocks[task].outcomes
-        s = b.policy_slice(policy)
         h.update(f"{task}\x1f{policy}\x1e".encode())
-        for arr, dtype in ((b.raw[s], "i1"), (b.intervention[s], "?"), (b.count[s], "<i8")):
-            h.update(np.ascontiguousarray(arr, dtype=dtype).tobytes())
+        h.update(trials.tallies(task).cell(policy).digest())
     return h.hexdigest()

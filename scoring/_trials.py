@@ -153,6 +153,16 @@ class TrialSet:
             raise TrialDataError([Problem(None, "task", f"no trials for task '{task}'")])
         return self.blocks[task]
 
+    def tallies(self, task: str):  # noqa: ANN201 (TaskTallies: imported lazily, no cycle)
+        """The cell tallies of one task (computed once; see :mod:`scoring._tally`)."""
+        from ._tally import TaskTallies, tally_block  # noqa: PLC0415
+
+        cache = self.__dict__.setdefault("_tallies", {})
+        if task not in cache:
+            b = self.block(task)
+            cache[task] = TaskTallies(b.task, b.policies, tuple(tally_block(b)))
+        return cache[task]
+
     def to_frame(self) -> pd.DataFrame:
         """The tidy rows, sorted by task (benchmark order), policy, trial and stage."""
         return self._frame.copy()
