@@ -79,10 +79,12 @@ def db_upgrade() -> None:
 
 
 def db_check_counts(
-    repair: Annotated[bool, typer.Option("--repair", help="Rewrite the counts from the trials.")] = False,
+    repair: Annotated[bool, typer.Option(
+        "--repair", help="Rewrite the counts and tallies from the trials.")] = False,
 ) -> None:
-    """Recount outcomes from the trials and compare with the stored counts (exit 1 on a difference)."""
-    from app.services import outcomes
+    """Recount outcomes from the trials and recompute the campaign tallies from the counts;
+    compare both with what is stored (exit 1 on a difference)."""
+    from app.services import outcomes, tallies
 
     settings = get_settings()
     with _session(settings) as session:
@@ -90,12 +92,18 @@ def db_check_counts(
         for d in diffs[:50]:
             typer.echo(f"campaign {d['campaign_id']} outcome {d['outcome']}: stored {d['stored']}, "
                        f"trials {d['trials']}")
-        if diffs and repair:
+        tally_diffs = [] if diffs else tallies.differences(session)
+        for d in tally_diffs[:50]:
+            typer.echo(f"campaign {d['campaign_id']} tally ({d['reason']}): stored n "
+                       f"{d['stored_n']}, trials {d['trials']}")
+        found = len(diffs) + len(tally_diffs)
+        if found and repair:
             outcomes.repair(session)
-            typer.echo(f"rebuilt the outcome counts ({len(diffs)} difference(s) repaired)")
+            typer.echo(f"rebuilt the outcome counts and tallies ({found} difference(s) repaired)")
             return
-        typer.echo(f"{len(diffs)} difference(s) between the outcome counts and the trials")
-    if diffs:
+        typer.echo(f"{len(diffs)} difference(s) between the outcome counts and the trials, "
+                   f"{len(tally_diffs)} between the campaign tallies and the counts")
+    if found:
         raise typer.Exit(code=1)
 
 

@@ -41,7 +41,7 @@ from sqlmodel import Session
 from app.db import create_db_engine
 from app.migrate import upgrade
 from app.models import Role
-from app.services import outcomes, seed, users
+from app.services import outcomes, seed, tallies, users
 from app.settings import Settings
 
 warnings.filterwarnings("ignore", category=DeprecationWarning)
@@ -138,6 +138,7 @@ def generate_in_sql(engine, n_trials: int, policies: list[str]) -> None:
                     "WHERE tr.campaign_id = :c"), {"k": STAGES[task], "c": cid})
     with Session(engine) as db:  # trials written behind the service's back: count them once
         outcomes.rebuild(db)
+        tallies.rebuild(db)
         db.commit()
 
 

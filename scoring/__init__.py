@@ -55,7 +55,6 @@ from ._stats import (
     sample_size,
     wilson_interval,
 )
-from ._tally import CellTally, TallySet, TaskTallies, outcome_tally, tally_block, tally_rows
 from ._tables import (
     Table,
     ablation,
@@ -64,6 +63,7 @@ from ._tables import (
     success_matrix,
     task_detail,
 )
+from ._tally import CellTally, TallySet, TaskTallies, outcome_tally, tally_block, tally_rows
 from ._trials import TaskScores, TrialSet, read_trials_csv
 
 __all__ = [

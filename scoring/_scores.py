@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 
 from ._histogram import Histogram
-from ._stats import BETTING, CLOPPER_PEARSON, CONFIDENCE, clopper_pearson_interval, mean_interval
 from ._rubric import MAX_SCORE
+from ._stats import BETTING, CLOPPER_PEARSON, CONFIDENCE, clopper_pearson_interval, mean_interval
 from ._tally import LEVELS, TaskTallies
 from ._trials import TrialSet
 

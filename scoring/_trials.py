@@ -328,6 +328,9 @@ def _integers(col: pd.Series, p: _Problems, field: str, *, low: int, high: int, 
     if pd.api.types.is_integer_dtype(col.dtype) and not pd.api.types.is_bool_dtype(col.dtype):
         values = col.to_numpy(dtype=np.int64)
         bad = (values < low) | (values > high)
+    elif (plain := _plain_integers(col)) is not None:
+        values = plain
+        bad = (values < low) | (values > high)
     else:
         text = col.astype(str).str.strip()
         num = pd.to_numeric(text, errors="coerce")
@@ -338,6 +341,15 @@ def _integers(col: pd.Series, p: _Problems, field: str, *, low: int, high: int, 
         values = np.where(bad, 0, np.nan_to_num(values_f)).astype(np.int64)
     p.add_rows(bad, field, lambda i: f"{col.iloc[i]!r} is not {what}")
     return values
+
+
+def _plain_integers(col: pd.Series) -> np.ndarray | None:
+    """A text column of integers as int64 in one numpy pass, or None when any value is not
+    one (then the careful path reads it and names the bad rows)."""
+    try:
+        return col.astype(np.int64).to_numpy(np.int64)
+    except (ValueError, TypeError, OverflowError):
+        return None
 
 
 def _booleans(col: pd.Series, p: _Problems) -> np.ndarray:

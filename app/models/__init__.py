@@ -15,7 +15,7 @@ from app.models.evaluation import (
     JobPublic,
 )
 from app.models.history import HistoryEntry, HistoryPublic, ImportBatch
-from app.models.outcome import OutcomeCount
+from app.models.outcome import CampaignTally, OutcomeCount
 from app.models.policy import (
     Checkpoint,
     CheckpointCreate,
@@ -64,6 +64,7 @@ from app.models.user import (
 
 __all__ = [
     "OutcomeCount",
+    "CampaignTally",
     "AliasUpdate", "CheckpointArtifact", "CheckpointFilePublic", "CheckpointRegister", "Dataset",
     "DatasetPublic", "DatasetRegister", "EvaluationCreate", "Job", "JobPublic",
     "ApiToken", "ApiTokenCreate", "ApiTokenCreated", "ApiTokenPublic", "Benchmark",

@@ -102,6 +102,16 @@ def benchmark_document(session: Session, benchmark: Benchmark) -> dict[str, Any]
     }
 
 
+def rubric_key(session: Session, bench: Benchmark) -> tuple:
+    """What the scoring benchmark depends on: the versions of the benchmark and of its active
+    tasks and policies (every edit of a rubric or policy bumps one; trials do not)."""
+    tasks = session.execute(select(Task.id, Task.version).where(
+        Task.benchmark_id == bench.id, Task.deleted_at.is_(None)).order_by(Task.id)).all()
+    policies = session.execute(select(Policy.id, Policy.version).where(
+        Policy.benchmark_id == bench.id, Policy.deleted_at.is_(None)).order_by(Policy.id)).all()
+    return bench.id, bench.version, tuple(map(tuple, tasks)), tuple(map(tuple, policies))
+
+
 def scoring_benchmark(
     session: Session, *, benchmark_id: int, cache: ResultCache | None = None,
 ) -> tuple[scoring.Benchmark, int]:
@@ -109,7 +119,7 @@ def scoring_benchmark(
     bench = session.get(Benchmark, benchmark_id, populate_existing=True)
     if bench is None or bench.deleted_at is not None:
         raise NotFound(f"no benchmark with id {benchmark_id}")
-    key = ("rubric", benchmark_id, bench.data_version)
+    key = ("rubric", *rubric_key(session, bench))
     hit = cache.get(key) if cache is not None else None
     if hit is not None:
         return hit, bench.data_version

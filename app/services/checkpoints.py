@@ -108,12 +108,11 @@ def linked_results(session: Session, *, checkpoint_id: int, viewer: User | None,
 def _scored(session: Session, task: Task, campaign_ids: list[int], policy_id: int,
             cache: ResultCache | None) -> tuple[dict[str, Any] | None, dict[str, Any]]:
     """The leaderboard row of the checkpoint's policy over the linked campaigns' trials."""
-    frame = results.count_frame(session, benchmark_id=task.benchmark_id, task_ids=[task.id],
-                                policy_ids=[policy_id], campaign_ids=campaign_ids)
-    if not len(frame):
+    trials, _, _ = results.load_tallies(session, benchmark_id=task.benchmark_id,
+                                        task_ids=[task.id], policy_ids=[policy_id],
+                                        campaign_ids=campaign_ids, cache=cache)
+    if trials is None:
         return None, {}
-    bench, _ = scoring_benchmark(session, benchmark_id=task.benchmark_id, cache=cache)
-    trials = scoring.TrialSet.from_frame(frame, bench, source="database")
     table = scoring.leaderboard(trials, task=task.slug)
     return (table.rows[0] if table.rows else None), dict(table.meta)
 

@@ -26,16 +26,14 @@ from sqlmodel import Session
 
 import scoring
 from app.errors import Conflict, Forbidden, InvalidData
-from app.models import Benchmark, Campaign, ImportBatch, Policy, StageScore, Task, Trial, User
-from app.models._types import SLUG_RE, check_name, utcnow
+from app.models import Benchmark, Campaign, ImportBatch, Policy, Task, Trial, User
+from app.models._types import MAX_ID, SLUG_RE, check_name, utcnow
 from app.services import campaigns, outcomes
 from app.services._base import commit, lock_benchmark, unit_of_work
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
 from app.services.benchmarks import default_benchmark
 from app.services.results import trial_frame
-
-_CHUNK = 5_000
 
 
 @dataclass
@@ -217,13 +215,17 @@ _CONTROL_IN_TEXT = r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f\ud800-\udfff]"
 
 
 def _check_texts(frame: pd.DataFrame) -> None:
-    """Graders are single-line names; notes may not hold control characters either."""
+    """Graders are single-line names; notes may not hold control characters either (each
+    distinct text is checked once)."""
     problems = []
     for column, pattern, longest in (("grader", _CONTROL, 200), ("notes", _CONTROL_IN_TEXT,
                                                                  20_000)):
-        values = frame[column].astype(str)
-        bad = values.str.contains(pattern, regex=True) | (values.str.len() > longest)
-        for i in np.flatnonzero(bad.to_numpy())[:20]:
+        codes, distinct = pd.factorize(frame[column].astype(str), use_na_sentinel=False)
+        texts = pd.Series(distinct, dtype=object)
+        bad_text = (texts.str.contains(pattern, regex=True) | (texts.str.len() > longest)).to_numpy()
+        if not bad_text.any():
+            continue
+        for i in np.flatnonzero(bad_text[codes])[:20]:
             row = frame.iloc[int(i)]
             problems.append({"line": None, "field": column, "message": (
                 f"{column} of trial {row['trial']} of '{row['policy']}' on '{row['task']}', "
@@ -316,35 +318,62 @@ def _target_campaigns(session: Session, frame: pd.DataFrame, task_ids: dict[str,
 
 def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
             batch: ImportBatch, actor: User | None) -> tuple[int, int]:
-    """Insert trials then their scores with executemany; returns (trials, stage scores)."""
+    """Insert trials then their scores through the driver (executemany on SQLite, COPY on
+    PostgreSQL), in the service's transaction; returns (trials, stage scores).
+
+    Timestamps go through the column's own bind processor, so rows are stored exactly as
+    single-trial writes store them.
+    """
     keys = ["task", "policy", "trial"]
-    first = frame.drop_duplicates(keys)  # rows are sorted by task, policy, trial, stage
-    now = utcnow()
-    actor_id = actor.id if actor else None
-    trial_rows = [
-        {"campaign_id": campaigns[(t, p)], "index": int(n), "grader": str(g)[:200],
-         "import_id": batch.id, "created_by_id": actor_id, "created_at": now, "updated_at": now,
-         "version": 1, "initial_condition": "", "station": "", "video_url": "", "notes": ""}
-        for t, p, n, g in zip(first["task"], first["policy"], first["trial"], first["grader"],
-                              strict=True)
-    ]
+    sizes = frame.groupby(keys, sort=False).size().to_numpy()  # rows sorted by task, policy, …
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    first = frame.iloc[starts]
     conn = session.connection()
-    for i in range(0, len(trial_rows), _CHUNK):
-        conn.execute(Trial.__table__.insert(), trial_rows[i:i + _CHUNK])
-    stored = pd.DataFrame(conn.execute(
-        select(Trial.campaign_id, Trial.index, Trial.id).where(Trial.import_id == batch.id)
-    ).all(), columns=["campaign_id", "index", "id"]).set_index(["campaign_id", "index"])["id"]
-    wanted = pd.MultiIndex.from_arrays(
-        [[r["campaign_id"] for r in trial_rows], [r["index"] for r in trial_rows]])
-    ids = stored.reindex(wanted).to_numpy(np.int64)
-    trial_id = np.repeat(np.asarray(ids, dtype=np.int64),
-                         frame.groupby(keys, sort=False).size().to_numpy())
-    scores = [
-        {"trial_id": int(tid), "stage": int(st), "score": int(sc), "intervention": bool(iv),
-         "rationale": str(nt)}
-        for tid, st, sc, iv, nt in zip(trial_id, frame["stage"], frame["score"],
-                                       frame["intervention"], frame["notes"], strict=True)
-    ]
-    for i in range(0, len(scores), _CHUNK * 5):
-        conn.execute(StageScore.__table__.insert(), scores[i:i + _CHUNK * 5])
-    return len(ids), len(scores)
+    dialect = conn.dialect
+    stamp = Trial.__table__.c.created_at.type.bind_processor(dialect)
+    now = stamp(utcnow()) if stamp else utcnow()
+    pg = dialect.name == "postgresql"
+    if not pg:
+        now = now.isoformat(" ")  # what sqlite3's datetime adapter writes, once, not per row
+    actor_id = actor.id if actor else None
+    camp = np.array([campaigns[(t, p)] for t, p in zip(first["task"], first["policy"], strict=True)],
+                    dtype=np.int64)
+    index = first["trial"].to_numpy(np.int64)
+    graders = [g[:200] for g in first["grader"].astype(str).tolist()]
+    columns = ('campaign_id, "index", grader, import_id, created_by_id, created_at, updated_at, '
+               "version, initial_condition, station, video_url, notes")
+    cursor = conn.connection.driver_connection.cursor()
+    try:
+        cursor.execute("SELECT COALESCE(MAX(id), 0) FROM trial")
+        before = int(cursor.fetchone()[0])  # new ids are larger: read them back by range
+        if pg:
+            with cursor.copy(f"COPY trial ({columns}) FROM STDIN") as copy:
+                for c, i, g in zip(camp.tolist(), index.tolist(), graders, strict=True):
+                    copy.write_row((c, i, g, batch.id, actor_id, now, now, 1, "", "", "", ""))
+        else:
+            cursor.executemany(
+                f"INSERT INTO trial ({columns}) VALUES (?, ?, ?, {int(batch.id)}, ?, ?, ?, 1, "
+                "'', '', '', '')",
+                [(c, i, g, actor_id, now, now)
+                 for c, i, g in zip(camp.tolist(), index.tolist(), graders, strict=True)])
+        cursor.execute('SELECT campaign_id, "index", id FROM trial WHERE id > '
+                       f"{before} AND import_id = {int(batch.id)}")
+        got = np.array(cursor.fetchall(), dtype=np.int64).reshape(-1, 3)
+        order = np.lexsort((got[:, 1], got[:, 0]))
+        stored_keys = got[order, 0] * (MAX_ID + 1) + got[order, 1]
+        ids = got[order, 2][np.searchsorted(stored_keys, camp * (MAX_ID + 1) + index)]
+        rows = zip(np.repeat(ids, sizes).tolist(), frame["stage"].to_numpy(np.int64).tolist(),
+                   frame["score"].to_numpy(np.int64).tolist(),
+                   frame["intervention"].to_numpy(bool).tolist(),
+                   frame["notes"].astype(str).tolist(), strict=True)
+        if pg:
+            with cursor.copy("COPY stage_score (trial_id, stage, score, intervention, rationale) "
+                             "FROM STDIN") as copy:
+                for row in rows:
+                    copy.write_row(row)
+        else:
+            cursor.executemany("INSERT INTO stage_score (trial_id, stage, score, intervention, "
+                               "rationale) VALUES (?, ?, ?, ?, ?)", rows)
+    finally:
+        cursor.close()
+    return len(ids), int(sizes.sum())

@@ -19,6 +19,7 @@ from sqlalchemy import delete, text
 from sqlmodel import Session, select
 
 from app.models import OutcomeCount, StageScore, Trial
+from app.services import tallies
 from app.services._base import commit
 
 
@@ -29,8 +30,17 @@ def outcome_key(scores: Iterable[tuple[int, bool]]) -> str:
 
 
 def add(session: Session, changes: dict[tuple[int, str], int]) -> None:
-    """Add ``delta`` to the count of each (campaign, outcome); counts that reach 0 are removed."""
+    """Add ``delta`` to the count of each (campaign, outcome), counts that reach 0 removed,
+    and the same change to the campaigns' tallies (``app.services.tallies``)."""
     changes = {k: d for k, d in changes.items() if d}
+    if not changes:
+        return
+    _add_counts(session, changes)
+    tallies.apply(session, changes)
+
+
+def _add_counts(session: Session, changes: dict[tuple[int, str], int]) -> None:
+    """The outcome counts part of :func:`add` (the tallies untouched)."""
     if not changes:
         return
     rows = [{"c": c, "o": o, "d": d} for (c, o), d in changes.items()]
@@ -50,16 +60,27 @@ def trial_outcome(session: Session, trial_id: int) -> str:
 
 
 def frame_outcomes(frame: pd.DataFrame, campaigns: dict[tuple, int]) -> dict[tuple[int, str], int]:
-    """Counts by (campaign, outcome) of a tidy frame sorted by task, policy, trial and stage."""
-    keys = ["task", "policy", "trial"]
-    sizes = frame.groupby(keys, sort=False).size().to_numpy()
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    score = frame["score"].astype(int).astype(str).to_numpy()
-    iv = np.where(frame["intervention"].to_numpy(bool), "1", "0")
-    first = frame.iloc[starts]
+    """Counts by (campaign, outcome) of a tidy frame sorted by task, policy, trial and stage.
+
+    Every trial of a task has one row per stage, so a task's rows reshape to (trials, stages)
+    and each trial's outcome text is one row of bytes.
+    """
     out: Counter = Counter()
-    for t, p, a, n in zip(first["task"], first["policy"], starts, sizes, strict=True):
-        out[(campaigns[(t, p)], "".join(score[a:a + n]) + "/" + "".join(iv[a:a + n]))] += 1
+    keys = ["task", "policy", "trial"]
+    for _, rows in frame.groupby("task", sort=False):
+        sizes = rows.groupby(keys, sort=False).size().to_numpy()
+        k = int(sizes[0])
+        score = (rows["score"].to_numpy(np.int64) + 48).astype(np.uint8).reshape(-1, k)
+        iv = np.where(rows["intervention"].to_numpy(bool), 49, 48).astype(np.uint8).reshape(-1, k)
+        slash = np.full((len(score), 1), 47, np.uint8)
+        text = np.ascontiguousarray(np.concatenate([score, slash, iv], axis=1))
+        keys_text = text.view(f"S{2 * k + 1}").ravel().astype(str)
+        first = rows.iloc[::k]
+        camp = [campaigns[(t, p)] for t, p in zip(first["task"], first["policy"], strict=True)]
+        counted = pd.Series(1, index=pd.MultiIndex.from_arrays([camp, keys_text])).groupby(
+            level=[0, 1]).sum()
+        for (c, o), n in counted.items():
+            out[(int(c), str(o))] += int(n)
     return dict(out)
 
 
@@ -101,18 +122,20 @@ def differences(session: Session) -> list[dict]:
 
 
 def repair(session: Session) -> int:
-    """Rewrite every count from the trials and commit; returns the rows written."""
+    """Rewrite every count and tally from the trials and commit; returns the rows written."""
     written = rebuild(session)
+    tallies.rebuild(session)
     commit(session)
     return written
 
 
 def rebuild(session: Session, campaign_ids: Sequence[int] | None = None) -> int:
-    """Rewrite the counts from the trials (the caller commits); returns the rows written."""
+    """Rewrite the counts from the trials (the caller commits; the tallies are the caller's
+    to rebuild with ``tallies.rebuild``); returns the rows written."""
     stmt = delete(OutcomeCount)
     if campaign_ids is not None:
         stmt = stmt.where(OutcomeCount.campaign_id.in_(list(campaign_ids)))
     session.execute(stmt)
     counts = recount(session, campaign_ids)
-    add(session, counts)
+    _add_counts(session, counts)
     return len(counts)

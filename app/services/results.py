@@ -1,8 +1,10 @@
 """Numbers from stored trials: leaderboards and paper tables, computed by the scoring library.
 
-Trial scores are read with one lean SELECT of integers into a DataFrame (no ORM objects) and
-handed to ``scoring.TrialSet.from_frame``; results are cached per benchmark data version,
-which every write bumps (see ``_base.lock_benchmark``), so a repeated request costs a lookup.
+Numbers are computed from each campaign's stored tally (``app.services.tallies``: a few
+hundred counts per campaign, kept current by every trial write), summed per (task, policy)
+into a ``scoring.TallySet``; trials are read only to export them. Results are cached per
+data version, which every write bumps (see ``_base.lock_benchmark``), so a repeated request
+costs a lookup and the first request after a write costs one row per campaign.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from sqlmodel import Session, select
 import scoring
 from app.errors import Forbidden, InvalidData
 from app.models import Benchmark, Campaign, Policy, Stage, Task, Trial, User
-from app.services import campaigns
+from app.services import campaigns, tallies
 from app.services import policies as policies_service
 from app.services import tasks as tasks_service
 from app.services._cache import ResultCache
@@ -91,60 +93,53 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
     return out
 
 
-_COUNTS_SQL = """
-SELECT c.task_id, c.policy_id, o.outcome, SUM(o.n)
-FROM outcome_count o
-JOIN campaign c ON c.id = o.campaign_id
+_TALLIES_SQL = """
+SELECT c.id, c.task_id, c.policy_id, ct.fingerprint, ct.tally
+FROM campaign c
 JOIN task t ON t.id = c.task_id
 JOIN policy p ON p.id = c.policy_id
+LEFT JOIN campaign_tally ct ON ct.campaign_id = c.id
 WHERE t.benchmark_id = {benchmark_id} AND c.deleted_at IS NULL AND t.deleted_at IS NULL
   AND p.deleted_at IS NULL{where}
-GROUP BY c.task_id, c.policy_id, o.outcome
-ORDER BY c.task_id, c.policy_id, o.outcome
 """
 
 
-def count_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
-                policy_ids: Sequence[int] | None = None,
-                campaign_ids: Sequence[int] | None = None) -> pd.DataFrame:
-    """The tidy frame of outcome counts: one trial row per distinct outcome of each (task,
-    policy), with ``count``; ``trial`` numbers the outcomes, not real trials."""
+def load_tallies(
+    session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
+    policy_ids: Sequence[int] | None = None, campaign_ids: Sequence[int] | None = None,
+    cache: ResultCache | None = None,
+) -> tuple[scoring.TallySet | None, int, bool]:
+    """The stored trials as a ``scoring.TallySet`` (None if there are none), the data version it
+    reflects, and whether that version held while reading (only then is it cacheable).
+
+    One row per live campaign of the chosen tasks, policies and campaigns (its tally, see
+    ``app.services.tallies``), summed per (task, policy): the cost follows the number of
+    campaigns, not of trials. Never reads a trial.
+    """
+    bench, _ = scoring_benchmark(session, benchmark_id=benchmark_id, cache=cache)
+    version = _version(session, benchmark_id)
     where = f" AND c.task_id IN ({_ints(task_ids)})" if task_ids is not None else ""
     if policy_ids is not None:
         where += f" AND c.policy_id IN ({_ints(policy_ids)})"
     if campaign_ids is not None:
         where += f" AND c.id IN ({_ints(campaign_ids)})"
     rows = session.connection().exec_driver_sql(
-        _COUNTS_SQL.format(benchmark_id=int(benchmark_id), where=where)).all()
-    columns = ["task", "policy", "trial", "stage", "score", "intervention", "count"]
-    if not rows:
-        return pd.DataFrame({c: [] for c in columns})
+        _TALLIES_SQL.format(benchmark_id=int(benchmark_id), where=where)).all()
+    by_campaign = tallies.read(session, [(cid, tid, fp, body) for cid, tid, _, fp, body in rows])
     tasks = dict(session.execute(select(Task.id, Task.slug)).all())
     policies = dict(session.execute(select(Policy.id, Policy.name)).all())
-    task_id, policy_id, outcome, n = zip(*rows, strict=True)  # columns: no Row objects in pandas
-    df = pd.DataFrame({"task_id": np.array(task_id, dtype=np.int64),
-                       "policy_id": np.array(policy_id, dtype=np.int64),
-                       "outcome": np.array(outcome, dtype=object), "n": np.array(n, dtype=np.int64)})
-    parts = [_expand(group, tasks, policies) for _, group in df.groupby("task_id", sort=False)]
-    return pd.concat(parts, ignore_index=True)[columns]
-
-
-def _expand(group: pd.DataFrame, tasks: dict, policies: dict) -> pd.DataFrame:
-    """One task's outcomes ("32/01") as stage rows: the digits decoded in one numpy pass."""
-    text = group["outcome"].to_numpy(dtype=str)
-    k = len(text[0]) // 2
-    chars = np.frombuffer("".join(text).encode("ascii"), dtype=np.uint8).reshape(len(text), -1)
-    if chars.shape[1] != 2 * k + 1:
-        raise InvalidData("stored outcome counts disagree on the number of stages; run "
-                          "'vitaceval db check-counts --repair'", code="bad_outcome_counts")
-    trial = group.groupby("policy_id", sort=False).cumcount().to_numpy() + 1
-    return pd.DataFrame({
-        "task": tasks[int(group["task_id"].iloc[0])],
-        "policy": np.repeat(group["policy_id"].map(policies).to_numpy(dtype=object), k),
-        "trial": np.repeat(trial, k), "stage": np.tile(np.arange(1, k + 1), len(text)),
-        "score": (chars[:, :k] - 48).ravel().astype(np.int64),
-        "intervention": (chars[:, k + 1:] == 49).ravel(),
-        "count": np.repeat(group["n"].to_numpy(dtype=np.int64), k)})
+    cells: dict[str, dict[str, scoring.CellTally]] = {}
+    for cid, tid, pid, _, _ in rows:
+        tally = by_campaign[cid]
+        if tally.n == 0:
+            continue
+        cell = cells.setdefault(tasks[tid], {})
+        name = policies[pid]
+        cell[name] = cell[name] + tally if name in cell else tally
+    after = _version(session, benchmark_id)
+    if not cells:
+        return None, version, after == version
+    return scoring.TallySet(bench, cells), version, after == version
 
 
 def _int_matrix(session: Session, sql: str, width: int) -> np.ndarray:
@@ -177,20 +172,6 @@ def _trial_numbers(keys: np.ndarray) -> np.ndarray:
             + df["campaign_id"].map(camp["offset"]).to_numpy(np.int64))
 
 
-def load_trials(
-    session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
-    cache: ResultCache | None = None,
-) -> tuple[scoring.TrialSet | None, int, bool]:
-    """The stored trials as a validated TrialSet of outcome counts (None if there are none),
-    the data version it reflects, and whether that version held while reading (only then
-    is it cacheable). Reads ``outcome_count`` (see ``app.services.outcomes``), not trials."""
-    bench, version = scoring_benchmark(session, benchmark_id=benchmark_id, cache=cache)
-    frame = count_frame(session, benchmark_id=benchmark_id, task_ids=task_ids)
-    after = _version(session, benchmark_id)
-    trials = scoring.TrialSet.from_frame(frame, bench, source="database") if len(frame) else None
-    return trials, version, after == version
-
-
 def leaderboard_body(
     session: Session, *, task: str, criterion: str | None = None, seed: int = 0,
     cache: ResultCache | None = None, viewer: User | None,
@@ -206,8 +187,8 @@ def leaderboard_body(
     key = ("leaderboard", row.id, version, criterion, seed)
 
     def compute() -> tuple[dict[str, Any], bool]:
-        trials, _, _ = load_trials(session, benchmark_id=row.benchmark_id, task_ids=[row.id],
-                                   cache=cache)
+        trials, _, _ = load_tallies(session, benchmark_id=row.benchmark_id, task_ids=[row.id],
+                                    cache=cache)
         v = _task_version(session, row.id)
         if trials is None or task not in trials.blocks:
             body = {"task": task, "criterion": criterion, "rows": [],
@@ -255,8 +236,8 @@ def _table_parts(
            tuple(policies or ()), reference, criterion, seed, visible)
 
     def build() -> tuple[scoring.Table, bool]:
-        trials, v, stable = load_trials(session, benchmark_id=benchmark_id, task_ids=visible,
-                                        cache=cache)
+        trials, v, stable = load_tallies(session, benchmark_id=benchmark_id, task_ids=visible,
+                                         cache=cache)
         if trials is None:
             raise InvalidData("there are no trials yet; record or import some first",
                               code="no_trials")
@@ -313,11 +294,11 @@ def _visible_tasks(
     return tuple(sorted(seen.visible_tasks(ids.values()))), shown or None
 
 
-def _check_policies(trials: scoring.TrialSet, policies: Sequence[str] | None) -> None:
+def _check_policies(trials: scoring.TallySet, policies: Sequence[str] | None) -> None:
     if not policies:
         return
     known = {p.name for p in trials.benchmark.policies}
-    for block in trials:
+    for block in trials.blocks.values():
         known.update(block.policies)
     unknown = [p for p in policies if p not in known]
     if unknown:
@@ -405,8 +386,8 @@ def stage_funnel(session: Session, *, task: str, cache: ResultCache | None,
     version = _version(session, row.benchmark_id)
 
     def compute() -> tuple[pd.DataFrame, bool]:
-        loaded, v, stable = load_trials(session, benchmark_id=row.benchmark_id,
-                                        task_ids=[row.id], cache=cache)
+        loaded, v, stable = load_tallies(session, benchmark_id=row.benchmark_id,
+                                         task_ids=[row.id], cache=cache)
         if loaded is None:
             return pd.DataFrame(columns=["policy", "stage", "name", "share", "k", "n"]), stable
         return scoring.stage_funnel(loaded, task), stable and v == version

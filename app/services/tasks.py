@@ -27,6 +27,7 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
+from app.services import tallies
 from app.services._base import check_version, commit, jsonable, lock_benchmark, record, unit_of_work
 from app.services._rubric import (
     criterion_rows,
@@ -115,6 +116,8 @@ def update_task(
         _apply(session, task, parsed, stages, criteria, penalties)
         task.version += 1
         task.updated_at = utcnow()
+        session.flush()
+        tallies.rebuild(session, task_ids=[task.id])  # the tallies follow the new rubric
         record(session, entity="task", entity_id=task.id, action="update", changes=changes,
                actor=actor, reason=data.reason)
     commit(session)

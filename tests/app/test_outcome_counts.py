@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
-
 import pandas as pd
 import pytest
 
 import scoring
-from app.services import outcomes, results, seed
+from app.services import outcomes, results, seed, tallies
 from app.services._rubric import scoring_benchmark
 
 API = "/api/v1"
@@ -21,6 +19,7 @@ def _scores(*values: int, intervention: bool = False) -> list[dict]:
 def _check(db) -> None:
     db.rollback()  # a fresh snapshot
     assert outcomes.differences(db) == []
+    assert tallies.differences(db) == []
 
 
 def test_create_edit_delete_keep_the_counts_exact(client, grader, campaign, db):
@@ -51,21 +50,20 @@ def test_create_edit_delete_keep_the_counts_exact(client, grader, campaign, db):
     assert row["n"] == 3 and row["success"]["success"]["k"] == 2
 
 
-def test_import_counts_and_results_from_counts_equal_results_from_trials(paper, db):
+def test_import_counts_and_results_from_tallies_equal_results_from_trials(paper, db):
     _check(db)
     bench_id = paper.id
-    by_count, _, _ = results.load_trials(db, benchmark_id=bench_id)
+    by_tally, _, _ = results.load_tallies(db, benchmark_id=bench_id)
     frame = results.trial_frame(db, benchmark_id=bench_id)
     bench, _ = scoring_benchmark(db, benchmark_id=bench_id)
     by_trial = scoring.TrialSet.from_frame(frame, bench)
-    assert len(by_count) == len(by_trial) == 350
-    assert len(by_count.to_frame()) < len(frame)
-    for name in ("success-matrix", "long-horizon", "ablation"):
-        a = json.loads(scoring.export(scoring.build_table(name, by_trial), "json"))
-        b = json.loads(scoring.export(scoring.build_table(name, by_count), "json"))
-        for ra, rb in zip(a["rows"], b["rows"], strict=True):
-            ra.pop("hns_values"), rb.pop("hns_values")
-            assert _same(ra, rb), ra["policy"]
+    assert len(by_tally) == len(by_trial) == 350
+    for name in ("success-matrix", "long-horizon", "ablation", "task-detail"):
+        opts = {"task": "make_hamburger"} if name == "task-detail" else {}
+        for fmt in ("json", "csv", "latex"):
+            a = scoring.export(scoring.build_table(name, by_trial, **opts), fmt)
+            b = scoring.export(scoring.build_table(name, by_tally, **opts), fmt)
+            assert a == b, (name, fmt)  # bit for bit, the data hash in the stamp included
 
 
 def _same(a, b) -> bool:
@@ -94,3 +92,46 @@ def test_a_second_import_adds_to_the_counts(db, rubric):
     seed.import_trials(db, csv_text=more.to_csv(index=False), source="b.csv", actor=None)
     _check(db)
     assert sum(outcomes.stored(db).values()) == 4
+
+
+def _board_from_trials(db, bench_id: int, task: str) -> list[tuple]:
+    """The leaderboard recomputed from the trials themselves (no counts, no tallies)."""
+    bench, _ = scoring_benchmark(db, benchmark_id=bench_id)
+    trials = scoring.TrialSet.from_frame(results.trial_frame(db, benchmark_id=bench_id), bench)
+    table = scoring.leaderboard(trials, task=task)
+    return [(r["policy"], r["n"], r["hns"], r["success"]["success"]["k"]) for r in table.rows]
+
+
+def _board(client, headers, task: str) -> list[tuple]:
+    body = client.get(f"{API}/tasks/{task}/leaderboard", headers=headers).json()
+    return [(r["policy"], r["n"], r["hns"], r["success"]["success"]["k"]) for r in body["rows"]]
+
+
+def test_a_rubric_edit_recomputes_the_tallies_in_its_transaction(client, admin, paper, db):
+    task = client.get(f"{API}/tasks/peg_insertion", headers=admin).json()
+    stages = [{"name": s["name"], "weight": w, "levels": s["levels"]}
+              for s, w in zip(task["stages"], (5, 1), strict=True)]
+    r = client.patch(f"{API}/tasks/peg_insertion", headers=admin, json={
+        "version": task["version"], "stages": stages, "reason": "grasp matters more",
+        "criteria": [{"name": "success", "min_scores": [3, 3]}]})
+    assert r.status_code == 200, r.text
+    _check(db)  # stored tallies carry the new fingerprint, nothing stale
+    stored = {fp for fp, in db.execute(tallies.select(tallies.CampaignTally.fingerprint)
+                                       .join(tallies.CampaignRow,
+                                             tallies.CampaignRow.id == tallies.CampaignTally.campaign_id)
+                                       .where(tallies.CampaignRow.task_id == task["id"]))}
+    assert stored == {r.json()["fingerprint"]}
+    assert _board(client, admin, "peg_insertion") == _board_from_trials(db, paper.id, "peg_insertion")
+
+
+def test_missing_or_stale_tallies_never_give_wrong_numbers(client, admin, paper, db):
+    want = _board_from_trials(db, paper.id, "cap_twist")
+    db.execute(tallies.delete(tallies.CampaignTally))  # as after a write behind the service's back
+    db.commit()
+    assert {d["reason"] for d in tallies.differences(db)} == {"missing"}
+    assert _board(client, admin, "cap_twist") == want  # recomputed from the counts, not stored
+    assert tallies.differences(db) != []  # a read never writes
+    tallies.rebuild(db)
+    db.commit()
+    _check(db)
+    assert _board(client, admin, "cap_twist") == want

@@ -139,3 +139,11 @@ def test_check_counts_finds_drift_and_repairs_it(cli, db):
     assert r.exit_code == 1 and "stored" in r.output
     assert cli("db", "check-counts", "--repair").exit_code == 0
     assert cli("db", "check-counts").exit_code == 0
+    db.execute(text("UPDATE campaign_tally SET tally = replace(tally, :a, :b) "
+                    "WHERE campaign_id = (SELECT MIN(campaign_id) FROM campaign_tally)"),
+               {"a": '"n":10,', "b": '"n":11,'})
+    db.commit()
+    r = cli("db", "check-counts")
+    assert r.exit_code == 1 and "tally (counts differ)" in r.output, r.output
+    assert cli("db", "check-counts", "--repair").exit_code == 0
+    assert cli("db", "check-counts").exit_code == 0

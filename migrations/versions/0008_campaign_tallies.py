@@ -1,0 +1,36 @@
+"""campaign tallies: each campaign's sufficient statistics, filled from the outcome counts
+
+Revision ID: 0008
+Revises: 0004
+Create Date: 2026-12-16 06:30:00
+"""
+
+from collections.abc import Sequence
+
+import sqlalchemy as sa
+from alembic import op
+
+revision: str = "0008"
+down_revision: str | None = "0004"
+branch_labels: str | Sequence[str] | None = None
+depends_on: str | Sequence[str] | None = None
+
+
+def upgrade() -> None:
+    op.create_table(
+        "campaign_tally",
+        sa.Column("campaign_id", sa.Integer(), sa.ForeignKey("campaign.id"), nullable=False),
+        sa.Column("fingerprint", sa.String(length=64), nullable=False),
+        sa.Column("n", sa.Integer(), nullable=False),
+        sa.Column("tally", sa.Text(), nullable=False),
+        sa.PrimaryKeyConstraint("campaign_id"),
+    )
+    from app.services.tallies import rebuild
+
+    with sa.orm.Session(bind=op.get_bind()) as session:
+        rebuild(session)
+        session.flush()
+
+
+def downgrade() -> None:
+    op.drop_table("campaign_tally")
