@@ -38,6 +38,13 @@ from ._registry import (
 )
 from ._rubric import MAX_SCORE, Benchmark, Criterion, Penalty, Policy, Stage, Task
 from ._scores import CellSummary, Rate, stage_funnel, summarize, trial_results
+from ._snapshots import (
+    cell_numbers,
+    combined_fingerprint,
+    compare_numbers,
+    compare_trials,
+    stamp_snapshot,
+)
 from ._stats import (
     PowerResult,
     bootstrap_diff_ci,
@@ -104,8 +111,12 @@ __all__ = [
     "bootstrap_diff_ci",
     "bootstrap_mean_ci",
     "build_table",
+    "cell_numbers",
     "clopper_pearson_interval",
+    "combined_fingerprint",
+    "compare_numbers",
     "compare_rates",
+    "compare_trials",
     "equivalence_pvalue",
     "exact_test_pvalue",
     "export",
@@ -128,6 +139,7 @@ __all__ = [
     "read_trials_csv",
     "sample_size",
     "stage_funnel",
+    "stamp_snapshot",
     "success_matrix",
     "summarize",
     "table_spec",

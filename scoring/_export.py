@@ -12,6 +12,7 @@ import pandas as pd
 
 from ._csvsafe import neutralise_formulas
 from ._errors import UnknownNameError
+from ._snapshots import snapshot_words
 from ._tables import Column, Table
 
 HIGHLIGHTS = ("bold", "paper", "none")
@@ -90,10 +91,12 @@ def caption_for(table: Table, opts: ExportOptions) -> str:
 
 
 def provenance_comment(table: Table) -> str:
-    """One line naming the table, rubric fingerprint and data hash."""
+    """One line naming the table, rubric fingerprint and data hash (and the snapshot, its
+    name and the sha256 of its trial CSV when the table comes from one)."""
     m = table.meta
     return (f"vitaceval table={table.name} benchmark={m['benchmark']} "
-            f"rubric=sha256:{m['rubric_fingerprint']} data=sha256:{m['data_hash']}")
+            f"rubric=sha256:{m['rubric_fingerprint']} data=sha256:{m['data_hash']}"
+            + snapshot_words(m))
 
 
 # --- formats ---------------------------------------------------------------------------------

@@ -27,6 +27,13 @@ from app.models.policy import (
     PolicyUpdate,
 )
 from app.models.session import UserSession, UserSessionPublic
+from app.models.snapshot import (
+    Snapshot,
+    SnapshotCampaign,
+    SnapshotCampaignPublic,
+    SnapshotCreate,
+    SnapshotPublic,
+)
 from app.models.task import (
     Criterion,
     CriterionIn,
@@ -75,4 +82,5 @@ __all__ = [
     "StageScoreBase", "StageScorePublic", "Task", "TaskCreate", "TaskPublic", "TaskUpdate",
     "Trial", "TrialCreate", "TrialPublic", "TrialUpdate", "User", "UserCreate", "UserPublic",
     "UserSession", "UserSessionPublic", "UserUpdate",
+    "Snapshot", "SnapshotCampaign", "SnapshotCampaignPublic", "SnapshotCreate", "SnapshotPublic",
 ]

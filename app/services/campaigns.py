@@ -12,7 +12,9 @@ it belongs to, nor any number computed from its trials:
 - graders cannot import into that task (:func:`refuse_blind_import`).
 
 Researchers and admins see everything. Freezing the campaign (or turning ``blind`` off)
-reveals it; that moment is a ``reveal`` entry in the campaign's history.
+reveals it; that moment is a ``reveal`` entry in the campaign's history. A snapshot freezes
+(and so reveals) every campaign it takes (``app.services.snapshots``); while a campaign a
+snapshot holds is frozen, :func:`refuse_frozen` names the snapshot in its 409.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from datetime import datetime
 from sqlalchemy import func
 from sqlmodel import Session, select
 
-from app.errors import Forbidden, InvalidData, NotFound
+from app.errors import Conflict, Forbidden, InvalidData, NotFound
 from app.models import (
     Campaign,
     CampaignCreate,
@@ -37,6 +39,8 @@ from app.models import (
     HistoryPublic,
     Policy,
     Role,
+    Snapshot,
+    SnapshotCampaign,
     Task,
     Trial,
     User,
@@ -315,28 +319,92 @@ def update_campaign(
                              exclude_none=True)
     if "checkpoint_id" in fields:
         _check_checkpoint(session, fields["checkpoint_id"], session.get(Policy, row.policy_id))
+    if row.status == "frozen" and fields.get("status") == "open":
+        _check_reopen(session, row, data.reason)
+    _apply(session, row, fields, actor=actor, reason=data.reason)
+    commit(session)
+    session.refresh(row)
+    return row
+
+
+def _apply(session: Session, row: Campaign, fields: dict, *, actor: User | None,
+           reason: str) -> None:
+    """Set fields with their history; a blind campaign that stops being hidden is revealed."""
     was_hidden = row.blind and row.status == "open"
     changes = apply_changes(row, fields)
     if changes:
         row.version += 1
         row.updated_at = utcnow()
         record(session, entity="campaign", entity_id=row.id, action="update", changes=changes,
-               actor=actor, reason=data.reason)
+               actor=actor, reason=reason)
     if was_hidden and not (row.blind and row.status == "open"):
         policy = session.get(Policy, row.policy_id)
         record(session, entity="campaign", entity_id=row.id, action="reveal",
                changes={"policy": policy.name, "checkpoint_id": row.checkpoint_id},
-               actor=actor, reason=data.reason)
-    commit(session)
-    session.refresh(row)
-    return row
+               actor=actor, reason=reason)
+
+
+def freeze_for_snapshot(session: Session, rows: Iterable[Campaign], *, actor: User | None,
+                        reason: str) -> None:
+    """Freeze open campaigns as a snapshot takes them (a blind one is revealed: its history
+    says so); the caller's unit of work commits."""
+    for row in rows:
+        if row.status != "frozen":
+            _apply(session, row, {"status": "frozen"}, actor=actor, reason=reason)
+
+
+# --- campaigns that a snapshot holds --------------------------------------------------------
+
+
+def holding_snapshots(session: Session, *, campaign_id: int) -> list[tuple[int, str]]:
+    """(id, name) of every snapshot that froze this campaign, oldest first."""
+    return [(int(i), n) for i, n in session.exec(
+        select(Snapshot.id, Snapshot.name)
+        .join(SnapshotCampaign, SnapshotCampaign.snapshot_id == Snapshot.id)
+        .where(SnapshotCampaign.campaign_id == campaign_id).order_by(Snapshot.id)).all()]
+
+
+def refuse_frozen(session: Session, campaign: Campaign, *, doing: str = "its trials change"
+                  ) -> None:
+    """409 while a campaign is frozen; when a snapshot holds it, the error names the snapshot
+    and says how to publish a correction (reopen with a reason, then a new snapshot)."""
+    if campaign.status != "frozen":
+        return
+    held = holding_snapshots(session, campaign_id=campaign.id)
+    if not held:
+        raise Conflict(f"campaign {campaign.id} is frozen; a researcher can reopen it "
+                       f"(PATCH status 'open') before {doing}", code="campaign_frozen")
+    sid, name = held[-1]
+    raise Conflict(
+        f"campaign {campaign.id} is frozen in snapshot {sid} “{name}”: its trials are published "
+        f"as they are, so nothing changes them. To correct them, a researcher reopens the "
+        f"campaign with a reason (PATCH /api/v1/campaigns/{campaign.id} with status 'open' and "
+        f"a reason), makes the change and freezes a new snapshot; snapshot {sid} keeps its "
+        "numbers, and comparing the two snapshots shows what changed",
+        code="frozen_in_snapshot",
+        details={"campaign_id": campaign.id,
+                 "snapshots": [{"id": i, "name": n} for i, n in held]})
+
+
+def _check_reopen(session: Session, row: Campaign, reason: str) -> None:
+    held = holding_snapshots(session, campaign_id=row.id)
+    if held and not reason.strip():
+        sid, name = held[-1]
+        raise InvalidData(
+            f"campaign {row.id} is in snapshot {sid} “{name}”: say why you reopen it (reason); "
+            "it is kept in the campaign's history, and the snapshot keeps its numbers",
+            code="reason_required", details={"snapshots": [{"id": i, "name": n}
+                                                           for i, n in held]})
 
 
 @unit_of_work
 def delete_campaign(session: Session, *, campaign_id: int, actor: User | None,
                     reason: str = "") -> None:
-    """Soft-delete a campaign: its trials leave every table; nothing is lost."""
+    """Soft-delete a campaign: its trials leave every table; nothing is lost. A frozen campaign
+    that a snapshot holds is refused (reopen it first)."""
     row = get_campaign(session, campaign_id=campaign_id)
+    if holding_snapshots(session, campaign_id=row.id):
+        refuse_frozen(session, row, doing="it is deleted")
     lock_benchmark(session, session.get(Task, row.task_id).benchmark_id, task_ids=[row.task_id])
     row.deleted_at = utcnow()
     record(session, entity="campaign", entity_id=row.id, action="delete", changes={},

@@ -140,8 +140,19 @@ def export_trials_csv(
             raise InvalidData(f"no policy '{policy}' in benchmark '{bench.name}'",
                               code="unknown_policy")
         policy_ids = [pid]
-    frame = trial_frame(session, benchmark_id=bench.id, task_ids=task_ids,
-                        policy_ids=policy_ids, with_text=True)
+    return trials_csv(session, benchmark_id=bench.id, rubric=rubric, task_ids=task_ids,
+                      policy_ids=policy_ids)
+
+
+def trials_csv(
+    session: Session, *, benchmark_id: int, rubric: scoring.Benchmark,
+    task_ids: list[int] | None = None, policy_ids: list[int] | None = None,
+    campaign_ids: list[int] | None = None,
+) -> str:
+    """The tidy CSV of the chosen stored trials, every column of the trial frame (the export
+    and the snapshots share it; no sight check here: callers ask first)."""
+    frame = trial_frame(session, benchmark_id=benchmark_id, task_ids=task_ids,
+                        policy_ids=policy_ids, campaign_ids=campaign_ids, with_text=True)
     if frame.empty:
         return ",".join(frame.columns) + "\n"
     return scoring.TrialSet.from_frame(frame, rubric, source="database").to_csv()

@@ -32,7 +32,7 @@ from app.models import (
 from app.models._types import utcnow
 from app.services import outcomes
 from app.services._base import check_version, commit, jsonable, lock_benchmark, record, unit_of_work
-from app.services.campaigns import Sight, sees_everything, sight
+from app.services.campaigns import Sight, refuse_frozen, sees_everything, sight
 
 _TRIAL_FIELDS = ("index", "grader", "started_at", "ended_at", "initial_condition", "station",
                  "video_url", "notes")
@@ -60,7 +60,7 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
         session.rollback()  # nothing to write: release the lock, keep the data version
         return get_trial(session, trial_id=existing, viewer=actor), False
     ctx, n_stages = _context_for_write(session, data.campaign_id)
-    _ensure_open(ctx.campaign)
+    _ensure_open(session, ctx.campaign)
     _check_scores(session, ctx.task, len(data.scores), n_stages=n_stages)
     if data.index is None:
         index = _next_index(session, ctx.campaign.id)
@@ -166,7 +166,7 @@ def update_trial(
     trial = session.get(Trial, trial_id, populate_existing=True)
     check_version(trial, data.version if data.version is not None else if_match, what="trial")
     ctx = _context(session, trial.campaign_id)
-    _ensure_open(ctx.campaign)
+    _ensure_open(session, ctx.campaign)
     check_owner(trial, data.reason, actor)
     if data.grader is not None and data.grader != trial.grader:
         grader_of_new_trial(data.grader, actor)  # a grader cannot hand a trial to another
@@ -206,7 +206,7 @@ def delete_trial(session: Session, *, trial_id: int, if_match: int | None, actor
     trial = session.get(Trial, trial_id, populate_existing=True)
     if if_match is not None or (actor is not None and not sees_everything(actor)):
         check_version(trial, if_match, what="trial")
-    _ensure_open(session.get(Campaign, trial.campaign_id))
+    _ensure_open(session, session.get(Campaign, trial.campaign_id))
     check_owner(trial, reason, actor)
     trial.deleted_at = utcnow()
     trial.version += 1
@@ -312,10 +312,8 @@ def _context_for_write(session: Session, campaign_id: int) -> tuple[_Context, in
     return _Context(row[0], row[1], row[2]), int(row[3])
 
 
-def _ensure_open(campaign: Campaign) -> None:
-    if campaign.status == "frozen":
-        raise Conflict(f"campaign {campaign.id} is frozen; a researcher can reopen it "
-                       "(PATCH status 'open') before trials change", code="campaign_frozen")
+def _ensure_open(session: Session, campaign: Campaign) -> None:
+    refuse_frozen(session, campaign)
 
 
 def _check_scores(session: Session, task: Task, n_scores: int,

@@ -1,0 +1,256 @@
+"""Snapshots: freezing campaigns for a paper, exports that reproduce byte for byte whatever is
+edited afterwards, refused edits, comparisons, and the blind rule (SQLite and PostgreSQL)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import pytest
+
+import scoring
+from app.services import outcomes
+
+API = "/api/v1"
+CSV = "task,policy,trial,stage,score,intervention,grader,notes\n"
+
+
+def _campaigns(client, headers, **query) -> list[dict]:
+    r = client.get(f"{API}/campaigns", headers=headers, params={"limit": 1000, **query})
+    assert r.status_code == 200, r.text
+    return r.json()["items"]
+
+
+def _snapshot(client, headers, name: str, ids: list[int]) -> dict:
+    r = client.post(f"{API}/snapshots", headers=headers, json={"name": name, "campaign_ids": ids})
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def _exports(client, headers, sid: int) -> dict[str, bytes]:
+    """Every export of a snapshot: the trial CSV and each table in each format."""
+    out = {"trials.csv": _ok(client.get(f"{API}/snapshots/{sid}/trials.csv", headers=headers))}
+    scopes = {"success-matrix": {"tasks": "peg_insertion,cap_twist"},
+              "task-detail": {"task": "peg_insertion"},
+              "long-horizon": {"task": "make_hamburger"},
+              "ablation": {"reference": "ViTacFormer"}}
+    assert set(scopes) == set(scoring.TABLES)
+    for table, params in scopes.items():
+        for fmt in scoring.FORMATS:
+            for ci in ("false", "true"):
+                r = client.get(f"{API}/snapshots/{sid}/tables/{table}", headers=headers,
+                               params={**params, "format": fmt, "ci": ci})
+                out[f"{table}.{fmt}.ci={ci}"] = _ok(r)
+    return out
+
+
+def _ok(r) -> bytes:
+    assert r.status_code == 200, r.text
+    return r.content
+
+
+def _trial_of(client, headers, campaign_id: int) -> dict:
+    r = client.get(f"{API}/trials", headers=headers, params={"campaign_id": campaign_id})
+    return r.json()["items"][0]
+
+
+def test_snapshot_exports_stay_identical_after_edits_deletes_imports_and_a_rubric_change(
+        client, paper, researcher, admin, db):
+    camps = _campaigns(client, researcher)
+    ids = [c["id"] for c in camps]
+    live_csv = client.get(f"{API}/exports/trials", headers=researcher).content
+    snap = _snapshot(client, researcher, "RSS camera-ready", ids)
+    assert snap["n_trials"] == sum(c["n_trials"] for c in camps)
+    assert all(c["status"] == "frozen" for c in _campaigns(client, researcher))
+
+    before = _exports(client, researcher, snap["id"])
+    # The frozen CSV is the trial export as it was, and its sha256 is the data hash.
+    assert before["trials.csv"] == live_csv
+    assert hashlib.sha256(before["trials.csv"]).hexdigest() == snap["data_hash"]
+    stamp = f'snapshot={snap["id"]} name="RSS camera-ready" trials=sha256:{snap["data_hash"]}'
+    assert before["task-detail.csv.ci=false"].decode().splitlines()[0].endswith(stamp)
+    assert stamp in before["success-matrix.latex.ci=false"].decode().splitlines()[0]
+    assert stamp in before["ablation.md.ci=true"].decode().splitlines()[0]
+    meta = json.loads(before["long-horizon.json.ci=false"])["meta"]
+    assert meta["snapshot"] == {"id": snap["id"], "name": "RSS camera-ready",
+                                "trials_hash": snap["data_hash"]}
+    assert meta["task_fingerprints"]["make_hamburger"] == \
+        snap["task_fingerprints"]["make_hamburger"]
+    live_detail = client.get(f"{API}/tables/task-detail", headers=researcher,
+                             params={"task": "peg_insertion", "format": "csv"}).text
+    assert live_detail.splitlines()[1:] == \
+        before["task-detail.csv.ci=false"].decode().splitlines()[1:]
+
+    # Reopen (with a reason), edit one trial, delete another, import new ones, change a rubric.
+    peg = next(c for c in _campaigns(client, researcher, task="peg_insertion")
+               if c["policy"] == "ViTacFormer")
+    assert client.patch(f"{API}/campaigns/{peg['id']}", headers=researcher, json={
+        "status": "open", "version": peg["version"] + 0,
+        "reason": "a grader misread trial 1"}).status_code == 200
+    edited = _trial_of(client, researcher, peg["id"])
+    r = client.patch(f"{API}/trials/{edited['id']}", headers=researcher, json={
+        "version": edited["version"], "reason": "misread",
+        "scores": [{"score": 0}, {"score": 0}]})
+    assert r.status_code == 200, r.text
+    r = client.get(f"{API}/trials", headers=researcher, params={"campaign_id": peg["id"]})
+    deleted = r.json()["items"][1]
+    assert client.delete(f"{API}/trials/{deleted['id']}", headers=researcher,
+                         params={"reason": "duplicate"}).status_code == 204
+    r = client.post(f"{API}/imports/trials", headers={**researcher, "Content-Type": "text/csv"},
+                    content=CSV + "cap_twist,DP,1,1,3,false,,\ncap_twist,DP,1,2,3,false,,\n")
+    assert r.status_code == 201, r.text
+    task = client.get(f"{API}/tasks/peg_insertion", headers=admin).json()
+    stages = [{"name": s["name"], "weight": s["weight"] + 1, "levels": s["levels"]}
+              for s in task["stages"]]
+    r = client.patch(f"{API}/tasks/peg_insertion", headers=admin, json={
+        "stages": stages, "version": task["version"], "reason": "reweighted"})
+    assert r.status_code == 200, r.text
+
+    # The live table moved; the snapshot's exports did not, byte for byte.
+    moved = client.get(f"{API}/tables/task-detail", headers=researcher,
+                       params={"task": "peg_insertion", "format": "csv"}).text
+    assert moved.splitlines()[1:] != before["task-detail.csv.ci=false"].decode().splitlines()[1:]
+    after = _exports(client, researcher, snap["id"])
+    assert after.keys() == before.keys()
+    assert [k for k in before if after[k] != before[k]] == []
+    assert outcomes.differences(db) == []
+
+    # A second snapshot, and what changed between the two.
+    second = _snapshot(client, researcher, "journal version",
+                       [c["id"] for c in _campaigns(client, researcher)])
+    r = client.get(f"{API}/snapshots/{snap['id']}/compare/{second['id']}", headers=researcher)
+    assert r.status_code == 200, r.text
+    diff = r.json()
+    assert diff["same_data"] is False
+    assert [t["id"] for t in diff["trials"]["changed"]] == [edited["id"]]
+    changed = diff["trials"]["changed"][0]
+    assert (changed["old_version"], changed["new_version"]) == (edited["version"],
+                                                                edited["version"] + 1)
+    assert (changed["old_outcome"], changed["new_outcome"])[1] == "00/00"
+    assert [t["id"] for t in diff["trials"]["removed"]] == [deleted["id"]]
+    assert [(t["task"], t["policy"]) for t in diff["trials"]["added"]] == [("cap_twist", "DP")]
+    assert [r["task"] for r in diff["rubrics"]] == ["peg_insertion"]
+    cells = {(r["task"], r["policy"], r["column"]): r for r in diff["numbers"]}
+    n_peg = cells[("peg_insertion", "ViTacFormer", "n")]
+    assert n_peg["new"] == n_peg["old"] - 1
+    assert sorted(n_peg["trial_ids"]) == sorted([edited["id"], deleted["id"]])
+    assert cells[("cap_twist", "DP", "n")]["new"] == cells[("cap_twist", "DP", "n")]["old"] + 1
+    assert not any(r["task"] == "vase_wipe" for r in diff["numbers"])
+    same = client.get(f"{API}/snapshots/{second['id']}/compare/{second['id']}",
+                      headers=researcher).json()
+    assert same["numbers"] == [] and same["same_data"] is True
+    assert same["trials"] == {"added": [], "removed": [], "changed": []}
+
+
+def test_trials_of_a_snapshot_are_refused_changes_with_the_snapshot_named(
+        client, paper, researcher, make_user):
+    camp = next(c for c in _campaigns(client, researcher, task="peg_insertion")
+                if c["policy"] == "ACT")
+    snap = _snapshot(client, researcher, "RSS camera-ready", [camp["id"]])
+    trial = _trial_of(client, researcher, camp["id"])
+    refused = [
+        client.patch(f"{API}/trials/{trial['id']}", headers=researcher, json={
+            "version": trial["version"], "scores": [{"score": 0}, {"score": 0}]}),
+        client.delete(f"{API}/trials/{trial['id']}", headers=researcher),
+        client.post(f"{API}/trials", headers=researcher, json={
+            "campaign_id": camp["id"], "scores": [{"score": 3}, {"score": 3}]}),
+        client.delete(f"{API}/campaigns/{camp['id']}", headers=researcher),
+    ]
+    for r in refused:
+        assert r.status_code == 409, r.text
+        error = r.json()["error"]
+        assert error["code"] == "frozen_in_snapshot"
+        assert f"snapshot {snap['id']} “RSS camera-ready”" in error["message"]
+        assert "new snapshot" in error["message"]
+        assert error["details"]["snapshots"] == [{"id": snap["id"], "name": "RSS camera-ready"}]
+    assert _trial_of(client, researcher, camp["id"]) == trial
+    # Reopening needs a reason; the history keeps it.
+    current = client.get(f"{API}/campaigns/{camp['id']}", headers=researcher).json()
+    r = client.patch(f"{API}/campaigns/{camp['id']}", headers=researcher,
+                     json={"status": "open", "version": current["version"]})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "reason_required"
+    assert client.get(f"{API}/campaigns/{camp['id']}", headers=researcher).json()["status"] \
+        == "frozen"
+    r = client.patch(f"{API}/campaigns/{camp['id']}", headers=researcher, json={
+        "status": "open", "version": current["version"], "reason": "typo in trial 1"})
+    assert r.status_code == 200
+    history = client.get(f"{API}/campaigns/{camp['id']}/history", headers=researcher).json()
+    assert [h["reason"] for h in history][-2:] == ["frozen by snapshot “RSS camera-ready”",
+                                                   "typo in trial 1"]
+
+
+def test_a_snapshot_needs_a_researcher_trials_and_real_campaigns(
+        client, paper, researcher, grader, viewer):
+    camp = _campaigns(client, researcher)[0]
+    for who in (grader, viewer):
+        r = client.post(f"{API}/snapshots", headers=who,
+                        json={"name": "x", "campaign_ids": [camp["id"]]})
+        assert r.status_code == 403
+    assert client.post(f"{API}/snapshots", json={"name": "x", "campaign_ids": [1]}
+                       ).status_code == 401
+    r = client.post(f"{API}/snapshots", headers=researcher, json={"name": "x", "campaign_ids": []})
+    assert r.status_code == 422
+    r = client.post(f"{API}/snapshots", headers=researcher,
+                    json={"name": "two\nlines", "campaign_ids": [camp["id"]]})
+    assert r.status_code == 422
+    r = client.post(f"{API}/snapshots", headers=researcher,
+                    json={"name": "x", "campaign_ids": [camp["id"], 99999]})
+    assert r.status_code == 404 and "99999" in r.json()["error"]["message"]
+    empty = client.post(f"{API}/campaigns", headers=researcher,
+                        json={"task": "peg_insertion", "policy": "DP"}).json()
+    r = client.post(f"{API}/snapshots", headers=researcher,
+                    json={"name": "x", "campaign_ids": [empty["id"]]})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "no_trials"
+    # Nothing half-written: the refused snapshot froze nothing and stored nothing.
+    assert client.get(f"{API}/campaigns/{empty['id']}", headers=researcher).json()["status"] \
+        == "open"
+    assert client.get(f"{API}/snapshots", headers=researcher).json()["total"] == 0
+    snap = _snapshot(client, researcher, "ok", [camp["id"]])
+    assert client.get(f"{API}/snapshots/{snap['id']}/compare/{snap['id']}",
+                      headers=grader).status_code == 403
+    assert client.get(f"{API}/snapshots/{snap['id']}", headers=viewer).status_code == 200
+    assert client.get(f"{API}/snapshots/{snap['id'] + 1}", headers=viewer).status_code == 404
+    r = client.get(f"{API}/snapshots/{snap['id']}/tables/task-detail", headers=viewer,
+                   params={"task": "vase_wipe"})
+    assert r.status_code == 404 and "known: peg_insertion" in r.json()["error"]["message"]
+
+
+def test_a_blind_campaign_is_revealed_by_its_snapshot_and_hidden_again_if_reopened(
+        client, rubric, researcher, grader):
+    camp = client.post(f"{API}/campaigns", headers=researcher, json={
+        "task": "cap_twist", "policy": "ACT", "blind": True}).json()
+    r = client.post(f"{API}/imports/trials", headers={**researcher, "Content-Type": "text/csv"},
+                    content=CSV + "cap_twist,ACT,1,1,3,false,,\ncap_twist,ACT,1,2,2,false,,\n")
+    assert r.status_code == 201 and r.json()["campaigns"] == [camp["id"]]
+    assert client.get(f"{API}/tasks/cap_twist/leaderboard", headers=grader).status_code == 403
+    snap = _snapshot(client, researcher, "blind study", [camp["id"]])
+    history = client.get(f"{API}/campaigns/{camp['id']}/history", headers=researcher).json()
+    assert [h["action"] for h in history][-1] == "reveal"
+    # Frozen, hence revealed: graders read the snapshot and its tables.
+    seen = client.get(f"{API}/snapshots/{snap['id']}", headers=grader).json()
+    assert seen["campaigns"][0]["policy"] == "ACT"
+    assert client.get(f"{API}/snapshots/{snap['id']}/tables/task-detail", headers=grader,
+                      params={"task": "cap_twist"}).status_code == 200
+    current = client.get(f"{API}/campaigns/{camp['id']}", headers=researcher).json()
+    assert client.patch(f"{API}/campaigns/{camp['id']}", headers=researcher, json={
+        "status": "open", "version": current["version"], "reason": "more trials"}
+    ).status_code == 200
+    for path in ("", "/trials.csv", "/rubric", "/tables/task-detail?task=cap_twist"):
+        r = client.get(f"{API}/snapshots/{snap['id']}{path}", headers=grader)
+        assert r.status_code == 403 and r.json()["error"]["code"] == "results_withheld", path
+        assert "ACT" not in r.text
+    assert client.get(f"{API}/snapshots", headers=grader).json()["total"] == 0
+    assert client.get(f"{API}/snapshots/{snap['id']}", headers=researcher).status_code == 200
+
+
+@pytest.mark.parametrize("name", ['a "quoted" --> <b>name</b> & more'])
+def test_a_snapshot_name_cannot_break_the_stamp_of_any_format(client, paper, researcher, name):
+    camp = next(c for c in _campaigns(client, researcher, task="peg_insertion"))
+    snap = _snapshot(client, researcher, name, [camp["id"]])
+    md = client.get(f"{API}/snapshots/{snap['id']}/tables/task-detail", headers=researcher,
+                    params={"task": "peg_insertion", "format": "md"}).text
+    first = md.splitlines()[0]
+    assert first.startswith("<!-- ") and first.endswith(" -->") and first.count("-->") == 1
+    assert "<b>" not in md
+    quoted = first.split(" name=")[1].split(" trials=")[0]
+    assert json.loads(quoted) == name
