@@ -67,7 +67,8 @@ def _trials(task: str, policy: str, n: int, scores: tuple[int, int]) -> list[tup
 
 def _build(url: str, tmp_path, swap: bool) -> World:
     """Rubric, four users, visible trials on two tasks, and two blind campaigns on cap_twist
-    whose policies are (ACT, Quokka), or (Quokka, ACT) when ``swap``."""
+    whose policies are (ACT, Quokka), or (Quokka, ACT) when ``swap``; two snapshots of the
+    visible campaigns."""
     settings = Settings(data_dir=tmp_path / f"data-{swap}", database_url=url,
                         secret_key="test-secret-key")
     app = create_app(settings)
@@ -100,6 +101,10 @@ def _build(url: str, tmp_path, swap: bool) -> World:
     _import(c, rita, _trials("cap_twist", first, 7, (3, 3)))  # one by one: ids in the
     _import(c, rita, _trials("cap_twist", second, 9, (1, 0)))  # same order in both worlds
     trials = c.get(f"{API}/trials?limit=1000", headers=rita).json()["items"]
+    peg = [p["id"] for p in c.get(f"{API}/campaigns?task=peg_insertion", headers=rita).json()[
+        "items"]]
+    snaps = [c.post(f"{API}/snapshots", headers=rita, json={"name": name, "campaign_ids": ids}
+                    ).json()["id"] for name, ids in (("peg", peg), ("peg+cap", [*peg, frozen["id"]]))]
     world.ids = {
         "campaign_id": [*blind, frozen["id"]], "policy_id": [act["id"], quokka["id"]],
         "checkpoint_id": [ckpt["ACT"], ckpt["Quokka"]],
@@ -107,7 +112,7 @@ def _build(url: str, tmp_path, swap: bool) -> World:
         "slug": ["cap_twist", "peg_insertion"], "name": ["vitacformer"], "job_id": [1],
         "dataset_id": [1], "username": ["gina"], "token_id": [3], "filename": ["x.pt"],
         "session_id": [10**6],  # nobody's: ending a live session would sign the walk out
-        "ext": ["csv", "tex", "md", "json"],
+        "ext": ["csv", "tex", "md", "json"], "snapshot_id": snaps, "other_id": snaps[::-1],
     }
     for name in ("gina", "vic"):
         world.api[name] = TestClient(app, headers=headers[name])
