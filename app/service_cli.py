@@ -1,5 +1,6 @@
 """The service's commands: ``serve``, ``db upgrade``, ``seed paper``, ``user add``,
-``token create``, ``import trials`` and ``export trials``. Settings come from ``VITACEVAL_*``."""
+``token create``, ``import trials``, ``export trials`` and ``snapshot create/list/export``.
+Settings come from ``VITACEVAL_*``."""
 
 from __future__ import annotations
 
@@ -29,6 +30,10 @@ def register(cli: typer.Typer) -> None:
     _group(cli, "token", "API tokens.").command("create")(token_create)
     _group(cli, "import", "Bring data in.").command("trials")(import_trials)
     _group(cli, "export", "Take data out.").command("trials")(export_trials)
+    snap = _group(cli, "snapshot", "Freeze campaigns for a paper; export what was frozen.")
+    snap.command("create")(snapshot_create)
+    snap.command("list")(snapshot_list)
+    snap.command("export")(snapshot_export)
 
 
 def _group(cli: typer.Typer, name: str, help: str) -> typer.Typer:
@@ -196,6 +201,63 @@ def export_trials(
         sys.stdout.write(text)
     else:
         output.write_text(text, encoding="utf-8")
+        typer.echo(f"wrote {output}", err=True)
+
+
+def snapshot_create(
+    name: Annotated[str, typer.Argument(help="The snapshot's name, e.g. 'RSS camera-ready'.")],
+    campaign: Annotated[list[int], typer.Option("--campaign", "-c",
+                                                help="A campaign to freeze (repeat).")],
+    notes: Annotated[str, typer.Option(help="Notes kept with the snapshot.")] = "",
+) -> None:
+    """Freeze campaigns as a snapshot (their trials are then refused changes)."""
+    from app.models import SnapshotCreate
+    from app.services import snapshots
+
+    try:
+        data = SnapshotCreate(name=name, notes=notes, campaign_ids=campaign)
+    except ValidationError as exc:
+        raise _fail(exc.errors()[0]["msg"]) from None
+    with _session(get_settings()) as session, _errors():
+        snap = snapshots.create_snapshot(session, data=data, actor=None)
+    typer.echo(f"snapshot {snap.id} '{snap.name}': {snap.n_trials} trials frozen, "
+               f"data sha256:{snap.data_hash}")
+
+
+def snapshot_list() -> None:
+    """Snapshots, newest first: id, name, trials, data hash."""
+    from app.services import campaigns, snapshots
+
+    with _session(get_settings()) as session, _errors():
+        items, _ = snapshots.list_snapshots(session, viewer=campaigns.OPERATOR, limit=10_000)
+    for s in items:
+        typer.echo(f"{s.id}\t{s.name}\t{s.n_trials} trials\tsha256:{s.data_hash}")
+
+
+def snapshot_export(
+    snapshot_id: Annotated[int, typer.Argument(help="The snapshot's id.")],
+    table: Annotated[str | None, typer.Option(help="A table (default: the trial CSV).")] = None,
+    fmt: Annotated[str, typer.Option("--format", help="csv, latex, md or json.")] = "csv",
+    task: Annotated[str | None, typer.Option(help="The task of a one-task table.")] = None,
+    reference: Annotated[str | None, typer.Option(help="The ablation's reference.")] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="File (default stdout).")
+                      ] = None,
+) -> None:
+    """A snapshot's trial CSV or one of its tables, built from the frozen data only."""
+    from app.services import campaigns, snapshots
+
+    with _session(get_settings()) as session, _errors():
+        if table is None:
+            body = snapshots.trials_csv_of(session, snapshot_id=snapshot_id,
+                                           viewer=campaigns.OPERATOR)
+        else:
+            body = snapshots.table(session, snapshot_id=snapshot_id, name=table, fmt=fmt,
+                                   viewer=campaigns.OPERATOR, task=task,
+                                   reference=reference).body
+    if output is None:
+        sys.stdout.buffer.write(body)
+    else:
+        output.write_bytes(body)
         typer.echo(f"wrote {output}", err=True)
 
 

@@ -254,3 +254,39 @@ def test_a_snapshot_name_cannot_break_the_stamp_of_any_format(client, paper, res
     assert "<b>" not in md
     quoted = first.split(" name=")[1].split(" trials=")[0]
     assert json.loads(quoted) == name
+
+
+def test_the_command_line_freezes_lists_and_exports_the_same_bytes(client, paper, researcher,
+                                                                   settings, monkeypatch,
+                                                                   tmp_path):
+    import typer
+    from typer.testing import CliRunner
+
+    from app.service_cli import register
+    from app.settings import get_settings
+
+    monkeypatch.setenv("VITACEVAL_DATA_DIR", str(settings.data_dir))
+    monkeypatch.setenv("VITACEVAL_DATABASE_URL", settings.database_url)
+    get_settings.cache_clear()
+    cli = typer.Typer()
+    register(cli)
+    run = CliRunner().invoke
+    ids = [c["id"] for c in _campaigns(client, researcher, task="peg_insertion")]
+    r = run(cli, ["snapshot", "create", "camera ready", *[f"-c{i}" for i in ids]])
+    assert r.exit_code == 0, r.output
+    sid = int(r.output.split()[1])
+    assert f"{sid}\tcamera ready" in run(cli, ["snapshot", "list"]).output
+    out = tmp_path / "detail.tex"
+    r = run(cli, ["snapshot", "export", str(sid), "--table", "task-detail", "--format", "latex",
+                  "--task", "peg_insertion", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    api = client.get(f"{API}/snapshots/{sid}/tables/task-detail", headers=researcher,
+                     params={"task": "peg_insertion", "format": "latex"})
+    assert out.read_bytes() == api.content
+    out = tmp_path / "trials.csv"
+    assert run(cli, ["snapshot", "export", str(sid), "-o", str(out)]).exit_code == 0
+    snap = client.get(f"{API}/snapshots/{sid}", headers=researcher).json()
+    assert hashlib.sha256(out.read_bytes()).hexdigest() == snap["data_hash"]
+    r = run(cli, ["snapshot", "create", "x", "-c", "99999"])
+    assert r.exit_code == 1 and "no campaign with id 99999" in r.output
+    get_settings.cache_clear()
