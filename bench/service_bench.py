@@ -10,8 +10,9 @@ a third of the trials on the 11-stage Make Hamburger, so 100k trials ≈ 500k st
 - a table export (success matrix as LaTeX): p50 and cold;
 - a single trial POST p50 (each one a write that bumps the data version);
 - the first leaderboard request after a trial POST on the same task (p50 over ``--repeat``
-  writes): what a grader's save costs the next reader. Results read outcome counts
-  (``app.services.outcomes``); SQL-generated trials get their counts rebuilt before serving.
+  writes): what a grader's save costs the next reader. Results read campaign tallies
+  (``app.services.tallies``); SQL-generated trials get their outcome counts in SQL and their
+  tallies computed from the counts before serving.
 
     PYTHONPATH=. python bench/service_bench.py [--sizes 10000,100000,1000000] [--repeat 30]
         [--postgres postgresql+psycopg://postgres@127.0.0.1:5432/postgres]
@@ -41,7 +42,7 @@ from sqlmodel import Session
 from app.db import create_db_engine
 from app.migrate import upgrade
 from app.models import Role
-from app.services import outcomes, seed, tallies, users
+from app.services import seed, tallies, users
 from app.settings import Settings
 
 warnings.filterwarnings("ignore", category=DeprecationWarning)
@@ -103,22 +104,35 @@ def trial_csv(n_trials: int, policies: list[str], seed: int = 0) -> str:
     return pd.concat(frames).to_csv(index=False)
 
 
+def _score_sql(stage: int, policy_id: int) -> str:
+    """A pseudo-random score 0–3 of trial ``i`` at ``stage`` (integer arithmetic only, the same
+    on SQLite and PostgreSQL): stage scores barely repeat, the worst case for outcome counts."""
+    return (f"(((CAST(i AS BIGINT) * 7919 + {stage * 104729 + policy_id * 31}) % 65536) * 40503 "
+            "% 65536 / 16384)")
+
+
+def _flag_sql(stage: int) -> str:
+    """Whether trial ``i`` had an intervention at ``stage`` (one stage in twenty)."""
+    return f"((CAST(i AS BIGINT) * 31 + {stage * 17}) % 20 = 0)"
+
+
 def generate_in_sql(engine, n_trials: int, policies: list[str]) -> None:
-    """Insert ``n_trials`` trials and their scores with SQL alone (for the 1M point)."""
+    """Insert ``n_trials`` trials, their scores and their outcome counts with SQL alone.
+
+    Scores are functions of the trial number, so the outcome counts are computed in SQL from
+    the same expressions (GROUP BY over the trials), not by reading the scores back; only the
+    campaign tallies are then computed by the service, from the counts.
+    """
     pg = engine.dialect.name == "postgresql"
     seq = ("SELECT generate_series(1, :n) AS i" if pg else
            "WITH RECURSIVE seq(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM seq WHERE i < :n) "
            "SELECT i FROM seq")
-    stages = ("SELECT generate_series(1, :k) AS k" if pg else
-              "WITH RECURSIVE st(k) AS (SELECT 1 UNION ALL SELECT k + 1 FROM st WHERE k < :k) "
-              "SELECT k FROM st")
-    score = "floor(random() * 4)::int" if pg else "abs(random()) % 4"
-    flag = "random() < 0.05" if pg else "abs(random()) % 20 = 0"
     blind = "false" if pg else "0"
     with engine.begin() as conn:
         for task, share in SHARE.items():
             task_id = conn.execute(text("SELECT id FROM task WHERE slug = :s"), {"s": task}).scalar()
             per_policy = max(1, round(n_trials * share / len(policies)))
+            k = STAGES[task]
             for name in policies:
                 pid = conn.execute(text("SELECT id FROM policy WHERE name = :n"),
                                    {"n": name}).scalar()
@@ -132,12 +146,20 @@ def generate_in_sql(engine, n_trials: int, policies: list[str]) -> None:
                     "campaign_id, \"index\", version, created_at, updated_at) "
                     "SELECT 'bench', '', '', '', '', :c, i, 1, CURRENT_TIMESTAMP, "
                     f"CURRENT_TIMESTAMP FROM ({seq}) seq"), {"n": per_policy, "c": cid})
+                for stage in range(1, k + 1):
+                    conn.execute(text(
+                        "INSERT INTO stage_score (score, intervention, rationale, trial_id, stage) "
+                        f"SELECT {_score_sql(stage, pid)}, {_flag_sql(stage)}, '', tr.id, {stage} "
+                        "FROM (SELECT id, \"index\" AS i FROM trial WHERE campaign_id = :c) tr"),
+                        {"c": cid})
+                outcome = " || ".join(
+                    [f"CAST({_score_sql(s, pid)} AS TEXT)" for s in range(1, k + 1)] + ["'/'"]
+                    + [f"(CASE WHEN {_flag_sql(s)} THEN '1' ELSE '0' END)" for s in range(1, k + 1)])
                 conn.execute(text(
-                    "INSERT INTO stage_score (score, intervention, rationale, trial_id, stage) "
-                    f"SELECT {score}, {flag}, '', tr.id, st.k FROM trial tr, ({stages}) st "
-                    "WHERE tr.campaign_id = :c"), {"k": STAGES[task], "c": cid})
-    with Session(engine) as db:  # trials written behind the service's back: count them once
-        outcomes.rebuild(db)
+                    "INSERT INTO outcome_count (campaign_id, outcome, n) "
+                    f"SELECT :c, o, COUNT(*) FROM (SELECT {outcome} AS o FROM ({seq}) seq) x "
+                    "GROUP BY o"), {"n": per_policy, "c": cid})
+    with Session(engine) as db:  # the tallies, from the counts (as after a rubric change)
         tallies.rebuild(db)
         db.commit()
 
