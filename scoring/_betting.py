@@ -41,34 +41,44 @@ def bet_grid(n: int, alpha: float) -> np.ndarray:
 def betting_interval(values: np.ndarray, counts: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
     """[low, high] for each histogram row: ``values``/``counts`` of shape (cells, distinct).
 
-    Padding entries carry count 0. Rows with no trials get NaN.
+    Padding entries carry count 0. Rows with no trials get NaN. All rows are bisected together;
+    each has its own bet grid (it depends on the row's n), padded and masked to one width.
     """
     values = np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0)
     counts = np.asarray(counts, dtype=np.float64)
     n = counts.sum(axis=1)
     low = np.full(len(n), np.nan)
     high = np.full(len(n), np.nan)
-    for size in np.unique(n[n > 0]):
-        rows = np.flatnonzero(n == size)
-        lam = bet_grid(int(size), alpha)
-        v, c = values[rows], counts[rows]
-        mean = (v * c).sum(axis=1) / size
-        threshold = np.log(2 / alpha) + np.log(len(lam))
-        low[rows] = _lower_bound(v, c, mean, lam, threshold)
-        high[rows] = 1 - _lower_bound(1 - v, c, 1 - mean, lam, threshold)
+    rows = np.flatnonzero(n > 0)
+    if not len(rows):
+        return low, high
+    grids = [bet_grid(int(size), alpha) for size in n[rows]]
+    lam = np.zeros((len(rows), max(len(g) for g in grids)))
+    valid = np.zeros(lam.shape, dtype=bool)
+    for i, g in enumerate(grids):
+        lam[i, : len(g)] = g
+        valid[i, : len(g)] = True
+    v, c = values[rows], counts[rows]
+    mean = (v * c).sum(axis=1) / n[rows]
+    threshold = np.log(2 / alpha) + np.log(valid.sum(axis=1))
+    low[rows] = _lower_bound(v, c, mean, lam, valid, threshold)
+    high[rows] = 1 - _lower_bound(1 - v, c, 1 - mean, lam, valid, threshold)
     return low, high
 
 
-def _lower_bound(v, c, mean, lam, threshold) -> np.ndarray:
+def _lower_bound(v, c, mean, lam, valid, threshold) -> np.ndarray:
     """inf {m : log Σ_λ K⁺_λ(m) < threshold}; K⁺ falls with m and is ≤ L at the mean."""
-    return _bisect(lambda m: _log_wealth(v, c, m, lam) < threshold, np.zeros(len(v)), mean)
+    return _bisect(lambda m: _log_wealth(v, c, m, lam, valid) < threshold, np.zeros(len(v)), mean)
 
 
-def _log_wealth(v: np.ndarray, c: np.ndarray, m: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    """log Σ_λ K⁺_λ(m) for each row (the 1/L of the average is in the threshold)."""
+def _log_wealth(v: np.ndarray, c: np.ndarray, m: np.ndarray, lam: np.ndarray,
+                valid: np.ndarray) -> np.ndarray:
+    """log Σ_λ K⁺_λ(m) for each row over its valid bets (the 1/L of the average is in the
+    threshold)."""
     m = m[:, None, None]
-    bet = np.minimum(lam[None, :, None], CAP / np.maximum(m, 1e-300))
+    bet = np.minimum(lam[:, :, None], CAP / np.maximum(m, 1e-300))
     log_k = (c[:, None, :] * np.log1p(bet * (v[:, None, :] - m))).sum(axis=2)
+    log_k = np.where(valid, log_k, -np.inf)
     top = log_k.max(axis=1)
     return top + np.log(np.exp(log_k - top[:, None]).sum(axis=1))
 

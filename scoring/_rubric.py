@@ -6,6 +6,7 @@ import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 from ._errors import UnknownNameError
@@ -104,7 +105,7 @@ class Task:
         w = self.weights
         return sum(wi * si for wi, si in zip(w, scores, strict=True)) / (MAX_SCORE * sum(w))
 
-    @property
+    @cached_property
     def fingerprint(self) -> str:
         """sha256 over everything that changes a number: stages, weights, penalties, criteria."""
         return _sha256(self.numeric_definition())

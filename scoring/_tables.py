@@ -222,9 +222,9 @@ def leaderboard(
     for rank, c in enumerate(cells, 1):
         c.extra["rank"] = rank
         c.extra["role"] = _role(trials.benchmark, c.policy)
-    frame = table.frame.set_index("policy").loc[[c.policy for c in cells]].reset_index()
-    for key in rule.flags():
-        frame[key] = [c.extra[key] for c in cells]
+    position = {p: i for i, p in enumerate(table.frame["policy"])}
+    frame = table.frame.iloc[[position[c.policy] for c in cells]].reset_index(drop=True)
+    frame = frame.assign(**{key: [c.extra[key] for c in cells] for key in rule.flags()})
     meta = dict(table.meta, table="leaderboard", criterion=criterion, **comparison)
     display = [(c.policy, [c] * len(table.display_columns)) for c in cells]
     return replace(table, name="leaderboard", cells=cells, frame=frame, display_rows=display,
