@@ -23,6 +23,21 @@ from ._errors import (
 )
 from ._export import HIGHLIGHTS, ExportOptions, latex_escape
 from ._histogram import histogram
+from ._paired import (
+    ArmTrials,
+    Matching,
+    McNemarResult,
+    PairedComparison,
+    PairedDiff,
+    PairedPowerResult,
+    compare_paired,
+    discordant_pairs,
+    match_trials,
+    mcnemar_exact,
+    paired_bootstrap_diff,
+    power_paired,
+    sample_size_paired,
+)
 from ._registry import (
     FORMAT_SPECS,
     FORMATS,
@@ -37,6 +52,7 @@ from ._registry import (
     table_spec,
 )
 from ._rubric import MAX_SCORE, Benchmark, Criterion, Penalty, Policy, Stage, Task
+from ._schedule import ScheduledTrial, counterbalancing, draw_schedule, position_counts
 from ._scores import CellSummary, Rate, stage_funnel, summarize, trial_results
 from ._stats import (
     PowerResult,
@@ -74,6 +90,7 @@ __all__ = [
     "MAX_SCORE",
     "TABLES",
     "TABLE_SPECS",
+    "ArmTrials",
     "AuditFinding",
     "Benchmark",
     "BenchmarkError",
@@ -82,6 +99,11 @@ __all__ = [
     "Criterion",
     "ExportOptions",
     "FormatSpec",
+    "Matching",
+    "McNemarResult",
+    "PairedComparison",
+    "PairedDiff",
+    "PairedPowerResult",
     "Penalty",
     "Policy",
     "PowerResult",
@@ -89,6 +111,7 @@ __all__ = [
     "PublishedTable",
     "RankAgreement",
     "Rate",
+    "ScheduledTrial",
     "ScoringError",
     "Stage",
     "Table",
@@ -105,7 +128,11 @@ __all__ = [
     "bootstrap_mean_ci",
     "build_table",
     "clopper_pearson_interval",
+    "compare_paired",
     "compare_rates",
+    "counterbalancing",
+    "discordant_pairs",
+    "draw_schedule",
     "equivalence_pvalue",
     "exact_test_pvalue",
     "export",
@@ -118,15 +145,21 @@ __all__ = [
     "load_benchmark",
     "load_paper_tables",
     "long_horizon",
+    "match_trials",
+    "mcnemar_exact",
     "mean_diff_interval",
     "mean_interval",
     "newcombe_diff_ci",
+    "paired_bootstrap_diff",
     "parse_benchmark",
+    "position_counts",
     "power_exact",
+    "power_paired",
     "rank_agreement",
     "rate_diff_interval",
     "read_trials_csv",
     "sample_size",
+    "sample_size_paired",
     "stage_funnel",
     "success_matrix",
     "summarize",

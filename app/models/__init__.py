@@ -26,6 +26,14 @@ from app.models.policy import (
     PolicyPublic,
     PolicyUpdate,
 )
+from app.models.schedule import (
+    Schedule,
+    ScheduleCreate,
+    SchedulePublic,
+    ScheduleSlot,
+    SlotDeviation,
+    SlotPublic,
+)
 from app.models.session import UserSession, UserSessionPublic
 from app.models.task import (
     Criterion,
@@ -75,4 +83,5 @@ __all__ = [
     "StageScoreBase", "StageScorePublic", "Task", "TaskCreate", "TaskPublic", "TaskUpdate",
     "Trial", "TrialCreate", "TrialPublic", "TrialUpdate", "User", "UserCreate", "UserPublic",
     "UserSession", "UserSessionPublic", "UserUpdate",
+    "Schedule", "ScheduleCreate", "SchedulePublic", "ScheduleSlot", "SlotDeviation", "SlotPublic",
 ]

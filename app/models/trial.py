@@ -41,6 +41,8 @@ class TrialBase(SQLModel):
     started_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
     ended_at: datetime | None = Field(default=None, sa_type=UTCDateTime)
     initial_condition: FreeText = Field(default="", sa_type=sa.Text)
+    block: int | None = Field(default=None, ge=1, le=MAX_ID,
+                              description="The block of a matched design (a schedule's block).")
     station: str = Field(default="", max_length=200)
     video_url: str = Field(default="", max_length=2000)
     notes: FreeText = Field(default="", sa_type=sa.Text)
@@ -73,6 +75,12 @@ class TrialCreate(SQLModel):
     started_at: datetime | None = None
     ended_at: datetime | None = None
     initial_condition: FreeText = ""
+    block: int | None = Field(default=None, ge=1, le=MAX_ID,
+                              description="The block of a matched design; set by the slot.")
+    schedule_slot_id: int | None = Field(
+        default=None, ge=1, le=MAX_ID,
+        description="Record this trial for a schedule's slot: it takes the slot's block and "
+                    "initial condition, and the slot is done.")
     station: ShortText = Field(default="", max_length=200)
     video_url: ShortText = Field(default="", max_length=2000)
     notes: FreeText = ""
@@ -92,6 +100,7 @@ class TrialUpdate(SQLModel):
     started_at: datetime | None = None
     ended_at: datetime | None = None
     initial_condition: FreeText | None = None
+    block: int | None = Field(default=None, ge=1, le=MAX_ID)
     station: ShortText | None = Field(default=None, max_length=200)
     video_url: ShortText | None = Field(default=None, max_length=2000)
     notes: FreeText | None = None

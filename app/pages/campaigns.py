@@ -35,19 +35,23 @@ def campaign_list(request: Request, session: SessionDep, user: Reader,
 
 @router.get("/campaigns/planner.json")
 def planner(_: Reader, p_a: Rate = 0.9, p_b: Rate = 0.5,
-            n: Annotated[int, Query(ge=1, le=100_000)] = 10):
-    """The power planner: power at n trials per arm and the n that 80% power needs."""
-    return JSONResponse(planning.power_plan(p_a=p_a, p_b=p_b, n=n).to_dict())
+            n: Annotated[int, Query(ge=1, le=100_000)] = 10, paired: bool = False,
+            discordant: Annotated[float | None, Query(ge=0, le=1)] = None):
+    """The power planner: power at n trials per arm (or n pairs) and the n that 80% needs."""
+    return JSONResponse(planning.power_plan(p_a=p_a, p_b=p_b, n=n, paired=paired,
+                                            discordant=discordant).to_dict())
 
 
 @router.get("/campaigns/new")
 def new_campaign(request: Request, session: SessionDep, user: ResearcherUser,
                  task: str | None = None, policy: str | None = None, p_a: Rate = 0.9,
                  p_b: Rate = 0.5, n: Annotated[int, Query(ge=1, le=100_000)] = 10,
-                 plan: bool = False):
+                 plan: bool = False, paired: bool = False,
+                 discordant: Annotated[float | None, Query(ge=0, le=1)] = None):
     """The form; ``plan=1`` also computes the planner's answer without JavaScript."""
     values = {"task": task or "", "policy": policy or "", "planned_trials": n, "blind": False}
-    return _form(request, session, values=values, p_a=p_a, p_b=p_b, n=n, plan=plan)
+    return _form(request, session, values=values, p_a=p_a, p_b=p_b, n=n, plan=plan,
+                 paired=paired, discordant=discordant)
 
 
 @router.post("/campaigns/new")
@@ -107,13 +111,15 @@ def set_status(request: Request, campaign_id: int, session: SessionDep,
 
 def _form(request: Request, session, *, values: dict, p_a: float = 0.9, p_b: float = 0.5,
           n: int | None = None, plan: bool = False, error: str | None = None,
-          status_code: int = 200):
+          status_code: int = 200, paired: bool = False, discordant: float | None = None):
     n = n or _int(str(values.get("planned_trials") or 10), "planned trials", default=10)
     tasks = results.task_rows(session, viewer=request.state.user)
     return render(request, "campaigns/new.html", {
         "values": values, "tasks": tasks, "policies": policies.policy_choices(session),
-        "error": error, "p_a": p_a, "p_b": p_b, "n": n,
-        "plan": planning.power_plan(p_a=p_a, p_b=p_b, n=n) if plan else None,
+        "error": error, "p_a": p_a, "p_b": p_b, "n": n, "paired": paired,
+        "discordant": discordant,
+        "plan": planning.power_plan(p_a=p_a, p_b=p_b, n=n, paired=paired,
+                                    discordant=discordant) if plan else None,
     }, status_code=status_code)
 
 

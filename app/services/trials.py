@@ -30,12 +30,12 @@ from app.models import (
     User,
 )
 from app.models._types import utcnow
-from app.services import outcomes
+from app.services import outcomes, schedules
 from app.services._base import check_version, commit, jsonable, lock_benchmark, record, unit_of_work
 from app.services.campaigns import Sight, sees_everything, sight
 
-_TRIAL_FIELDS = ("index", "grader", "started_at", "ended_at", "initial_condition", "station",
-                 "video_url", "notes")
+_TRIAL_FIELDS = ("index", "grader", "started_at", "ended_at", "initial_condition", "block",
+                 "station", "video_url", "notes")
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,14 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
     ctx, n_stages = _context_for_write(session, data.campaign_id)
     _ensure_open(ctx.campaign)
     _check_scores(session, ctx.task, len(data.scores), n_stages=n_stages)
+    block, condition, slot = data.block, data.initial_condition, None
+    if data.schedule_slot_id is not None:
+        slot = schedules.claim_slot(session, slot_id=data.schedule_slot_id,
+                                    campaign_id=ctx.campaign.id)
+        if block is not None and block != slot.block:
+            raise InvalidData(f"slot {slot.id} is in block {slot.block}, not block {block}",
+                              code="wrong_slot")
+        block, condition = slot.block, slot.initial_condition
     if data.index is None:
         index = _next_index(session, ctx.campaign.id)
     else:
@@ -71,12 +79,14 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
     trial = Trial(
         campaign_id=ctx.campaign.id, index=index, client_uuid=uuid,
         grader=grader, started_at=data.started_at,
-        ended_at=data.ended_at, initial_condition=data.initial_condition, station=data.station,
+        ended_at=data.ended_at, initial_condition=condition, block=block, station=data.station,
         video_url=data.video_url, notes=data.notes, created_by_id=actor.id if actor else None,
         created_at=now, updated_at=now,
     )
     session.add(trial)
     session.flush()
+    if slot is not None:
+        schedules.mark_recorded(session, slot=slot, trial=trial, actor=actor)
     session.execute(insert(StageScore), [
         {"trial_id": trial.id, "stage": i, "score": s.score, "intervention": s.intervention,
          "rationale": s.rationale} for i, s in enumerate(data.scores, 1)
@@ -363,7 +373,7 @@ def _public(trial: Trial, ctx: _Context, scores: list[StageScorePublic],
         id=trial.id, campaign_id=trial.campaign_id, index=trial.index, task=ctx.task.slug,
         policy=None if seen.hides(ctx.campaign.id) else ctx.policy.name,
         client_uuid=trial.client_uuid, grader=trial.grader, started_at=trial.started_at,
-        ended_at=trial.ended_at, initial_condition=trial.initial_condition,
+        ended_at=trial.ended_at, initial_condition=trial.initial_condition, block=trial.block,
         station=trial.station, video_url=trial.video_url, notes=trial.notes, scores=scores,
         version=trial.version, created_at=trial.created_at, updated_at=trial.updated_at,
         deleted_at=trial.deleted_at,

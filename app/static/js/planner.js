@@ -14,9 +14,9 @@ if (form) {
     const good = plan.power >= plan.target ? "good" : "";
     const parts = [
       `<div class="power-meter" aria-hidden="true"><span class="${good}" style="width:${(plan.power * 100).toFixed(1)}%"></span></div>`,
-      `<p>With <strong>${plan.n}</strong> trials per arm you detect <strong>${fmt(plan.p_a)}</strong> vs <strong>${fmt(plan.p_b)}</strong> with <strong>${pct(plan.power)}</strong> power.</p>`,
+      `<p>With <strong>${plan.n}</strong> ${escapeHtml(plan.unit)} you detect <strong>${fmt(plan.p_a)}</strong> vs <strong>${fmt(plan.p_b)}</strong> with <strong>${pct(plan.power)}</strong> power.</p>`,
     ];
-    if (plan.n_needed) parts.push(`<p>For ${pct(plan.target)} power you need <strong>${plan.n_needed}</strong> trials per arm.</p>`);
+    if (plan.n_needed) parts.push(`<p>For ${pct(plan.target)} power you need <strong>${plan.n_needed}</strong> ${escapeHtml(plan.unit)}.</p>`);
     if (plan.note) parts.push(`<p class="muted">${escapeHtml(plan.note)}.</p>`);
     parts.push(`<p class="muted small">${escapeHtml(plan.method)}.</p>`);
     answer.innerHTML = parts.join("");
@@ -31,6 +31,10 @@ if (form) {
   async function compute() {
     const mine = ++seq;
     const params = new URLSearchParams({ p_a: form.elements.p_a.value, p_b: form.elements.p_b.value, n: n.value });
+    if (form.elements.paired.checked) {
+      params.set("paired", "true");
+      if (form.elements.discordant.value !== "") params.set("discordant", form.elements.discordant.value);
+    }
     answer.setAttribute("aria-busy", "true");
     try {
       const res = await fetch(`/campaigns/planner.json?${params}`, { headers: { Accept: "application/json" } });
