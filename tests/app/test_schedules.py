@@ -80,7 +80,8 @@ def test_recording_follows_the_schedule_and_the_comparison_is_paired(client, res
     by_task = client.get(f"{API}/comparisons/paired?task=peg_insertion",
                          headers=researcher).json()
     assert by_task["design"] == "paired" and by_task["comparisons"][0]["n_pairs"] == 4
-    assert outcomes.check_counts(db) == [] if hasattr(outcomes, "check_counts") else True
+    db.expire_all()
+    assert outcomes.differences(db) == []  # the outcome counts kept up with every slot
 
 
 def test_a_recorded_slot_cannot_be_recorded_twice(client, researcher, grader, two):
