@@ -8,6 +8,11 @@ The tidy format has one row per stage score::
 whether a human intervened during that stage. Effective scores (after penalty rules) are
 derived, never stored in the file.
 
+Optional ``block`` (an integer ≥ 1, or empty) and ``initial_condition`` (text) columns say
+which trials are matched: a schedule's block runs every policy once on one initial condition
+(see :mod:`scoring._paired`). Like ``grader`` they are the same on every stage row of a trial;
+a file without them reads as before and writes without them.
+
 An optional ``count`` column (an integer ≥ 1, the same on every stage row of a trial) makes
 a row stand for that many trials with the same outcome: the outcome-histogram form a
 service can keep current cheaply. Every statistic weights by it, so a frame of distinct
@@ -35,6 +40,7 @@ from ._rubric import MAX_SCORE, Benchmark, Task
 REQUIRED_COLUMNS = ("task", "policy", "trial", "stage", "score", "intervention")
 OPTIONAL_COLUMNS = ("grader", "notes")
 COUNT_COLUMN = "count"
+MATCHING_COLUMNS = ("block", "initial_condition")
 _TRUE = {"true", "1", "yes", "y", "t"}
 _FALSE = {"false", "0", "no", "n", "f", ""}
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
@@ -270,6 +276,7 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     if COUNT_COLUMN in df.columns:
         tidy[COUNT_COLUMN] = _integers(df[COUNT_COLUMN], p, COUNT_COLUMN, low=1, high=10**12,
                                        what="a trial count ≥ 1")
+    _matching_columns(df, tidy, p)
     _check_free_text(tidy, p)
     p.raise_if_any()
     task_order = [t.slug for t in benchmark.tasks]
@@ -287,9 +294,26 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     return TrialSet(benchmark, tidy, blocks)
 
 
+def _matching_columns(df: pd.DataFrame, tidy: pd.DataFrame, p: _Problems) -> None:
+    """The optional ``block`` (integer ≥ 1 or empty) and ``initial_condition`` columns."""
+    if "block" in df.columns:
+        col = df["block"].astype(object)
+        text = col.where(col.notna(), "").astype(str).str.strip()
+        empty = text.isin(["", "nan", "None", "<NA>"]).to_numpy()
+        values = _integers(text.where(~empty, "1"), p, "block", low=1, high=2**31 - 1,
+                           what="a block number 1–2147483647 (or empty)")
+        tidy["block"] = pd.array(np.where(empty, 0, values), dtype="Int64")
+        tidy.loc[empty, "block"] = pd.NA
+    if "initial_condition" in df.columns:
+        tidy["initial_condition"] = _text(df["initial_condition"].fillna("").astype(str))
+
+
 def _check_free_text(tidy: pd.DataFrame, p: _Problems) -> None:
     """Grader names are single lines; notes may hold tabs and newlines; neither other controls."""
-    for col, pattern, limit in (("grader", _CONTROL, 200), ("notes", _CONTROL_IN_TEXT, 2000)):
+    checks = [("grader", _CONTROL, 200), ("notes", _CONTROL_IN_TEXT, 2000)]
+    if "initial_condition" in tidy.columns:
+        checks.append(("initial_condition", _CONTROL_IN_TEXT, 2000))
+    for col, pattern, limit in checks:
         codes, names = pd.factorize(tidy[col], use_na_sentinel=False)
         bad = np.array([bool(pattern.search(n)) or len(n) > limit for n in names], dtype=bool)
         p.add_rows(bad[codes], col, f"{col} must be at most {limit} characters without control "
@@ -372,15 +396,19 @@ def _check_complete(t_code, p_code, trial, stage, order, n_stages, p: _Problems,
 
 
 def _check_counts(tidy: pd.DataFrame, t_code, p_code, trial, order, p: _Problems) -> None:
-    """Every stage row of one trial must carry the same count."""
-    if COUNT_COLUMN not in tidy.columns or len(trial) == 0:
+    """Every stage row of one trial must carry the same count, block and initial condition."""
+    if len(trial) == 0:
         return
-    count = tidy[COUNT_COLUMN].to_numpy()
     same = (t_code[1:] == t_code[:-1]) & (p_code[1:] == p_code[:-1]) & (trial[1:] == trial[:-1])
-    bad = np.zeros(len(count), dtype=bool)
-    bad[1:] = same & (count[1:] != count[:-1])
-    if bad.any():
-        _add_at(p, order[bad], COUNT_COLUMN, "every stage row of a trial must have the same count")
+    for col in (COUNT_COLUMN, *MATCHING_COLUMNS):
+        if col not in tidy.columns:
+            continue
+        values = tidy[col].astype(object).where(tidy[col].notna(), "").to_numpy()
+        bad = np.zeros(len(values), dtype=bool)
+        bad[1:] = same & (values[1:] != values[:-1])
+        if bad.any():
+            what = col.replace("_", " ")
+            _add_at(p, order[bad], col, f"every stage row of a trial must have the same {what}")
 
 
 def _add_at(p: _Problems, rows: np.ndarray, field: str, message: str) -> None:

@@ -142,6 +142,9 @@ def export_trials_csv(
         policy_ids = [pid]
     frame = trial_frame(session, benchmark_id=bench.id, task_ids=task_ids,
                         policy_ids=policy_ids, with_text=True)
+    for col in ("block", "initial_condition"):  # only when some trial has one: old files stay
+        if not (frame[col].notna() & (frame[col] != "")).any():
+            frame = frame.drop(columns=col)
     if frame.empty:
         return ",".join(frame.columns) + "\n"
     return scoring.TrialSet.from_frame(frame, rubric, source="database").to_csv()
@@ -256,9 +259,11 @@ def _validate(csv_text: str | None, rows: list[dict] | None, rubric: scoring.Ben
     if bad:
         raise InvalidData(f"row {bad[0]} is not an object", code="invalid_rows")
     df = pd.DataFrame(rows)
-    for col in ("grader", "notes"):
+    for col in ("grader", "notes", "initial_condition"):
         if col in df.columns:
             df[col] = df[col].fillna("").astype(str)
+    if "block" in df.columns:
+        df["block"] = df["block"].astype(object).where(df["block"].notna(), "").astype(str)
     return scoring.TrialSet.from_frame(df, rubric, source=source, line_offset=0)
 
 
@@ -321,12 +326,17 @@ def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
     first = frame.drop_duplicates(keys)  # rows are sorted by task, policy, trial, stage
     now = utcnow()
     actor_id = actor.id if actor else None
+    blocks = (first["block"].astype(object).where(first["block"].notna(), None)
+              if "block" in first.columns else [None] * len(first))
+    conditions = (first["initial_condition"] if "initial_condition" in first.columns
+                  else [""] * len(first))
     trial_rows = [
         {"campaign_id": campaigns[(t, p)], "index": int(n), "grader": str(g)[:200],
          "import_id": batch.id, "created_by_id": actor_id, "created_at": now, "updated_at": now,
-         "version": 1, "initial_condition": "", "station": "", "video_url": "", "notes": ""}
-        for t, p, n, g in zip(first["task"], first["policy"], first["trial"], first["grader"],
-                              strict=True)
+         "version": 1, "initial_condition": str(ic), "block": None if b is None else int(b),
+         "station": "", "video_url": "", "notes": ""}
+        for t, p, n, g, b, ic in zip(first["task"], first["policy"], first["trial"],
+                                     first["grader"], blocks, conditions, strict=True)
     ]
     conn = session.connection()
     for i in range(0, len(trial_rows), _CHUNK):

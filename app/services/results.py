@@ -54,7 +54,8 @@ class Rendered:
 def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] | None = None,
                 policy_ids: Sequence[int] | None = None, campaign_ids: Sequence[int] | None = None,
                 with_text: bool = False) -> pd.DataFrame:
-    """The tidy trial frame (task, policy, trial, stage, score, intervention[, grader, notes]).
+    """The tidy trial frame (task, policy, trial, stage, score, intervention[, grader, notes,
+    block, initial_condition]).
 
     One SELECT (one snapshot, whatever is written meanwhile) of integers through the driver's
     cursor, no ORM rows. ``trial`` numbers each (task, policy)'s trials across its campaigns:
@@ -69,7 +70,8 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
     if campaign_ids is not None:
         where += f" AND c.id IN ({_ints(campaign_ids)})"
     sql = _SCORES_SQL.format(benchmark_id=int(benchmark_id), where=where,
-                             text=", tr.grader, s.rationale" if with_text else "")
+                             text=", tr.grader, s.rationale, tr.block, tr.initial_condition"
+                             if with_text else "")
     if with_text:
         rows = session.connection().exec_driver_sql(sql).all()
         ints = np.array([r[:7] for r in rows], dtype=np.int64).reshape(len(rows), 7)
@@ -88,6 +90,8 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
     if with_text:
         out["grader"] = pd.Series([r[7] for r in rows], dtype=object)
         out["notes"] = pd.Series([r[8] for r in rows], dtype=object)
+        out["block"] = pd.array([r[9] for r in rows], dtype="Int64")
+        out["initial_condition"] = pd.Series([r[10] or "" for r in rows], dtype=object)
     return out
 
 

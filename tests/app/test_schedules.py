@@ -222,3 +222,34 @@ def test_the_planner_plans_paired_designs(client, viewer):
     r = client.get(f"{API}/planning/power?p_a=0.9&p_b=0.5&paired=true&discordant=0.1",
                    headers=viewer)
     assert r.status_code == 422 and "between 0.40" in r.json()["error"]["message"]
+
+
+def test_the_trial_csv_carries_blocks_and_initial_conditions(client, researcher, rubric):
+    header = "task,policy,trial,stage,score,intervention,grader,notes"
+    plain = f"{header}\npeg_insertion,DP,1,1,3,false,rita,\npeg_insertion,DP,1,2,0,false,rita,\n"
+    r = client.post(f"{API}/imports/trials", headers={**researcher, "Content-Type": "text/csv"},
+                    content=plain)
+    assert r.status_code == 201, r.text
+    exported = client.get(f"{API}/exports/trials", headers=researcher)
+    assert exported.text.splitlines()[0] == header  # no matched trials: today's columns
+    rows = [f"peg_insertion,{p},{b},{s},{3 if p == 'ACT' else 3 * (s == 1)},false,rita,,{b},"
+            f"pos {b}" for p in ("ACT", "HATO") for b in (1, 2, 3) for s in (1, 2)]
+    matched = f"{header},block,initial_condition\n" + "\n".join(rows) + "\n"
+    r = client.post(f"{API}/imports/trials", headers={**researcher, "Content-Type": "text/csv"},
+                    content=matched)
+    assert r.status_code == 201, r.text
+    stored = client.get(f"{API}/trials?task=peg_insertion&limit=100", headers=researcher).json()
+    act = [t for t in stored["items"] if t["policy"] == "ACT"]
+    assert [(t["block"], t["initial_condition"]) for t in act] == [
+        (1, "pos 1"), (2, "pos 2"), (3, "pos 3")]
+    dp = next(t for t in stored["items"] if t["policy"] == "DP")
+    assert (dp["block"], dp["initial_condition"]) == (None, "")
+    exported = client.get(f"{API}/exports/trials", headers=researcher).text.splitlines()
+    assert exported[0] == f"{header},block,initial_condition"
+    assert "peg_insertion,DP,1,1,3,false,rita,,," in exported
+    assert "peg_insertion,ACT,2,1,3,false,rita,,2,pos 2" in exported
+    out = client.get(f"{API}/comparisons/paired?task=peg_insertion&policies=ACT,HATO",
+                     headers=researcher).json()
+    (cmp,) = out["comparisons"]
+    assert cmp["reason"] == "paired: 3 blocks matched"
+    assert (cmp["success"]["a_only"], cmp["success"]["b_only"]) == (3, 0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from scoring import TrialDataError, read_trials_csv
+from scoring import TrialDataError, load_benchmark, read_trials_csv
 
 from .conftest import csv_text
 
@@ -119,3 +119,37 @@ def test_no_rows_is_an_empty_trial_set_and_tables_say_so(seed_benchmark):
         scoring.build_table("success-matrix", ts)
     with pytest.raises(scoring.TrialDataError, match="no trials for task 'peg_insertion'"):
         scoring.build_table("task-detail", ts, task="peg_insertion")
+
+
+# --- the optional block and initial_condition columns ----------------------------------------
+
+_MATCHED = ("task,policy,trial,stage,score,intervention,block,initial_condition\n"
+            "peg_insertion,ACT,1,1,3,false,4,peg left\npeg_insertion,ACT,1,2,2,false,4,peg left\n"
+            "peg_insertion,ACT,2,1,3,false,,\npeg_insertion,ACT,2,2,2,false,,\n")
+
+
+def test_block_and_initial_condition_columns_round_trip():
+    bench = load_benchmark("vitacformer")
+    trials = read_trials_csv(_MATCHED, bench)
+    frame = trials.to_frame()
+    assert frame["block"].tolist()[:2] == [4, 4] and frame["block"].isna().tolist()[2:] == [True] * 2
+    assert frame["initial_condition"].tolist() == ["peg left"] * 2 + [""] * 2
+    text = trials.to_csv()
+    assert text.splitlines()[0] == ("task,policy,trial,stage,score,intervention,grader,notes,"
+                                    "block,initial_condition")
+    assert text.splitlines()[1].endswith(",4,peg left") and text.splitlines()[3].endswith(",,")
+    assert read_trials_csv(text, bench).to_csv() == text
+    plain = read_trials_csv(_MATCHED.replace(",block,initial_condition", "").replace(
+        ",4,peg left", "").replace(",,\n", "\n"), bench)
+    assert "block" not in plain.to_csv() and plain.data_hash == trials.data_hash
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    ((",false,4,peg left\npeg_insertion,ACT,1,2,2,false,4", ",false,4,peg left\n"
+      "peg_insertion,ACT,1,2,2,false,5"), "same block"),
+    (("2,false,4,peg left", "2,false,4,peg right"), "same initial condition"),
+    ((",false,,\npeg_insertion,ACT,2,2", ",false,0,\npeg_insertion,ACT,2,2"), "block number"),
+])
+def test_a_trial_has_one_block_and_one_initial_condition(edit, message):
+    with pytest.raises(TrialDataError, match=message):
+        read_trials_csv(_MATCHED.replace(*edit), load_benchmark("vitacformer"))
