@@ -15,13 +15,14 @@ from app.pages import (
     checkpoints,
     grading,
     home,
+    schedules,
     tables,
     tasks,
 )
 
 pages_router = APIRouter()
 for _module in (assets, auth, home, campaigns, checkpoints, grading, tasks, tables,
-                admin):
+                schedules, admin):
     pages_router.include_router(_module.router)
 
 __all__ = ["pages_router"]

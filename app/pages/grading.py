@@ -16,7 +16,7 @@ from app.models._types import MAX_ID
 from app.pages._common import cache, checked_id, form_error, secret
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import grading, trials
+from app.services import grading, schedules, trials
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 _DETAILS = ("initial_condition", "video_url", "notes", "station")
@@ -24,10 +24,11 @@ _DETAILS = ("initial_condition", "video_url", "notes", "station")
 
 @router.get("/campaigns/{campaign_id}/grade")
 def grade_form(request: Request, campaign_id: int, session: SessionDep, user: GraderUser,
-               saved: int | None = None):
-    """The grading form for the next trial of a campaign."""
+               saved: int | None = None, slot: int | None = None):
+    """The grading form for the next trial of a campaign (for a schedule's slot: ``slot``)."""
     ctx = grading.grading_context(session, campaign_id=checked_id(campaign_id), viewer=user,
-                                  secret=secret(request))
+                                  secret=secret(request),
+                                  slot_id=None if slot is None else checked_id(slot))
     saved_uuid = _saved_uuid(session, saved, campaign_id, user)
     return _form_page(request, ctx, values={}, client_uuid=str(uuid.uuid4()),
                       saved_uuid=saved_uuid)
@@ -38,15 +39,19 @@ def submit_trial(request: Request, campaign_id: int, session: SessionDep,
                        user: GraderUser, form: PageForm):
     """Store a graded trial (retrying with the same form is safe: the client UUID dedupes)."""
     campaign_id = checked_id(campaign_id)
-    ctx = grading.grading_context(session, campaign_id=campaign_id, viewer=user,
-                                  secret=secret(request))
-    values = _values(form, len(ctx.task.stages))
+    slot_id = _int(form.get("schedule_slot_id"))
     client_uuid = _uuid(form.get("client_uuid"))
+    if slot_id is not None and client_uuid and trials.trial_by_uuid(session, client_uuid):
+        slot_id = None  # a retry of a saved form: the slot is done, the UUID returns the trial
+    ctx = grading.grading_context(session, campaign_id=campaign_id, viewer=user,
+                                  secret=secret(request), slot_id=slot_id)
+    values = _values(form, len(ctx.task.stages))
     errors = _missing(values, ctx)
     if not errors:
         try:
             data = TrialCreate(campaign_id=campaign_id, client_uuid=client_uuid,
-                               scores=_scores(values), **_details(values))
+                               scores=_scores(values), schedule_slot_id=slot_id,
+                               **_details(values))
             trial, created = trials.create_trial(session, data=data, actor=user)
         except ValidationError as exc:
             errors = [form_error(exc)[0]]
@@ -58,8 +63,11 @@ def submit_trial(request: Request, campaign_id: int, session: SessionDep,
     outcome = grading.trial_outcomes(session, task_slug=ctx.task.slug, items=[trial],
                                      viewer=user, cache=cache(request))[0]
     verb = "saved" if created else "was already saved"
-    return redirect(request, f"/campaigns/{campaign_id}/grade?saved={trial.id}",
-                    flash=f"Trial {trial.index} {verb}. {_summary(outcome)}")
+    flash = f"Trial {trial.index} {verb}. {_summary(outcome)}"
+    if ctx.slot is not None:
+        return redirect(request, _after_slot(session, request, ctx.slot.schedule_id, user,
+                                             trial.id), flash=flash)
+    return redirect(request, f"/campaigns/{campaign_id}/grade?saved={trial.id}", flash=flash)
 
 
 @router.get("/trials/{trial_id}/edit")
@@ -107,15 +115,28 @@ def save_edit(request: Request, trial_id: int, session: SessionDep, user: Grader
 # --- helpers ---------------------------------------------------------------------------------
 
 
+def _after_slot(session, request: Request, schedule_id: int, user, trial_id: int) -> str:
+    """Where a trial recorded for a slot leads: the schedule's next slot, or the schedule."""
+    view = schedules.schedule_view(session, schedule_id=schedule_id, viewer=user,
+                                   secret=secret(request))
+    nxt = view.next_slot
+    if nxt is None:
+        return f"/schedules/{schedule_id}"
+    return f"/campaigns/{nxt.campaign_id}/grade?slot={nxt.id}&saved={trial_id}"
+
+
 def _form_page(request: Request, ctx, *, values: dict, client_uuid: str | None,
                errors: list[str] | None = None, saved_uuid: str | None = None,
                status_code: int = 200):
+    if ctx.slot is not None:
+        values = {**values, "initial_condition": ctx.slot.initial_condition}
+    draft = (f"vitaceval.draft.slot.{ctx.slot.id}" if ctx.slot is not None
+             else f"vitaceval.draft.campaign.{ctx.campaign.id}")
     return render(request, "grading/grade.html", {
         "ctx": ctx, "c": ctx.campaign, "task": ctx.task, "values": values, "errors": errors or [],
         "client_uuid": client_uuid or str(uuid.uuid4()), "saved_uuid": saved_uuid,
         "mode": "new", "action": f"/campaigns/{ctx.campaign.id}/trials",
-        "draft_key": f"vitaceval.draft.campaign.{ctx.campaign.id}",
-        "index": ctx.next_index,
+        "draft_key": draft, "index": ctx.next_index, "slot": ctx.slot,
     }, status_code=status_code)
 
 

@@ -9,7 +9,7 @@ from app.models._types import SLUG_RE
 from app.pages._common import secret
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
-from app.services import campaigns, results
+from app.services import campaigns, results, schedules
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
@@ -31,14 +31,16 @@ def home(request: Request, session: SessionDep, user: Reader):
 
 @router.get("/grade")
 def queue(request: Request, session: SessionDep, user: GraderUser):
-    """Open campaigns with trials left, by task: where a grader picks up the next trial."""
+    """Schedules with a slot to run next, and open campaigns with trials left, by task: where
+    a grader picks up the next trial."""
     rows, _ = campaigns.campaign_rows(session, viewer=user, secret=secret(request),
                                       status="open")
     rows = [r for r in rows if r.remaining > 0]
     by_task: dict[str, list] = {}
     for r in sorted(rows, key=lambda r: (r.task_name, r.id)):
         by_task.setdefault(r.task, []).append(r)
-    return render(request, "home/queue.html", {"by_task": by_task})
+    scheduled = schedules.next_up(session, viewer=user, secret=secret(request))
+    return render(request, "home/queue.html", {"by_task": by_task, "scheduled": scheduled})
 
 
 @router.get("/grade/next")

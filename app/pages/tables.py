@@ -19,7 +19,7 @@ from app.errors import AppError
 from app.pages._common import cache
 from app.pages._render import query, render
 from app.pages._route import PageRoute
-from app.services import results
+from app.services import paired, results
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 Names = Annotated[list[str] | None, Query(max_length=100)]
@@ -75,7 +75,11 @@ def comparison(request: Request, session: SessionDep, user: Reader,
     view, error = _table(request, session, user, "success-matrix", **params)
     matrix = results.matrix_rows(view["rows"], criterion=criterion,
                                  order=choices["policy_names"]) if view else None
+    paired_views = paired.paired_for_tasks(
+        session, tasks=matrix["tasks"], viewer=user, criterion=criterion,
+        policies=chosen_policies, cache=cache(request)) if matrix else []
     return render(request, "tables/comparison.html", {
+        "paired": paired_views,
         "choices": choices, "chosen_tasks": chosen_tasks or [], "criterion": criterion,
         "chosen_policies": chosen_policies or [], "view": view, "matrix": matrix,
         "error": error, "q": query(**params), "tab": "comparison",

@@ -16,7 +16,8 @@ from sqlmodel import Session, select
 
 import scoring
 from app.models import TaskPublic, Trial, TrialPublic, User
-from app.services import campaigns, trials
+from app.errors import Conflict, InvalidData
+from app.services import campaigns, schedules, trials
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
 from app.services.tasks import get_task, get_task_row
@@ -40,6 +41,8 @@ class GradingContext:
     task: TaskPublic
     next_index: int
     recent: list[TrialOutcome] = field(default_factory=list)
+    slot: schedules.SlotRow | None = None
+    schedule_title: str = ""
 
     def rubric_json(self) -> str:
         """The rubric the in-page preview computes with (weights, criteria, penalties)."""
@@ -53,8 +56,9 @@ class GradingContext:
 
 
 def grading_context(session: Session, *, campaign_id: int, viewer: User | None, secret: str,
-                    recent: int = 5) -> GradingContext:
-    """The grading form of a campaign: its rubric, the next trial number, the last trials."""
+                    recent: int = 5, slot_id: int | None = None) -> GradingContext:
+    """The grading form of a campaign: its rubric, the next trial number, the last trials,
+    and the schedule slot it records (``slot_id``: pending, of this campaign)."""
     row = campaigns.campaign_row(session, campaign_id=campaign_id, viewer=viewer, secret=secret)
     task = get_task(session, slug=row.task)
     top = session.exec(select(func.max(Trial.index))
@@ -63,7 +67,18 @@ def grading_context(session: Session, *, campaign_id: int, viewer: User | None, 
                                  offset=max(row.n_trials - recent, 0), limit=recent)
     outcomes = trial_outcomes(session, task_slug=row.task, items=list(reversed(last)),
                               viewer=viewer)
-    return GradingContext(campaign=row, task=task, next_index=int(top or 0) + 1, recent=outcomes)
+    slot, title = None, ""
+    if slot_id is not None:
+        slot = schedules.slot_row(session, slot_id=slot_id, viewer=viewer, secret=secret)
+        if slot.campaign_id != campaign_id:
+            raise InvalidData(f"slot {slot_id} runs another campaign", code="wrong_slot")
+        if slot.status != "pending":
+            raise Conflict(f"slot {slot_id} is {slot.status}: take the schedule's next slot",
+                           code="slot_not_pending")
+        title = schedules.schedule_view(session, schedule_id=slot.schedule_id, viewer=viewer,
+                                        secret=secret).title
+    return GradingContext(campaign=row, task=task, next_index=int(top or 0) + 1, recent=outcomes,
+                          slot=slot, schedule_title=title)
 
 
 def trial_outcomes(session: Session, *, task_slug: str, items: list[TrialPublic],

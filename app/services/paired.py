@@ -68,6 +68,30 @@ def paired_comparisons(
     return PairedView(task=task, criterion=criterion, comparisons=out)
 
 
+def paired_for_tasks(
+    session: Session, *, tasks: Sequence[str], viewer: User | None, criterion: str = "success",
+    policies: Sequence[str] | None = None, cache: ResultCache | None = None,
+) -> list[PairedView]:
+    """The paired comparisons of the given tasks that have matched trials and whose results
+    ``viewer`` may see (the comparison page's paired section)."""
+    seen = campaigns.sight(session, viewer)
+    out = []
+    for slug in tasks:
+        row = get_task_row(session, slug=slug)
+        if seen.withholds(row.id) or not has_matching(session, task_id=row.id):
+            continue
+        try:
+            view = paired_comparisons(session, task=slug, viewer=viewer, criterion=criterion,
+                                      policies=policies, cache=cache)
+        except InvalidData as exc:
+            if exc.code == "unknown_criterion":  # the table shows that task without it too
+                continue
+            raise
+        if view.comparisons:
+            out.append(view)
+    return out
+
+
 def has_matching(session: Session, *, task_id: int) -> bool:
     """Whether any live trial of the task carries a block or an initial condition (cheap)."""
     return session.exec(select(Trial.id).join(Campaign, Campaign.id == Trial.campaign_id).where(

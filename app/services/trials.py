@@ -273,6 +273,11 @@ def _update_scores(session: Session, trial: Trial, task: Task, data: TrialUpdate
     return n
 
 
+def trial_by_uuid(session: Session, client_uuid: str) -> int | None:
+    """The id of the trial stored with this client UUID, if any."""
+    return _by_uuid(session, client_uuid)
+
+
 def _by_uuid(session: Session, uuid: str) -> int | None:
     return session.exec(select(Trial.id).where(Trial.client_uuid == uuid)).first()
 

@@ -27,7 +27,7 @@ def upgrade() -> None:
         sa.Column("seed", sa.Integer(), nullable=False),
         sa.Column("n_blocks", sa.Integer(), nullable=False),
         sa.Column("draw", sa.Boolean(), nullable=False),
-        sa.Column("initial_conditions", sa.JSON(), nullable=True),
+        sa.Column("initial_conditions", sa.JSON(), nullable=False),
         sa.Column("counterbalancing", sa.Text(), nullable=False),
         sa.Column("created_by_id", sa.Integer(), nullable=True),
         sa.Column("created_at", sa.DateTime(timezone=True), nullable=False),

@@ -99,7 +99,12 @@ def _build(url: str, tmp_path, swap: bool) -> World:
         "checkpoint_id": ckpt[p]}).json()["id"] for p, planned in ((first, 10), (second, 12))]
     _import(c, rita, _trials("cap_twist", first, 7, (3, 3)))  # one by one: ids in the
     _import(c, rita, _trials("cap_twist", second, 9, (1, 0)))  # same order in both worlds
-    trials = c.get(f"{API}/trials?limit=1000", headers=rita).json()["items"]
+    schedule = c.post(f"{API}/schedules", headers=rita, json={
+        "task": "cap_twist", "campaign_ids": blind, "n_blocks": 2, "seed": 7,
+        "name": f"{first} on Cap Twist against {second}",
+        "initial_conditions": ["cap loose", "cap tight"]}).json()
+    assert len(schedule["slots"]) == 4, schedule
+        trials = c.get(f"{API}/trials?limit=1000", headers=rita).json()["items"]
     world.ids = {
         "campaign_id": [*blind, frozen["id"]], "policy_id": [act["id"], quokka["id"]],
         "checkpoint_id": [ckpt["ACT"], ckpt["Quokka"]],
@@ -107,6 +112,7 @@ def _build(url: str, tmp_path, swap: bool) -> World:
         "slug": ["cap_twist", "peg_insertion"], "name": ["vitacformer"], "job_id": [1],
         "dataset_id": [1], "username": ["gina"], "token_id": [3], "filename": ["x.pt"],
         "session_id": [10**6],  # nobody's: ending a live session would sign the walk out
+        "schedule_id": [schedule["id"]], "slot_id": [s["id"] for s in schedule["slots"][:2]],
         "ext": ["csv", "tex", "md", "json"],
     }
     for name in ("gina", "vic"):
