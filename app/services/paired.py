@@ -87,8 +87,9 @@ def paired_for_tasks(
             if exc.code == "unknown_criterion":  # the table shows that task without it too
                 continue
             raise
-        if view.comparisons:
-            out.append(view)
+        matched = [c for c in view.comparisons if c.design == "paired"]
+        if matched:  # the other pairs of policies are the matrix's unpaired comparisons
+            out.append(PairedView(task=slug, criterion=criterion, comparisons=matched))
     return out
 
 

@@ -104,7 +104,7 @@ def _build(url: str, tmp_path, swap: bool) -> World:
         "name": f"{first} on Cap Twist against {second}",
         "initial_conditions": ["cap loose", "cap tight"]}).json()
     assert len(schedule["slots"]) == 4, schedule
-        trials = c.get(f"{API}/trials?limit=1000", headers=rita).json()["items"]
+    trials = c.get(f"{API}/trials?limit=1000", headers=rita).json()["items"]
     world.ids = {
         "campaign_id": [*blind, frozen["id"]], "policy_id": [act["id"], quokka["id"]],
         "checkpoint_id": [ckpt["ACT"], ckpt["Quokka"]],
