@@ -15,8 +15,8 @@ from sqlalchemy import func
 from sqlmodel import Session, select
 
 import scoring
-from app.models import TaskPublic, Trial, TrialPublic, User
 from app.errors import Conflict, InvalidData
+from app.models import TaskPublic, Trial, TrialPublic, User
 from app.services import campaigns, schedules, trials
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark

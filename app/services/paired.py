@@ -63,7 +63,9 @@ def paired_comparisons(
         return PairedView(task=task, criterion=criterion, note=UNPAIRED)
     arms = _arms(session, row.id, rubric, criterion, policies, campaign_ids)
     if not any((a.block > 0).any() or any(a.initial_condition) for a in arms):
-        return PairedView(task=task, criterion=criterion, note=UNPAIRED)
+        note = UNPAIRED if campaign_ids is None else (
+            "unpaired: none of these campaigns' trials has a block or an initial condition yet")
+        return PairedView(task=task, criterion=criterion, note=note)
     out = [scoring.compare_paired(a, b, seed=seed) for a, b in itertools.combinations(arms, 2)]
     return PairedView(task=task, criterion=criterion, comparisons=out)
 
@@ -105,7 +107,7 @@ def _arms(session: Session, task_id: int, rubric: scoring.Task, criterion: str,
           policies: Sequence[str] | None,
           campaign_ids: Sequence[int] | None) -> list[scoring.ArmTrials]:
     """One ArmTrials per policy (benchmark order of campaigns' policies), trial by trial."""
-    stmt = (select(Trial.id, Policy.name, Trial.block, Trial.initial_condition, StageScore.stage,
+    stmt = (select(Trial.id, Policy.name, Trial.block, Trial.initial_condition,
                    StageScore.score, StageScore.intervention)
             .join(Campaign, Campaign.id == Trial.campaign_id)
             .join(Policy, Policy.id == Campaign.policy_id)
@@ -117,7 +119,7 @@ def _arms(session: Session, task_id: int, rubric: scoring.Task, criterion: str,
     if policies:
         stmt = stmt.where(Policy.name.in_(list(policies)))
     trials: dict[int, dict] = {}
-    for tid, policy, block, condition, stage, score, intervention in session.exec(
+    for tid, policy, block, condition, score, intervention in session.exec(
             stmt.order_by(Policy.id, Trial.id, StageScore.stage)).all():
         t = trials.setdefault(tid, {"policy": policy, "block": block, "condition": condition,
                                     "raw": [], "iv": []})
