@@ -323,9 +323,16 @@ def _block_offset(session: Session, task_id: int) -> int:
 
 
 def _slot_for_deviation(session: Session, slot_id: int, reason: str) -> ScheduleSlot:
-    slot = session.get(ScheduleSlot, slot_id, populate_existing=True)
-    if slot is None:
+    """The slot, read under its benchmark's write lock: a skip, a re-run and a trial recorded
+    for the same slot are serialised, so a slot never ends both skipped and recorded."""
+    found = session.exec(select(Task.benchmark_id, Task.id)
+                         .join(Schedule, Schedule.task_id == Task.id)
+                         .join(ScheduleSlot, ScheduleSlot.schedule_id == Schedule.id)
+                         .where(ScheduleSlot.id == slot_id)).first()
+    if found is None:
         raise NotFound(f"no schedule slot with id {slot_id}")
+    lock_benchmark(session, found[0], task_ids=[found[1]])
+    slot = session.get(ScheduleSlot, slot_id, populate_existing=True)
     if not reason.strip():
         raise InvalidData("say why (reason): a deviation from the schedule is kept with its "
                           "reason", code="reason_required")

@@ -253,3 +253,42 @@ def test_the_trial_csv_carries_blocks_and_initial_conditions(client, researcher,
     (cmp,) = out["comparisons"]
     assert cmp["reason"] == "paired: 3 blocks matched"
     assert (cmp["success"]["a_only"], cmp["success"]["b_only"]) == (3, 0)
+
+
+@pytest.mark.slow
+def test_racing_a_record_and_a_skip_of_one_slot_leaves_one_outcome(live_server, researcher,
+                                                                   grader, client, two):
+    from concurrent.futures import ThreadPoolExecutor
+
+    import httpx
+
+    sched = _schedule(client, researcher, two, n_blocks=3)
+    server = live_server()
+
+    def attempt(job):
+        slot, kind = job
+        with httpx.Client(base_url=server.url, headers=grader, timeout=60) as http:
+            if kind == "record":
+                r = http.post(f"{API}/trials", json={"campaign_id": slot["campaign_id"],
+                                                      "schedule_slot_id": slot["id"],
+                                                      "scores": SUCCESS})
+            else:
+                r = http.post(f"{API}/schedules/slots/{slot['id']}/skip",
+                              json={"reason": "race"})
+        return slot["id"], kind, r.status_code
+
+    jobs = [(s, k) for s in sched["slots"] for k in ("record", "skip", "record", "skip")]
+    with ThreadPoolExecutor(8) as pool:
+        results = list(pool.map(attempt, jobs))
+    assert {code for _, _, code in results} <= {200, 201, 409}, results
+    after = {s["id"]: s for s in client.get(f"{API}/schedules/{sched['id']}",
+                                            headers=grader).json()["slots"]}
+    trials = client.get(f"{API}/trials?limit=100", headers=grader).json()["items"]
+    for slot_id, slot in after.items():
+        wins = [(k, c) for s, k, c in results if s == slot_id and c in (200, 201)]
+        assert len(wins) == 1, (slot_id, wins)
+        if wins[0][0] == "record":
+            assert slot["status"] == "done" and slot["trial_id"] is not None
+        else:
+            assert slot["status"] == "skipped" and slot["trial_id"] is None
+    assert len(trials) == sum(s["status"] == "done" for s in after.values())
