@@ -292,3 +292,38 @@ def test_racing_a_record_and_a_skip_of_one_slot_leaves_one_outcome(live_server, 
         else:
             assert slot["status"] == "skipped" and slot["trial_id"] is None
     assert len(trials) == sum(s["status"] == "done" for s in after.values())
+
+
+def test_a_frozen_campaigns_slots_leave_the_queue_and_do_not_change(client, researcher,
+                                                                    grader, two):
+    sched = _schedule(client, researcher, two, n_blocks=2)
+    first = sched["slots"][0]
+    camp = client.get(f"{API}/campaigns/{first['campaign_id']}", headers=researcher).json()
+    r = client.patch(f"{API}/campaigns/{camp['id']}", headers=researcher,
+                     json={"version": camp["version"], "status": "frozen"})
+    assert r.status_code == 200
+    now = client.get(f"{API}/schedules/{sched['id']}", headers=grader).json()
+    assert now["next_slot"]["campaign_id"] != first["campaign_id"]
+    r = client.post(f"{API}/schedules/slots/{first['id']}/skip", headers=grader,
+                    json={"reason": "frozen"})
+    assert r.status_code == 409 and r.json()["error"]["code"] == "campaign_frozen"
+    r = client.post(f"{API}/trials", headers=grader, json={
+        "campaign_id": first["campaign_id"], "schedule_slot_id": first["id"], "scores": SUCCESS})
+    assert r.status_code == 409 and r.json()["error"]["code"] == "campaign_frozen"
+    r = client.post(f"{API}/schedules", headers=researcher, json={
+        "task": "peg_insertion", "campaign_ids": two, "n_blocks": 1,
+        "initial_conditions": ["x"]})
+    assert r.status_code == 409
+
+
+def test_a_skipped_slot_can_be_run_after_all(client, researcher, grader, two):
+    slot = _schedule(client, researcher, two, n_blocks=1)["slots"][1]
+    client.post(f"{API}/schedules/slots/{slot['id']}/skip", headers=grader,
+                json={"reason": "camera off"})
+    again = client.post(f"{API}/schedules/slots/{slot['id']}/rerun", headers=grader,
+                        json={"reason": "camera back"}).json()
+    trial = _record(client, grader, again, SUCCESS)
+    assert trial["block"] == slot["block"]
+    r = client.post(f"{API}/schedules/slots/{again['id']}/rerun", headers=researcher,
+                    json={"reason": "once more"})
+    assert r.status_code == 201 and r.json()["attempt"] == 3
