@@ -23,6 +23,21 @@ from ._errors import (
 )
 from ._export import HIGHLIGHTS, ExportOptions, latex_escape
 from ._histogram import histogram
+from ._paired import (
+    ArmTrials,
+    Matching,
+    McNemarResult,
+    PairedComparison,
+    PairedDiff,
+    PairedPowerResult,
+    compare_paired,
+    discordant_pairs,
+    match_trials,
+    mcnemar_exact,
+    paired_bootstrap_diff,
+    power_paired,
+    sample_size_paired,
+)
 from ._registry import (
     FORMAT_SPECS,
     FORMATS,
@@ -37,6 +52,7 @@ from ._registry import (
     table_spec,
 )
 from ._rubric import MAX_SCORE, Benchmark, Criterion, Penalty, Policy, Stage, Task
+from ._schedule import ScheduledTrial, counterbalancing, draw_schedule, position_counts
 from ._scores import CellSummary, Rate, stage_funnel, summarize, summarize_tallies, trial_results
 from ._snapshots import (
     cell_numbers,
@@ -82,6 +98,7 @@ __all__ = [
     "MAX_SCORE",
     "TABLES",
     "TABLE_SPECS",
+    "ArmTrials",
     "AuditFinding",
     "Benchmark",
     "BenchmarkError",
@@ -91,6 +108,11 @@ __all__ = [
     "Criterion",
     "ExportOptions",
     "FormatSpec",
+    "Matching",
+    "McNemarResult",
+    "PairedComparison",
+    "PairedDiff",
+    "PairedPowerResult",
     "Penalty",
     "Policy",
     "PowerResult",
@@ -98,6 +120,7 @@ __all__ = [
     "PublishedTable",
     "RankAgreement",
     "Rate",
+    "ScheduledTrial",
     "ScoringError",
     "Stage",
     "Table",
@@ -119,8 +142,12 @@ __all__ = [
     "clopper_pearson_interval",
     "combined_fingerprint",
     "compare_numbers",
+    "compare_paired",
     "compare_rates",
     "compare_trials",
+    "counterbalancing",
+    "discordant_pairs",
+    "draw_schedule",
     "equivalence_pvalue",
     "exact_test_pvalue",
     "export",
@@ -133,16 +160,22 @@ __all__ = [
     "load_benchmark",
     "load_paper_tables",
     "long_horizon",
+    "match_trials",
+    "mcnemar_exact",
     "mean_diff_interval",
     "mean_interval",
     "newcombe_diff_ci",
     "outcome_tally",
+    "paired_bootstrap_diff",
     "parse_benchmark",
+    "position_counts",
     "power_exact",
+    "power_paired",
     "rank_agreement",
     "rate_diff_interval",
     "read_trials_csv",
     "sample_size",
+    "sample_size_paired",
     "stage_funnel",
     "stamp_snapshot",
     "success_matrix",

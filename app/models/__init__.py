@@ -26,6 +26,14 @@ from app.models.policy import (
     PolicyPublic,
     PolicyUpdate,
 )
+from app.models.schedule import (
+    Schedule,
+    ScheduleCreate,
+    SchedulePublic,
+    ScheduleSlot,
+    SlotDeviation,
+    SlotPublic,
+)
 from app.models.session import UserSession, UserSessionPublic
 from app.models.snapshot import (
     Snapshot,
@@ -84,4 +92,5 @@ __all__ = [
     "Trial", "TrialCreate", "TrialPublic", "TrialUpdate", "User", "UserCreate", "UserPublic",
     "UserSession", "UserSessionPublic", "UserUpdate",
     "Snapshot", "SnapshotCampaign", "SnapshotCampaignPublic", "SnapshotCreate", "SnapshotPublic",
+    "Schedule", "ScheduleCreate", "SchedulePublic", "ScheduleSlot", "SlotDeviation", "SlotPublic",
 ]

@@ -15,6 +15,7 @@ from app.pages import (
     checkpoints,
     grading,
     home,
+    schedules,
     snapshots,
     tables,
     tasks,
@@ -22,7 +23,7 @@ from app.pages import (
 
 pages_router = APIRouter()
 for _module in (assets, auth, home, campaigns, checkpoints, grading, tasks, tables,
-                snapshots, admin):
+                snapshots, schedules, admin):
     pages_router.include_router(_module.router)
 
 __all__ = ["pages_router"]

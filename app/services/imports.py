@@ -151,6 +151,9 @@ def trials_csv(
     and the snapshots share it; no sight check here: callers ask first)."""
     frame = trial_frame(session, benchmark_id=benchmark_id, task_ids=task_ids,
                         policy_ids=policy_ids, campaign_ids=campaign_ids, with_text=True)
+    for col in ("block", "initial_condition"):  # only when some trial has one: old files stay
+        if not (frame[col].notna() & (frame[col] != "")).any():
+            frame = frame.drop(columns=col)
     if frame.empty:
         return ",".join(frame.columns) + "\n"
     return scoring.TrialSet.from_frame(frame, rubric, source="database").to_csv()
@@ -269,9 +272,11 @@ def _validate(csv_text: str | None, rows: list[dict] | None, rubric: scoring.Ben
     if bad:
         raise InvalidData(f"row {bad[0]} is not an object", code="invalid_rows")
     df = pd.DataFrame(rows)
-    for col in ("grader", "notes"):
+    for col in ("grader", "notes", "initial_condition"):
         if col in df.columns:
             df[col] = df[col].fillna("").astype(str)
+    if "block" in df.columns:
+        df["block"] = df["block"].astype(object).where(df["block"].notna(), "").astype(str)
     return scoring.TrialSet.from_frame(df, rubric, source=source, line_offset=0)
 
 
@@ -339,6 +344,11 @@ def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
     sizes = frame.groupby(keys, sort=False).size().to_numpy()  # rows sorted by task, policy, …
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
     first = frame.iloc[starts]
+    blocks = (first["block"].astype(object).where(first["block"].notna(), None).tolist()
+              if "block" in first.columns else [None] * len(first))
+    blocks = [None if b is None else int(b) for b in blocks]
+    conditions = (first["initial_condition"].astype(str).tolist()
+                  if "initial_condition" in first.columns else [""] * len(first))
     conn = session.connection()
     dialect = conn.dialect
     stamp = Trial.__table__.c.created_at.type.bind_processor(dialect)
@@ -352,21 +362,21 @@ def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
     index = first["trial"].to_numpy(np.int64)
     graders = [g[:200] for g in first["grader"].astype(str).tolist()]
     columns = ('campaign_id, "index", grader, import_id, created_by_id, created_at, updated_at, '
-               "version, initial_condition, station, video_url, notes")
+               "version, initial_condition, block, station, video_url, notes")
+    trial_rows = list(zip(camp.tolist(), index.tolist(), graders, conditions, blocks, strict=True))
     cursor = conn.connection.driver_connection.cursor()
     try:
         cursor.execute("SELECT COALESCE(MAX(id), 0) FROM trial")
         before = int(cursor.fetchone()[0])  # new ids are larger: read them back by range
         if pg:
             with cursor.copy(f"COPY trial ({columns}) FROM STDIN") as copy:
-                for c, i, g in zip(camp.tolist(), index.tolist(), graders, strict=True):
-                    copy.write_row((c, i, g, batch.id, actor_id, now, now, 1, "", "", "", ""))
+                for c, i, g, ic, b in trial_rows:
+                    copy.write_row((c, i, g, batch.id, actor_id, now, now, 1, ic, b, "", "", ""))
         else:
             cursor.executemany(
                 f"INSERT INTO trial ({columns}) VALUES (?, ?, ?, {int(batch.id)}, ?, ?, ?, 1, "
-                "'', '', '', '')",
-                [(c, i, g, actor_id, now, now)
-                 for c, i, g in zip(camp.tolist(), index.tolist(), graders, strict=True)])
+                "?, ?, '', '', '')",
+                [(c, i, g, actor_id, now, now, ic, b) for c, i, g, ic, b in trial_rows])
         cursor.execute('SELECT campaign_id, "index", id FROM trial WHERE id > '
                        f"{before} AND import_id = {int(batch.id)}")
         got = np.array(cursor.fetchall(), dtype=np.int64).reshape(-1, 3)

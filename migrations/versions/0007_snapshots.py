@@ -1,7 +1,7 @@
 """Snapshots: named sets of campaigns frozen for a paper, with their trials and rubric
 
 Revision ID: 0007
-Revises: 0004
+Revises: 0006
 Create Date: 2026-12-20 10:00:00
 """
 
@@ -11,7 +11,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "0007"
-down_revision: str | None = "0004"
+down_revision: str | None = "0006"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
