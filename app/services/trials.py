@@ -93,10 +93,11 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
     ])
     key = outcomes.outcome_key((s.score, s.intervention) for s in data.scores)
     outcomes.add(session, {(ctx.campaign.id, key): 1})
-    commit(session)
     scores = [StageScorePublic(stage=i, score=s.score, intervention=s.intervention,
                                rationale=s.rationale) for i, s in enumerate(data.scores, 1)]
-    return _public(trial, ctx, scores, sight(session, actor)), True
+    public = _public(trial, ctx, scores, sight(session, actor))  # before the commit expires them
+    commit(session)
+    return public, True
 
 
 def grader_of_new_trial(grader: str | None, actor: User | None) -> str:
