@@ -1,7 +1,7 @@
 """vitaceval's scoring library: rubrics, HNS, success criteria, statistics, tables, exports.
 
 Pure and deterministic: it imports only the standard library, numpy, pandas, scipy and
-statsmodels, works on plain data, and takes every random seed explicitly.
+statsmodels (krippendorff and scikit-learn for grader agreement), works on plain data, and takes every random seed explicitly.
 """
 
 from ._agreement import RankAgreement, rank_agreement
@@ -22,6 +22,20 @@ from ._errors import (
     UnknownNameError,
 )
 from ._export import HIGHLIGHTS, ExportOptions, latex_escape
+from ._grading import (
+    DEFAULT_THRESHOLD,
+    RESOLUTION_RULE,
+    Agreement,
+    GradingAgreement,
+    GradingCounts,
+    StageAgreement,
+    disagreements,
+    grading_agreement,
+    krippendorff_alpha,
+    quadratic_kappa,
+    resolve_grades,
+    round_half_down,
+)
 from ._histogram import histogram
 from ._registry import (
     FORMAT_SPECS,
@@ -68,12 +82,15 @@ from ._trials import TaskScores, TrialSet, read_trials_csv
 __all__ = [
     "BUILTIN_BENCHMARKS",
     "DEFAULT_BENCHMARK",
+    "DEFAULT_THRESHOLD",
     "FORMATS",
     "FORMAT_SPECS",
     "HIGHLIGHTS",
     "MAX_SCORE",
+    "RESOLUTION_RULE",
     "TABLES",
     "TABLE_SPECS",
+    "Agreement",
     "AuditFinding",
     "Benchmark",
     "BenchmarkError",
@@ -82,6 +99,8 @@ __all__ = [
     "Criterion",
     "ExportOptions",
     "FormatSpec",
+    "GradingAgreement",
+    "GradingCounts",
     "Penalty",
     "Policy",
     "PowerResult",
@@ -91,6 +110,7 @@ __all__ = [
     "Rate",
     "ScoringError",
     "Stage",
+    "StageAgreement",
     "Table",
     "TableSpec",
     "Task",
@@ -106,13 +126,16 @@ __all__ = [
     "build_table",
     "clopper_pearson_interval",
     "compare_rates",
+    "disagreements",
     "equivalence_pvalue",
     "exact_test_pvalue",
     "export",
     "format_for_extension",
     "format_spec",
+    "grading_agreement",
     "histogram",
     "holm_adjust",
+    "krippendorff_alpha",
     "latex_escape",
     "leaderboard",
     "load_benchmark",
@@ -123,9 +146,12 @@ __all__ = [
     "newcombe_diff_ci",
     "parse_benchmark",
     "power_exact",
+    "quadratic_kappa",
     "rank_agreement",
     "rate_diff_interval",
     "read_trials_csv",
+    "resolve_grades",
+    "round_half_down",
     "sample_size",
     "stage_funnel",
     "success_matrix",

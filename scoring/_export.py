@@ -86,14 +86,24 @@ def caption_for(table: Table, opts: ExportOptions) -> str:
         parts.append(f"{m['intervals']['confidence']} intervals ({methods})")
     if table.name in ("success-matrix", "leaderboard", "ablation"):
         parts.append(f"comparisons: {m['comparison']}")
+    if m.get("grading"):
+        parts.append(_grading_sentence(m["grading"]))
     return ". ".join(parts) + "."
+
+
+def _grading_sentence(grading: dict) -> str:
+    n, a = grading["double_graded"], grading["adjudicated"]
+    return f"{n} trial{'s' * (n != 1)} double-graded, {a} adjudicated"
 
 
 def provenance_comment(table: Table) -> str:
     """One line naming the table, rubric fingerprint and data hash."""
     m = table.meta
-    return (f"vitaceval table={table.name} benchmark={m['benchmark']} "
+    line = (f"vitaceval table={table.name} benchmark={m['benchmark']} "
             f"rubric=sha256:{m['rubric_fingerprint']} data=sha256:{m['data_hash']}")
+    if g := m.get("grading"):
+        line += f" double_graded={g['double_graded']} adjudicated={g['adjudicated']}"
+    return line
 
 
 # --- formats ---------------------------------------------------------------------------------

@@ -349,6 +349,8 @@ def _meta(name, trials: TrialSet, cells, tasks, *, criterion, intervals, confide
     }
     if meta["intervals"] and not bootstrap:
         meta["intervals"].pop("hns")
+    if (grading := trials.grading_counts(list(tasks))) is not None:
+        meta["grading"] = grading.to_dict()
     return meta
 
 

@@ -12,6 +12,11 @@ An optional ``count`` column (an integer ≥ 1, the same on every stage row of a
 a row stand for that many trials with the same outcome: the outcome-histogram form a
 service can keep current cheaply. Every statistic weights by it, so a frame of distinct
 outcomes with counts gives the tables the trials themselves would give.
+
+An optional ``grade`` column (an integer ≥ 1) carries several independent grades of one trial:
+the rows of grade g of trial t score every stage once. The trial's scores that enter the
+tables are resolved by ``scoring.RESOLUTION_RULE`` (``_grading.resolve_grades``); the grades
+themselves stay available (:meth:`TrialSet.grades_frame`). Without the column nothing changes.
 """
 
 from __future__ import annotations
@@ -30,11 +35,14 @@ import pandas as pd
 
 from ._csvsafe import neutralise_formulas, restore_formulas
 from ._errors import Problem, TrialDataError
+from ._grading import GradingCounts
 from ._rubric import MAX_SCORE, Benchmark, Task
 
 REQUIRED_COLUMNS = ("task", "policy", "trial", "stage", "score", "intervention")
 OPTIONAL_COLUMNS = ("grader", "notes")
 COUNT_COLUMN = "count"
+GRADE_COLUMN = "grade"
+MAX_GRADES = 100
 _TRUE = {"true", "1", "yes", "y", "t"}
 _FALSE = {"false", "0", "no", "n", "f", ""}
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
@@ -120,10 +128,15 @@ class TaskScores:
 class TrialSet:
     """Validated trial scores for one benchmark; build with :meth:`from_frame` or :func:`read_trials_csv`."""
 
-    def __init__(self, benchmark: Benchmark, frame: pd.DataFrame, blocks: dict[str, TaskScores]):
+    def __init__(self, benchmark: Benchmark, frame: pd.DataFrame, blocks: dict[str, TaskScores],
+                 grades: pd.DataFrame | None = None,
+                 grading: dict[str, GradingCounts] | None = None):
         self.benchmark = benchmark
         self._frame = frame
         self.blocks = blocks
+        self._grades = grades
+        self.grading = grading
+        """Per task: how many trials were double-graded and adjudicated (None: not known)."""
 
     @classmethod
     def from_frame(
@@ -156,6 +169,20 @@ class TrialSet:
     def to_frame(self) -> pd.DataFrame:
         """The tidy rows, sorted by task (benchmark order), policy, trial and stage."""
         return self._frame.copy()
+
+    def grades_frame(self) -> pd.DataFrame | None:
+        """Every grade's rows (with ``grade``) when the data had a grade column, else None."""
+        return None if self._grades is None else self._grades.copy()
+
+    def with_grading(self, grading: dict[str, GradingCounts]) -> TrialSet:
+        """The same trials, told how many were double-graded and adjudicated per task."""
+        return TrialSet(self.benchmark, self._frame, self.blocks, self._grades, dict(grading))
+
+    def grading_counts(self, tasks: list[str]) -> GradingCounts | None:
+        """The double-graded and adjudicated counts over ``tasks`` (None: not known)."""
+        if self.grading is None:
+            return None
+        return sum((self.grading.get(t, GradingCounts()) for t in tasks), GradingCounts())
 
     def to_csv(self) -> str:
         """The tidy CSV interchange format (round-trips through :func:`read_trials_csv`)."""
@@ -270,21 +297,59 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     if COUNT_COLUMN in df.columns:
         tidy[COUNT_COLUMN] = _integers(df[COUNT_COLUMN], p, COUNT_COLUMN, low=1, high=10**12,
                                        what="a trial count ≥ 1")
+    graded = GRADE_COLUMN in df.columns
+    grade = np.zeros(len(df), dtype=np.int64)
+    if graded:
+        if COUNT_COLUMN in df.columns:
+            raise TrialDataError([Problem(None, GRADE_COLUMN, "a file has either a grade or a "
+                                          "count column, not both")], source=source)
+        grade = _integers(df[GRADE_COLUMN], p, GRADE_COLUMN, low=1, high=MAX_GRADES,
+                          what=f"a grade number 1–{MAX_GRADES}")
+        tidy[GRADE_COLUMN] = grade
     _check_free_text(tidy, p)
     p.raise_if_any()
     task_order = [t.slug for t in benchmark.tasks]
     policy_order = _policy_order(benchmark, policy_names)
     t_code = _recode(task_codes, task_names, task_order)
     p_code = _recode(policy_codes, policy_names, policy_order)
-    order = np.lexsort((stage, trial, p_code, t_code))
+    order = np.lexsort((stage, grade, trial, p_code, t_code))
     tidy = tidy.iloc[order].reset_index(drop=True)
     t_code, p_code, trial_s, stage_s = t_code[order], p_code[order], trial[order], stage[order]
-    _check_complete(t_code, p_code, trial_s, stage_s, order, n_stages[order], p, tidy)
+    # A grade of a trial is checked like a trial: every stage once.
+    unit = trial_s * (MAX_GRADES + 1) + grade[order] if graded else trial_s
+    _check_complete(t_code, p_code, unit, stage_s, order, n_stages[order], p, tidy)
     p.raise_if_any()
     _check_counts(tidy, t_code, p_code, trial_s, order, p)
     p.raise_if_any()
+    grades = None
+    if graded:
+        grades = tidy
+        tidy, keep = _resolve_frame(tidy)
+        t_code, p_code = t_code[keep], p_code[keep]
     blocks = _blocks(benchmark, tidy, t_code, p_code, policy_order)
-    return TrialSet(benchmark, tidy, blocks)
+    grading = _grading_counts(grades) if graded else None
+    return TrialSet(benchmark, tidy, blocks, grades, grading)
+
+
+def _resolve_frame(graded: pd.DataFrame) -> tuple[pd.DataFrame, np.ndarray]:
+    """One row per (task, policy, trial, stage) by the resolution rule, and which rows of the
+    sorted graded frame head each group (the first grade's row keeps grader and notes)."""
+    keys = ["task", "policy", "trial", "stage"]
+    first = ~graded.duplicated(keys).to_numpy()
+    groups = graded.groupby(keys, sort=False)
+    total = groups["score"].transform("sum").to_numpy(np.int64)[first]
+    n = groups["score"].transform("size").to_numpy(np.int64)[first]
+    out = graded.loc[first].drop(columns=[GRADE_COLUMN]).reset_index(drop=True)
+    out["score"] = (-((n - 2 * total) // (2 * n))).astype(np.int8)  # round_half_down
+    out["intervention"] = groups["intervention"].transform("any").to_numpy(bool)[first]
+    return out, first
+
+
+def _grading_counts(graded: pd.DataFrame) -> dict[str, GradingCounts]:
+    """Per task: trials with two or more grades (a file carries no adjudications)."""
+    per_trial = graded.groupby(["task", "policy", "trial"], sort=False)[GRADE_COLUMN].nunique()
+    doubled = (per_trial >= 2).groupby(level="task", sort=False).sum()
+    return {str(t): GradingCounts(double_graded=int(n)) for t, n in doubled.items()}
 
 
 def _check_free_text(tidy: pd.DataFrame, p: _Problems) -> None:

@@ -8,6 +8,7 @@ from app.api import (
     benchmarks,
     campaigns,
     evaluations,
+    grades,
     imports,
     policies,
     tables,
@@ -23,7 +24,7 @@ _json = [Depends(require_json)]
 api_router.include_router(evaluations.router)
 for module_router in (auth.router, users.router, benchmarks.router, tasks.router,
                       policies.router, policies.checkpoints, campaigns.router, trials.router,
-                      tables.router):
+                      tables.router, grades.router):
     api_router.include_router(module_router, dependencies=_json)
 api_router.include_router(benchmarks.document_router)
 api_router.include_router(imports.router)

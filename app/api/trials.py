@@ -63,6 +63,6 @@ def delete_trial(trial_id: IdPath, session: SessionDep, user: GraderUser, if_mat
 
 
 @router.get("/{trial_id}/history", response_model=list[HistoryPublic])
-def trial_history(trial_id: IdPath, session: SessionDep, _: Reader):
+def trial_history(trial_id: IdPath, session: SessionDep, user: Reader):
     """The trial's creation and every later change: old and new values, who, when, why."""
-    return trials.trial_history(session, trial_id=trial_id)
+    return trials.trial_history(session, trial_id=trial_id, viewer=user)

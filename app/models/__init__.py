@@ -14,6 +14,16 @@ from app.models.evaluation import (
     Job,
     JobPublic,
 )
+from app.models.grade import (
+    Adjudication,
+    AdjudicationCreate,
+    AdjudicationPublic,
+    GradeCreate,
+    GradePublic,
+    TrialGrade,
+    TrialGrades,
+    TrialGradeScore,
+)
 from app.models.history import HistoryEntry, HistoryPublic, ImportBatch
 from app.models.outcome import OutcomeCount
 from app.models.policy import (
@@ -64,6 +74,8 @@ from app.models.user import (
 
 __all__ = [
     "OutcomeCount",
+    "Adjudication", "AdjudicationCreate", "AdjudicationPublic", "GradeCreate", "GradePublic",
+    "TrialGrade", "TrialGradeScore", "TrialGrades",
     "AliasUpdate", "CheckpointArtifact", "CheckpointFilePublic", "CheckpointRegister", "Dataset",
     "DatasetPublic", "DatasetRegister", "EvaluationCreate", "Job", "JobPublic",
     "ApiToken", "ApiTokenCreate", "ApiTokenCreated", "ApiTokenPublic", "Benchmark",

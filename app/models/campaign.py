@@ -17,6 +17,12 @@ class CampaignBase(SQLModel):
     blind: bool = Field(default=False, description="Graders do not see which policy runs.")
     status: CampaignStatus = Field(default="open", sa_type=sa.String(16))
     notes: FreeText = Field(default="", sa_type=sa.Text)
+    grades_per_trial: int = Field(default=1, ge=1, le=5, description=(
+        "Independent grades each trial gets (2–5: double grading; graders do not see each "
+        "other's scores until they submitted their own)."))
+    adjudication_threshold: int = Field(default=1, ge=0, le=3, description=(
+        "Grades that differ by more than this many points on a stage (or in any success "
+        "criterion) go to the adjudication queue."))
 
 
 class Campaign(CampaignBase, table=True):
@@ -46,6 +52,8 @@ class CampaignUpdate(SQLModel):
     status: CampaignStatus | None = None
     notes: FreeText | None = None
     checkpoint_id: int | None = Field(default=None, ge=1, le=MAX_ID)
+    grades_per_trial: int | None = Field(default=None, ge=1, le=5)
+    adjudication_threshold: int | None = Field(default=None, ge=0, le=3)
     version: int | None = Field(default=None, ge=1, le=MAX_ID)
     reason: FreeText = ""
 

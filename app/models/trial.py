@@ -108,7 +108,12 @@ class TrialPublic(TrialBase):
     task: str
     policy: str | None = Field(description="Hidden (null) from graders in a blind campaign.")
     client_uuid: str | None
-    scores: list[StageScorePublic]
+    scores: list[StageScorePublic] = Field(description=(
+        "The scores that enter the tables; empty (scores_hidden) for a grader of a "
+        "double-graded trial until they submitted their own grade."))
+    scores_hidden: bool = False
+    grades_per_trial: int = 1
+    n_grades: int = Field(default=0, description="Grades submitted (double-graded campaigns).")
     version: int
     created_at: datetime
     updated_at: datetime

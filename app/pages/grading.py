@@ -121,7 +121,7 @@ def _form_page(request: Request, ctx, *, values: dict, client_uuid: str | None,
 
 def _edit_page(request: Request, session, ctx, trial, *, values: dict,
                errors: list[str] | None = None, status_code: int = 200):
-    history = trials.trial_history(session, trial_id=trial.id)
+    history = trials.trial_history(session, trial_id=trial.id, viewer=request.state.user)
     return render(request, "grading/grade.html", {
         "ctx": ctx, "c": ctx.campaign, "task": ctx.task, "values": values, "errors": errors or [],
         "mode": "edit", "trial": trial, "history": history, "client_uuid": None,

@@ -168,6 +168,8 @@ class CampaignRow:
     version: int
     created_at: datetime
     updated_at: datetime
+    grades_per_trial: int = 1
+    adjudication_threshold: int = 1
 
     @property
     def remaining(self) -> int:
@@ -240,6 +242,7 @@ def campaign_public(row: CampaignRow) -> CampaignPublic:
         status=row.status, notes=row.notes, task=row.task, policy=row.policy, code=row.code,
         checkpoint_id=row.checkpoint_id, n_trials=row.n_trials, version=row.version,
         created_at=row.created_at, updated_at=row.updated_at, deleted_at=None,
+        grades_per_trial=row.grades_per_trial, adjudication_threshold=row.adjudication_threshold,
     )
 
 
@@ -252,7 +255,8 @@ def _row(camp: Campaign, task: Task, policy: Policy, code: str | None, n_trials:
         checkpoint_id=None if hidden else camp.checkpoint_id, notes="" if hidden else camp.notes,
         blind=camp.blind, code=code, status=camp.status, n_trials=n_trials,
         planned_trials=camp.planned_trials, version=camp.version, created_at=camp.created_at,
-        updated_at=camp.updated_at,
+        updated_at=camp.updated_at, grades_per_trial=camp.grades_per_trial,
+        adjudication_threshold=camp.adjudication_threshold,
     )
 
 
@@ -282,13 +286,15 @@ def create_campaign(session: Session, *, data: CampaignCreate, actor: User | Non
     row = Campaign(
         name=data.name or default_name(policy=policy.name, task=task.name, blind=data.blind),
         planned_trials=data.planned_trials, blind=data.blind, status="open", notes=data.notes,
+        grades_per_trial=data.grades_per_trial, adjudication_threshold=data.adjudication_threshold,
         task_id=task.id, policy_id=policy.id, checkpoint_id=data.checkpoint_id,
         created_by_id=actor.id if actor else None,
     )
     session.add(row)
     session.flush()
     record(session, entity="campaign", entity_id=row.id, action="create", actor=actor,
-           changes={"task": task.slug, "policy_id": policy.id, "blind": row.blind})
+           changes={"task": task.slug, "policy_id": policy.id, "blind": row.blind,
+                    "grades_per_trial": row.grades_per_trial})
     commit(session)
     session.refresh(row)
     return row

@@ -78,7 +78,7 @@ def trial_outcomes(session: Session, *, task_slug: str, items: list[TrialPublic]
     task = bench.task(task_slug)
     out = []
     for t in items:
-        if seen.withholds(row.id):
+        if seen.withholds(row.id) or t.scores_hidden:
             out.append(TrialOutcome(trial=t, effective=None, hns=None, criteria=None))
             continue
         raw = [s.score for s in t.scores]

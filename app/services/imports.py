@@ -26,7 +26,18 @@ from sqlmodel import Session
 
 import scoring
 from app.errors import Conflict, Forbidden, InvalidData
-from app.models import Benchmark, Campaign, ImportBatch, Policy, StageScore, Task, Trial, User
+from app.models import (
+    Benchmark,
+    Campaign,
+    ImportBatch,
+    Policy,
+    StageScore,
+    Task,
+    Trial,
+    TrialGrade,
+    TrialGradeScore,
+    User,
+)
 from app.models._types import SLUG_RE, check_name, utcnow
 from app.services import campaigns, outcomes
 from app.services._base import commit, lock_benchmark, unit_of_work
@@ -70,6 +81,9 @@ def import_trials(
     rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache)
     trials = _validate(csv_text, rows, rubric, source)
     frame = _graded_by(trials.to_frame(), actor)
+    graded = trials.grades_frame()
+    if graded is not None:
+        graded = _graded_by(graded, actor)
     known = {p.name for p in rubric.policies}
     new_policies = sorted(set(frame["policy"].unique()) - known)
     if new_policies and not create_policies:
@@ -100,8 +114,10 @@ def import_trials(
                         actor=actor.username if actor else "cli")
     session.add(batch)
     session.flush()
-    targets = _target_campaigns(session, frame, task_ids, policy_ids, actor)
+    targets = _target_campaigns(session, frame, task_ids, policy_ids, actor, graded)
     n_trials, n_scores = _insert(session, frame, targets, batch, actor)
+    if graded is not None:
+        _insert_grades(session, graded, targets, batch, actor)
     outcomes.add(session, outcomes.frame_outcomes(frame, targets))
     batch.n_trials, batch.n_scores = n_trials, n_scores
     commit(session)
@@ -277,8 +293,11 @@ def _ensure_policies(session: Session, benchmark_id: int, new: list[str]) -> dic
 
 
 def _target_campaigns(session: Session, frame: pd.DataFrame, task_ids: dict[str, int],
-                      policy_ids: dict[str, int], actor: User | None) -> dict[tuple, int]:
-    """The campaign of every (task, policy): its newest open one, or a new one."""
+                      policy_ids: dict[str, int], actor: User | None,
+                      graded: pd.DataFrame | None = None) -> dict[tuple, int]:
+    """The campaign of every (task, policy): its newest open one, or a new one (asking for as
+    many grades per trial as the rows carry)."""
+    most = _grades_per_trial(graded)
     out: dict[tuple[str, str], int] = {}
     now = utcnow()
     problems = []
@@ -290,11 +309,19 @@ def _target_campaigns(session: Session, frame: pd.DataFrame, task_ids: dict[str,
         if cid is None:
             camp = Campaign(name=f"{policy} on {task} (import {now:%Y-%m-%d})", task_id=tid,
                             policy_id=pid, planned_trials=int(group["trial"].nunique()),
+                            grades_per_trial=most.get((task, policy), 1),
                             created_by_id=actor.id if actor else None)
             session.add(camp)
             session.flush()
             cid = camp.id
         else:
+            k = session.execute(select(Campaign.grades_per_trial).where(
+                Campaign.id == cid)).scalar_one()
+            if most.get((task, policy), 1) > k:
+                raise InvalidData(
+                    f"campaign {cid} ('{policy}' on '{task}') asks for {k} grade(s) per trial; "
+                    f"these rows carry {most[(task, policy)]}: a researcher can raise its "
+                    "grades_per_trial first", code="too_many_grades")
             wanted = np.unique(group["trial"].to_numpy())
             # A range, not an IN list: a group can hold more trials than SQL has parameters.
             stored = np.fromiter(session.execute(select(Trial.index).where(
@@ -348,3 +375,39 @@ def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
     for i in range(0, len(scores), _CHUNK * 5):
         conn.execute(StageScore.__table__.insert(), scores[i:i + _CHUNK * 5])
     return len(ids), len(scores)
+
+
+def _grades_per_trial(graded: pd.DataFrame | None) -> dict[tuple[str, str], int]:
+    """The most grades any trial of each (task, policy) carries (at most 5 are kept)."""
+    if graded is None:
+        return {}
+    per = graded.groupby(["task", "policy", "trial"], sort=False)["grade"].nunique()
+    most = per.groupby(level=["task", "policy"], sort=False).max()
+    if (most > 5).any():
+        raise InvalidData("a trial carries more than 5 grades; a campaign keeps at most 5",
+                          code="too_many_grades")
+    return {(t, p): int(n) for (t, p), n in most.items()}
+
+
+def _insert_grades(session: Session, graded: pd.DataFrame, campaigns: dict[tuple, int],
+                   batch: ImportBatch, actor: User | None) -> None:
+    """Every grade of the imported trials (``grade`` column), numbered 1… in grade order."""
+    ids = {(c, n): i for c, n, i in session.execute(select(
+        Trial.campaign_id, Trial.index, Trial.id).where(Trial.import_id == batch.id)).all()}
+    heads = graded.drop_duplicates(["task", "policy", "trial", "grade"])
+    number = heads.groupby(["task", "policy", "trial"], sort=False).cumcount() + 1
+    grade_ids: dict[tuple, int] = {}
+    for (t, p, n, g, who), k in zip(heads[["task", "policy", "trial", "grade", "grader"]]
+                                    .itertuples(index=False, name=None), number, strict=True):
+        row = TrialGrade(trial_id=ids[(campaigns[(t, p)], int(n))], number=int(k),
+                         grader=str(who)[:200] or f"grade {int(g)}", notes="",
+                         grader_id=actor.id if actor and actor.username == who else None)
+        session.add(row)
+        session.flush()
+        grade_ids[(t, p, int(n), int(g))] = row.id
+    session.connection().execute(TrialGradeScore.__table__.insert(), [
+        {"grade_id": grade_ids[(t, p, int(n), int(g))], "stage": int(st), "score": int(sc),
+         "intervention": bool(iv), "rationale": str(nt)}
+        for t, p, n, g, st, sc, iv, nt in graded[
+            ["task", "policy", "trial", "grade", "stage", "score", "intervention", "notes"]]
+        .itertuples(index=False, name=None)])

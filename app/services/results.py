@@ -21,7 +21,7 @@ from sqlmodel import Session, select
 import scoring
 from app.errors import Forbidden, InvalidData
 from app.models import Benchmark, Campaign, Policy, Stage, Task, Trial, User
-from app.services import campaigns
+from app.services import campaigns, grades
 from app.services import policies as policies_service
 from app.services import tasks as tasks_service
 from app.services._cache import ResultCache
@@ -188,6 +188,9 @@ def load_trials(
     frame = count_frame(session, benchmark_id=benchmark_id, task_ids=task_ids)
     after = _version(session, benchmark_id)
     trials = scoring.TrialSet.from_frame(frame, bench, source="database") if len(frame) else None
+    if trials is not None:  # every table says how many trials were double-graded, adjudicated
+        trials = trials.with_grading(grades.grading_counts(session, benchmark_id=benchmark_id,
+                                                    task_ids=task_ids))
     return trials, version, after == version
 
 

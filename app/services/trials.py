@@ -25,6 +25,8 @@ from app.models import (
     Task,
     Trial,
     TrialCreate,
+    TrialGrade,
+    TrialGradeScore,
     TrialPublic,
     TrialUpdate,
     User,
@@ -32,7 +34,7 @@ from app.models import (
 from app.models._types import utcnow
 from app.services import outcomes
 from app.services._base import check_version, commit, jsonable, lock_benchmark, record, unit_of_work
-from app.services.campaigns import Sight, sees_everything, sight
+from app.services.campaigns import OPERATOR, Sight, sees_everything, sight
 
 _TRIAL_FIELDS = ("index", "grader", "started_at", "ended_at", "initial_condition", "station",
                  "video_url", "notes")
@@ -81,12 +83,71 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
         {"trial_id": trial.id, "stage": i, "score": s.score, "intervention": s.intervention,
          "rationale": s.rationale} for i, s in enumerate(data.scores, 1)
     ])
+    if ctx.campaign.grades_per_trial > 1:
+        add_grade_rows(session, trial_id=trial.id, number=1, grader=grader, actor=actor,
+                       notes=data.notes, scores=data.scores)
     key = outcomes.outcome_key((s.score, s.intervention) for s in data.scores)
     outcomes.add(session, {(ctx.campaign.id, key): 1})
     commit(session)
     scores = [StageScorePublic(stage=i, score=s.score, intervention=s.intervention,
                                rationale=s.rationale) for i, s in enumerate(data.scores, 1)]
-    return _public(trial, ctx, scores, sight(session, actor)), True
+    graded = {trial.id: 1} if ctx.campaign.grades_per_trial > 1 else {}
+    return _public(trial, ctx, scores, sight(session, actor), graded, {trial.id}, actor), True
+
+
+def add_grade_rows(session: Session, *, trial_id: int, number: int, grader: str,
+                   actor: User | None, notes: str, scores) -> TrialGrade:
+    """Store one grade of a trial and its stage scores (the caller commits)."""
+    grade = TrialGrade(trial_id=trial_id, number=number, grader=grader,
+                       grader_id=actor.id if actor and actor.username == grader else None,
+                       notes=notes, submitted_at=utcnow())
+    session.add(grade)
+    session.flush()
+    session.execute(insert(TrialGradeScore), [
+        {"grade_id": grade.id, "stage": i, "score": s.score, "intervention": s.intervention,
+         "rationale": s.rationale} for i, s in enumerate(scores, 1)])
+    return grade
+
+
+def rewrite_scores(session: Session, *, trial: Trial, task: Task, scores, actor: User | None,
+                   reason: str) -> int:
+    """Replace a trial's stage scores (the resolved scores of its grades, or an adjudication)
+    through the one update path: each change in the history, the outcome count moved, the
+    version bumped. The caller holds the benchmark lock and commits; returns stages changed."""
+    before = outcomes.trial_outcome(session, trial.id)
+    changed = _update_scores(session, trial, task, TrialUpdate(scores=scores, reason=reason),
+                             actor)
+    if changed:
+        session.flush()
+        after = outcomes.trial_outcome(session, trial.id)
+        if after != before:
+            outcomes.add(session, {(trial.campaign_id, before): -1, (trial.campaign_id, after): 1})
+        trial.version += 1
+        trial.updated_at = utcnow()
+    return changed
+
+
+def scores_hidden(campaign: Campaign, trial_id: int, viewer: User | None,
+                  mine: set[int]) -> bool:
+    """Graders are blind to each other: below researcher, a double-graded trial's scores are
+    hidden from whoever has not submitted their own grade of it (``mine``)."""
+    return (campaign.grades_per_trial > 1 and not sees_everything(viewer)
+            and trial_id not in mine)
+
+
+def grade_facts(session: Session, trial_ids: list[int],
+                viewer: User | None) -> tuple[dict[int, int], set[int]]:
+    """Grades per trial, and the trials ``viewer`` has graded."""
+    if not trial_ids:
+        return {}, set()
+    counts = dict(session.exec(select(TrialGrade.trial_id, func.count(TrialGrade.id))
+                               .where(TrialGrade.trial_id.in_(trial_ids))
+                               .group_by(TrialGrade.trial_id)).all())
+    mine: set[int] = set()
+    if viewer is not None and viewer.username:
+        mine = set(session.exec(select(TrialGrade.trial_id).where(
+            TrialGrade.trial_id.in_(trial_ids), TrialGrade.grader == viewer.username)).all())
+    return {int(k): int(v) for k, v in counts.items()}, mine
 
 
 def grader_of_new_trial(grader: str | None, actor: User | None) -> str:
@@ -119,7 +180,9 @@ def get_trial(session: Session, *, trial_id: int, viewer: User | None,
     if trial is None or (trial.deleted_at is not None and not include_deleted):
         raise NotFound(f"no trial with id {trial_id}")
     ctx = _context(session, trial.campaign_id, include_deleted=True)
-    return _public(trial, ctx, _scores(session, [trial.id])[trial.id], sight(session, viewer))
+    counts, mine = grade_facts(session, [trial.id], viewer)
+    return _public(trial, ctx, _scores(session, [trial.id])[trial.id], sight(session, viewer),
+                   counts, mine, viewer)
 
 
 def list_trials(
@@ -145,12 +208,14 @@ def list_trials(
     rows = list(session.exec(stmt.order_by(Trial.campaign_id, Trial.index)
                              .offset(offset).limit(limit)).all())
     scores = _scores(session, [t.id for t in rows])
+    counts, mine = grade_facts(session, [t.id for t in rows], viewer)
     contexts: dict[int, _Context] = {}
     out = []
     for t in rows:
         if t.campaign_id not in contexts:
             contexts[t.campaign_id] = _context(session, t.campaign_id, include_deleted=True)
-        out.append(_public(t, contexts[t.campaign_id], scores[t.id], seen))
+        out.append(_public(t, contexts[t.campaign_id], scores[t.id], seen, counts, mine,
+                           viewer))
     return out, int(total)
 
 
@@ -182,6 +247,11 @@ def update_trial(
     if changes:
         record(session, entity="trial", entity_id=trial.id, action="update", changes=changes,
                actor=actor, reason=data.reason, trial_id=trial.id)
+    if data.scores is not None and ctx.campaign.grades_per_trial > 1:
+        raise Conflict(f"trial {trial.id} is double-graded: its scores come from its grades. "
+                       "Submit your grade (POST /api/v1/trials/{id}/grades) or, as a "
+                       "researcher, adjudicate (POST /api/v1/trials/{id}/adjudication)",
+                       code="double_graded")
     before = outcomes.trial_outcome(session, trial.id)
     score_changes = _update_scores(session, trial, ctx.task, data, actor)
     if score_changes:
@@ -216,11 +286,18 @@ def delete_trial(session: Session, *, trial_id: int, if_match: int | None, actor
     commit(session)
 
 
-def trial_history(session: Session, *, trial_id: int) -> list[HistoryPublic]:
-    """Everything that happened to a trial, oldest first, starting with its creation."""
+_SCORE_ENTITIES = ("stage_score", "trial_grade", "adjudication")
+
+
+def trial_history(session: Session, *, trial_id: int,
+                  viewer: User | None = OPERATOR) -> list[HistoryPublic]:
+    """Everything that happened to a trial, oldest first, starting with its creation; the
+    score changes are left out while its scores are hidden from ``viewer`` (double grading)."""
     trial = session.get(Trial, trial_id)
     if trial is None:
         raise NotFound(f"no trial with id {trial_id}")
+    _, mine = grade_facts(session, [trial.id], viewer)
+    hidden = scores_hidden(session.get(Campaign, trial.campaign_id), trial.id, viewer, mine)
     creator = session.get(User, trial.created_by_id) if trial.created_by_id else None
     origin = {}
     if trial.import_id:
@@ -234,7 +311,8 @@ def trial_history(session: Session, *, trial_id: int) -> list[HistoryPublic]:
     )
     rows = session.exec(select(HistoryEntry).where(HistoryEntry.trial_id == trial_id)
                         .order_by(HistoryEntry.id)).all()
-    return [first] + [HistoryPublic.model_validate(r, from_attributes=True) for r in rows]
+    return [first] + [HistoryPublic.model_validate(r, from_attributes=True) for r in rows
+                      if not (hidden and r.entity in _SCORE_ENTITIES)]
 
 
 # --- helpers ---------------------------------------------------------------------------------
@@ -357,14 +435,19 @@ def _scores(session: Session, trial_ids: list[int]) -> dict[int, list[StageScore
     return out
 
 
-def _public(trial: Trial, ctx: _Context, scores: list[StageScorePublic],
-            seen: Sight) -> TrialPublic:
+def _public(trial: Trial, ctx: _Context, scores: list[StageScorePublic], seen: Sight,
+            counts: dict[int, int] | None = None, mine: set[int] | None = None,
+            viewer: User | None = None) -> TrialPublic:
+    hidden = scores_hidden(ctx.campaign, trial.id, viewer, mine or set())
     return TrialPublic(
+        scores_hidden=hidden, grades_per_trial=ctx.campaign.grades_per_trial,
+        n_grades=(counts or {}).get(trial.id, 0),
         id=trial.id, campaign_id=trial.campaign_id, index=trial.index, task=ctx.task.slug,
         policy=None if seen.hides(ctx.campaign.id) else ctx.policy.name,
         client_uuid=trial.client_uuid, grader=trial.grader, started_at=trial.started_at,
         ended_at=trial.ended_at, initial_condition=trial.initial_condition,
-        station=trial.station, video_url=trial.video_url, notes=trial.notes, scores=scores,
+        station=trial.station, video_url=trial.video_url, notes="" if hidden else trial.notes,
+        scores=[] if hidden else scores,
         version=trial.version, created_at=trial.created_at, updated_at=trial.updated_at,
         deleted_at=trial.deleted_at,
     )

@@ -1,0 +1,282 @@
+"""Double grading: which scores of a trial enter the tables, when two grades disagree, and how
+well graders agree (Krippendorff's alpha, quadratic-weighted Cohen's kappa).
+
+A grade is one grader's independent scoring of a trial: one ``(score, intervention)`` pair per
+stage. :data:`RESOLUTION_RULE` says, once, which scores of a trial with several grades enter
+every table; :func:`resolve_grades` implements it.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._rubric import MAX_SCORE, Task
+
+StageGrade = tuple[int, bool]
+"""One stage of one grade: (raw score 0–3, whether a human intervened)."""
+
+RESOLUTION_RULE = (
+    "adjudicated scores where a researcher adjudicated; else each stage's mean grade rounded "
+    "half down (1.5 → 1, 2.5 → 2: a tie between graders takes the lower score), with an "
+    "intervention where any grader saw one; a trial with one grade keeps it"
+)
+DEFAULT_THRESHOLD = 1
+"""Grades differing by more than this many points on a stage need adjudication."""
+LEVELS = tuple(range(MAX_SCORE + 1))
+DEFAULT_RESAMPLES = 500
+
+
+# --- which scores enter the tables ---------------------------------------------------------
+
+
+def round_half_down(total: int, n: int) -> int:
+    """``total / n`` rounded to the nearest integer, halves down: ⌈total/n − ½⌉, exactly."""
+    if n <= 0:
+        raise ValueError("the mean of no grades is undefined")
+    return -((n - 2 * total) // (2 * n))
+
+
+def resolve_grades(grades: Sequence[Sequence[StageGrade]],
+                   adjudicated: Sequence[StageGrade] | None = None) -> list[StageGrade]:
+    """The scores that enter the tables (:data:`RESOLUTION_RULE`): adjudicated if given; else
+    per stage ``round_half_down(Σ scores, k)`` and ``any(interventions)`` over the k grades."""
+    if adjudicated is not None:
+        return [(int(s), bool(i)) for s, i in adjudicated]
+    if not grades:
+        raise ValueError("a trial needs at least one grade")
+    n_stages = {len(g) for g in grades}
+    if len(n_stages) != 1:
+        raise ValueError(f"grades of one trial cover different stage counts: {sorted(n_stages)}")
+    return [(round_half_down(sum(int(g[j][0]) for g in grades), len(grades)),
+             any(bool(g[j][1]) for g in grades)) for j in range(n_stages.pop())]
+
+
+def disagreements(task: Task, grades: Sequence[Sequence[StageGrade]], *,
+                  threshold: int = DEFAULT_THRESHOLD) -> list[str]:
+    """Why a trial's grades need adjudication (empty: they agree): a stage where the highest
+    and lowest raw score differ by more than ``threshold`` points, or a success criterion that
+    one grade passes and another fails (effective scores, the task's penalty rules)."""
+    if len(grades) < 2:
+        return []
+    out = []
+    for j, stage in enumerate(task.stages):
+        scores = [int(g[j][0]) for g in grades]
+        if max(scores) - min(scores) > threshold:
+            out.append(f"stage {j + 1} ({stage.name}): scores {'/'.join(map(str, scores))} "
+                       f"differ by more than {threshold}")
+    for c in task.criteria:
+        verdicts = []
+        for g in grades:
+            raw, iv = [int(s) for s, _ in g], [bool(i) for _, i in g]
+            verdicts.append(c.passes(task.effective_scores(raw, iv), iv))
+        if len(set(verdicts)) > 1:
+            out.append(f"criterion '{c.name}': "
+                       + "/".join("pass" if v else "fail" for v in verdicts))
+    return out
+
+
+@dataclass(frozen=True)
+class GradingCounts:
+    """How many of a table's trials were double-graded (≥ 2 grades) and adjudicated."""
+
+    double_graded: int = 0
+    adjudicated: int = 0
+
+    def __add__(self, other: GradingCounts) -> GradingCounts:
+        return GradingCounts(self.double_graded + other.double_graded,
+                             self.adjudicated + other.adjudicated)
+
+    def to_dict(self) -> dict:
+        """The table meta's ``grading`` entry."""
+        return {"double_graded": self.double_graded, "adjudicated": self.adjudicated,
+                "rule": RESOLUTION_RULE}
+
+    def sentence(self) -> str:
+        """One line for a caption or a page."""
+        return (f"{self.double_graded} trial{'s' * (self.double_graded != 1)} double-graded, "
+                f"{self.adjudicated} adjudicated")
+
+
+# --- agreement -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Agreement:
+    """One agreement statistic with its bootstrap interval; ``value`` None says ``reason``."""
+
+    statistic: str
+    value: float | None
+    ci: tuple[float, float] | None
+    n_trials: int
+    reason: str | None = None
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {"statistic": self.statistic, "value": self.value,
+                "ci": list(self.ci) if self.ci else None, "n_trials": self.n_trials,
+                "reason": self.reason}
+
+
+@dataclass(frozen=True)
+class StageAgreement:
+    """Agreement on one stage (``stage`` 0: over the whole task, every stage pooled)."""
+
+    stage: int
+    name: str
+    alpha: Agreement
+    kappa: Agreement | None
+
+    def to_dict(self) -> dict:
+        """JSON-ready."""
+        return {"stage": self.stage, "name": self.name, "alpha": self.alpha.to_dict(),
+                "kappa": self.kappa.to_dict() if self.kappa else None}
+
+
+@dataclass(frozen=True)
+class GradingAgreement:
+    """Inter-grader agreement of a set of trials: per stage and over the task."""
+
+    n_trials: int
+    n_double_graded: int
+    graders: tuple[str, ...]
+    stages: tuple[StageAgreement, ...]
+    overall: StageAgreement
+    kappa_reason: str | None
+    confidence: float
+    resamples: int
+    seed: int
+
+    def to_dict(self) -> dict:
+        """JSON-ready (the API's answer)."""
+        return {
+            "n_trials": self.n_trials, "n_double_graded": self.n_double_graded,
+            "graders": list(self.graders), "overall": self.overall.to_dict(),
+            "stages": [s.to_dict() for s in self.stages], "kappa_reason": self.kappa_reason,
+            "method": {
+                "alpha": "Krippendorff's alpha, ordinal, missing grades allowed (krippendorff)",
+                "kappa": "Cohen's kappa, quadratic weights, trials both graders graded "
+                         "(scikit-learn); only with exactly two graders",
+                "overall": "every (trial, stage) score pooled; resampled by trial",
+                "interval": f"{self.confidence:.0%} percentile bootstrap over trials, "
+                            f"{self.resamples} resamples, seed {self.seed}",
+            },
+        }
+
+
+def krippendorff_alpha(ratings: np.ndarray) -> float | None:
+    """Ordinal alpha = 1 − D_o/D_e of a (graders × units) array, NaN where missing (the
+    ``krippendorff`` package); None where undefined (no unit with two grades, or one value)."""
+    import krippendorff
+
+    data = np.asarray(ratings, dtype=float)
+    pairable = (np.isfinite(data).sum(axis=0) >= 2)
+    if not pairable.any():
+        return None
+    values = data[:, pairable]
+    if len(np.unique(values[np.isfinite(values)])) < 2:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        value = krippendorff.alpha(reliability_data=values, level_of_measurement="ordinal",
+                                   value_domain=list(LEVELS))
+    return float(value) if np.isfinite(value) else None
+
+
+def quadratic_kappa(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Cohen's kappa with quadratic weights (scikit-learn) over units both graders scored:
+    κ = 1 − Σ wᵢⱼ·oᵢⱼ / Σ wᵢⱼ·eᵢⱼ with wᵢⱼ = (i − j)²; None where undefined."""
+    import sklearn
+    from sklearn.metrics import cohen_kappa_score
+
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    both = np.isfinite(a) & np.isfinite(b)
+    if both.sum() < 2:
+        return None
+    with warnings.catch_warnings(), sklearn.config_context(skip_parameter_validation=True):
+        warnings.simplefilter("ignore")
+        value = cohen_kappa_score(a[both].astype(int), b[both].astype(int),
+                                  labels=list(LEVELS), weights="quadratic")
+    return float(value) if np.isfinite(value) else None
+
+
+def grading_agreement(task: Task, ratings: np.ndarray, graders: Sequence[str], *, seed: int,
+                      resamples: int = DEFAULT_RESAMPLES,
+                      confidence: float = 0.95) -> GradingAgreement:
+    """Alpha (and, for exactly two graders, kappa) per stage and pooled over the task.
+
+    ``ratings`` has shape (graders, trials, stages) with NaN where a grader did not grade a
+    trial. Intervals: percentile bootstrap over trials (a trial's stages stay together),
+    resamples where the statistic is undefined dropped; None if fewer than half are defined.
+    """
+    data = np.asarray(ratings, dtype=float)
+    if data.ndim != 3 or data.shape[0] != len(graders) or data.shape[2] != task.n_stages:
+        raise ValueError(f"ratings must have shape (graders, trials, {task.n_stages})")
+    graded = np.isfinite(data[:, :, 0])
+    n_double = int((graded.sum(axis=0) >= 2).sum())
+    two = len(graders) == 2
+    kappa_reason = None if two else (
+        f"kappa compares exactly two graders; these trials have {len(graders)}")
+    draws = (np.random.default_rng(seed).integers(0, data.shape[1],
+                                                  size=(resamples, data.shape[1]))
+             if data.shape[1] else np.zeros((0, 0), dtype=np.int64))
+    stages = []
+    for j, stage in enumerate(task.stages):
+        stages.append(_stage(j + 1, stage.name, data[:, :, j], draws, n_double, two,
+                             confidence))
+    pooled = data.reshape(data.shape[0], data.shape[1] * data.shape[2])
+    overall = _stage(0, "all stages", pooled, draws, n_double, two, confidence,
+                     per_trial=task.n_stages)
+    return GradingAgreement(
+        n_trials=int(graded.any(axis=0).sum()), n_double_graded=n_double,
+        graders=tuple(graders), stages=tuple(stages), overall=overall,
+        kappa_reason=kappa_reason, confidence=confidence, resamples=resamples, seed=seed)
+
+
+def _stage(number: int, name: str, data: np.ndarray, draws: np.ndarray, n_double: int,
+           two: bool, confidence: float, per_trial: int = 1) -> StageAgreement:
+    """Alpha and kappa of (graders × units) data whose units come ``per_trial`` to a trial."""
+
+    def units(draw: np.ndarray) -> np.ndarray:
+        idx = (draw[:, None] * per_trial + np.arange(per_trial)).ravel()
+        return data[:, idx]
+
+    def alpha(d: np.ndarray) -> float | None:
+        return krippendorff_alpha(d)
+
+    def kappa(d: np.ndarray) -> float | None:
+        return quadratic_kappa(d[0], d[1])
+
+    out = {"alpha": _with_interval("krippendorff_alpha", alpha, data, units, draws, n_double,
+                                   confidence)}
+    out["kappa"] = (_with_interval("cohen_kappa_quadratic", kappa, data, units, draws,
+                                   n_double, confidence) if two else None)
+    return StageAgreement(stage=number, name=name, **out)
+
+
+def _with_interval(statistic: str, fn, data, units, draws, n_double: int,
+                   confidence: float) -> Agreement:
+    value = fn(data)
+    if value is None:
+        return Agreement(statistic, None, None, n_double, _undefined(data, n_double))
+    found = [fn(units(d)) for d in draws]
+    found = np.array([v for v in found if v is not None])
+    ci = None
+    if len(found) >= len(draws) / 2:
+        tail = (1 - confidence) / 2
+        ci = (float(np.quantile(found, tail)), float(np.quantile(found, 1 - tail)))
+    return Agreement(statistic, value, ci, n_double,
+                     None if ci else "too few resamples where the statistic is defined")
+
+
+def _undefined(data: np.ndarray, n_double: int) -> str:
+    """Why a statistic is undefined, in the user's words."""
+    if n_double == 0:
+        return "no trial has two grades yet"
+    if (np.isfinite(data[:2]).all(axis=0)).sum() < 2 and n_double < 2:
+        return "one double-graded trial: agreement needs at least two"
+    return ("every grade gives the same score, so agreement expected by chance is already "
+            "perfect and the statistic is 0/0")
