@@ -4,10 +4,7 @@ the adjudication queue, agreement; outcome counts exact throughout (SQLite and P
 from __future__ import annotations
 
 import pytest
-from sqlmodel import select
-
 import scoring
-from app.models import HistoryEntry
 from app.services import outcomes
 
 API = "/api/v1"
@@ -193,11 +190,25 @@ def test_import_with_a_grade_column_stores_every_grade(client, rubric, researche
     assert [(s["score"], s["intervention"]) for s in first["scores"]] == [(2, False), (1, True)]
     grades = client.get(f"{API}/trials/{first['id']}/grades", headers=researcher).json()
     assert [g["grader"] for g in grades["grades"]] == ["ann", "bob"]
+    assert grades["rule"] == scoring.RESOLUTION_RULE
     _check_counts(db)
-    db.rollback()
-    rows = db.exec(select(HistoryEntry)).all()
-    assert rows is not None
-    exported = client.get(f"{API}/exports/trials.csv?task=peg_insertion", headers=researcher)
-    if exported.status_code == 200:
-        assert "grade" not in exported.text.splitlines()[0].split(",")
-    assert scoring.RESOLUTION_RULE in grades["rule"]
+    assert outcomes.stored(db) == {(first["campaign_id"], "21/01"): 1,
+                                   (first["campaign_id"], "33/00"): 1}
+    camp = client.get(f"{API}/campaigns/{first['campaign_id']}", headers=researcher).json()
+    assert camp["grades_per_trial"] == 2  # the import's new campaign asks for what it carries
+    # The export is the resolved trials in the old format: it imports back as it was.
+    exported = client.get(f"{API}/exports/trials?task=peg_insertion", headers=researcher)
+    assert exported.status_code == 200, exported.text
+    header = exported.text.splitlines()[0].split(",")
+    assert "grade" not in header
+    assert "peg_insertion,ACT,1,2,1,true" in exported.text
+
+
+def test_a_grader_imports_only_their_own_grades(client, rubric, graders):
+    ann, _ = graders
+    csv = ("task,policy,trial,grade,stage,score,intervention,grader\n"
+           "peg_insertion,ACT,1,1,1,3,false,ann\npeg_insertion,ACT,1,1,2,2,false,ann\n"
+           "peg_insertion,ACT,1,2,1,2,false,bob\npeg_insertion,ACT,1,2,2,1,true,bob\n")
+    r = client.post(f"{API}/imports/trials", headers={**ann, "Content-Type": "text/csv"},
+                    content=csv)
+    assert r.status_code == 403 and r.json()["error"]["code"] == "not_your_trial"
