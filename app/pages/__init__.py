@@ -13,6 +13,7 @@ from app.pages import (
     auth,
     campaigns,
     checkpoints,
+    grades,
     grading,
     home,
     tables,
@@ -20,7 +21,7 @@ from app.pages import (
 )
 
 pages_router = APIRouter()
-for _module in (assets, auth, home, campaigns, checkpoints, grading, tasks, tables,
+for _module in (assets, auth, home, campaigns, checkpoints, grading, grades, tasks, tables,
                 admin):
     pages_router.include_router(_module.router)
 

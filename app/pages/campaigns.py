@@ -9,13 +9,13 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
 from app.deps import PageForm, Reader, ResearcherUser, SessionDep
-from app.errors import AppError, InvalidData
+from app.errors import AppError, Forbidden, InvalidData
 from app.models import CampaignCreate, CampaignUpdate
 from app.pages._common import cache, checked_id, form_error, secret
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import campaigns as campaign_service
-from app.services import grading, planning, policies, results, trials
+from app.services import grades, grading, planning, policies, results, trials
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 Rate = Annotated[float, Query(ge=0, le=1)]
@@ -86,8 +86,18 @@ def campaign_page(request: Request, campaign_id: int, session: SessionDep, user:
                                       cache=cache(request))
     return render(request, "campaigns/detail.html", {
         "c": row, "outcomes": outcomes, "total": total, "offset": offset, "page": PAGE,
-        "criteria": list(outcomes[0].criteria or {}) if outcomes else [],
+        "criteria": next((list(o.criteria) for o in outcomes if o.criteria), []),
+        "agreement": _agreement(request, session, user, campaign_id=row.id)
+        if row.grades_per_trial > 1 else None,
     })
+
+
+def _agreement(request: Request, session, user, **where) -> dict | None:
+    """Grader agreement as the viewer may see it (None while the results are withheld)."""
+    try:
+        return grades.agreement(session, viewer=user, cache=cache(request), **where)
+    except Forbidden:
+        return None
 
 
 @router.post("/campaigns/{campaign_id}/status")

@@ -9,7 +9,7 @@ from app.deps import Reader, SessionDep
 from app.pages._common import cache, cached, secret
 from app.pages._render import query, render
 from app.pages._route import PageRoute
-from app.services import campaigns, results, tasks
+from app.services import campaigns, grades, results, tasks
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 
@@ -32,7 +32,16 @@ def task_page(request: Request, slug: str, session: SessionDep, user: Reader,
         "table_query": query(task=slug),
         "campaigns": campaigns.campaign_rows(session, viewer=user, secret=secret(request),
                                              task=slug, limit=50)[0],
+        "agreement": _agreement(request, session, user, slug),
     })
+
+
+def _agreement(request: Request, session, user, slug: str) -> dict | None:
+    """Grader agreement over the task, when it has double-graded trials the viewer may see."""
+    if campaigns.sight(session, user).withholds(tasks.get_task_row(session, slug=slug).id):
+        return None
+    body = grades.agreement(session, viewer=user, task=slug, cache=cache(request))
+    return body if body["n_double_graded"] else None
 
 
 def _view(request: Request, session, task, criterion: str, user) -> dict:

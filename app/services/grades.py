@@ -248,7 +248,12 @@ def agreement(session: Session, *, viewer: User | None, campaign_id: int | None 
         scored = _scoring_task(session, task_row.id)
         ratings, graders = _ratings(session, ids, scored.n_stages)
         result = scoring.grading_agreement(scored, ratings, graders, seed=seed)
-        body = {"task": task_row.slug, "campaign_id": campaign_id, **result.to_dict()}
+        judged = session.exec(select(func.count(Adjudication.id))
+                              .join(Trial, Trial.id == Adjudication.trial_id)
+                              .where(Trial.campaign_id.in_(ids or [0]),
+                                     Trial.deleted_at.is_(None))).one()
+        body = {"task": task_row.slug, "campaign_id": campaign_id, **result.to_dict(),
+                "n_adjudicated": int(judged)}
         return body, True
 
     if cache is None:

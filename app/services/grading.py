@@ -16,7 +16,7 @@ from sqlmodel import Session, select
 
 import scoring
 from app.models import TaskPublic, Trial, TrialPublic, User
-from app.services import campaigns, trials
+from app.services import campaigns, grades, trials
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
 from app.services.tasks import get_task, get_task_row
@@ -40,6 +40,7 @@ class GradingContext:
     task: TaskPublic
     next_index: int
     recent: list[TrialOutcome] = field(default_factory=list)
+    awaiting: list[TrialPublic] = field(default_factory=list)
 
     def rubric_json(self) -> str:
         """The rubric the in-page preview computes with (weights, criteria, penalties)."""
@@ -63,7 +64,10 @@ def grading_context(session: Session, *, campaign_id: int, viewer: User | None, 
                                  offset=max(row.n_trials - recent, 0), limit=recent)
     outcomes = trial_outcomes(session, task_slug=row.task, items=list(reversed(last)),
                               viewer=viewer)
-    return GradingContext(campaign=row, task=task, next_index=int(top or 0) + 1, recent=outcomes)
+    awaiting = (grades.awaiting_grade(session, campaign_id=campaign_id, viewer=viewer)
+                if row.grades_per_trial > 1 else [])
+    return GradingContext(campaign=row, task=task, next_index=int(top or 0) + 1, recent=outcomes,
+                          awaiting=awaiting)
 
 
 def trial_outcomes(session: Session, *, task_slug: str, items: list[TrialPublic],
