@@ -1,7 +1,8 @@
 """vitaceval's scoring library: rubrics, HNS, success criteria, statistics, tables, exports.
 
 Pure and deterministic: it imports only the standard library, numpy, pandas, scipy and
-statsmodels (krippendorff and scikit-learn for grader agreement), works on plain data, and takes every random seed explicitly.
+statsmodels (krippendorff and scikit-learn for grader agreement), works on plain data,
+and takes every random seed explicitly.
 """
 
 from ._agreement import RankAgreement, rank_agreement

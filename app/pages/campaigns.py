@@ -58,13 +58,18 @@ def create_campaign(request: Request, session: SessionDep, user: ResearcherUser,
         "name": str(form.get("name", "")).strip(), "notes": str(form.get("notes", "")).strip(),
         "planned_trials": str(form.get("planned_trials", "10")), "blind": bool(form.get("blind")),
         "checkpoint_id": str(form.get("checkpoint_id", "")),
+        "grades_per_trial": str(form.get("grades_per_trial", "1")),
+        "adjudication_threshold": str(form.get("adjudication_threshold", "1")),
     }
     try:
         data = CampaignCreate(
             task=values["task"], policy=values["policy"], name=values["name"] or None,
             planned_trials=_int(values["planned_trials"], "planned trials"),
             blind=values["blind"], notes=values["notes"],
-            checkpoint_id=_int(values["checkpoint_id"], "checkpoint") or None)
+            checkpoint_id=_int(values["checkpoint_id"], "checkpoint") or None,
+            grades_per_trial=_int(values["grades_per_trial"], "grades per trial", default=1),
+            adjudication_threshold=_int(values["adjudication_threshold"],
+                                        "adjudication threshold", default=1))
         row = campaign_service.create_campaign(session, data=data, actor=user)
     except ValidationError as exc:
         return _form(request, session, values=values, error=form_error(exc)[0], status_code=422)

@@ -4,6 +4,7 @@ the adjudication queue, agreement; outcome counts exact throughout (SQLite and P
 from __future__ import annotations
 
 import pytest
+
 import scoring
 from app.services import outcomes
 
