@@ -199,6 +199,19 @@ def adjudication_queue(session: Session, *, viewer: User | None,
     return out
 
 
+def campaigns_not_yet_graded_by(session: Session, *, viewer: User | None) -> set[int]:
+    """Double-graded campaigns with a live trial whose scores are hidden from ``viewer`` (an
+    export of trial rows leaves them out; empty for researchers and admins)."""
+    if campaigns.sees_everything(viewer):
+        return set()
+    mine = select(TrialGrade.trial_id).where(
+        TrialGrade.grader == (viewer.username if viewer else ""))
+    return set(session.exec(select(Trial.campaign_id).join(
+        Campaign, Campaign.id == Trial.campaign_id).where(
+        Campaign.grades_per_trial > 1, Trial.deleted_at.is_(None),
+        Trial.id.not_in(mine)).distinct()).all())
+
+
 # --- numbers for the tables and the agreement pages ----------------------------------------
 
 

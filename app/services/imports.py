@@ -39,7 +39,7 @@ from app.models import (
     User,
 )
 from app.models._types import SLUG_RE, check_name, utcnow
-from app.services import campaigns, outcomes
+from app.services import campaigns, grades, outcomes
 from app.services._base import commit, lock_benchmark, unit_of_work
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
@@ -131,7 +131,8 @@ def export_trials_csv(
     policy: str | None = None, cache: ResultCache | None = None, viewer: User | None,
 ) -> str:
     """Stored trials in the tidy CSV format (what ``import_trials`` reads back unchanged),
-    less the tasks whose results are withheld from ``viewer``."""
+    less the tasks whose results are withheld from ``viewer`` and the double-graded campaigns
+    with trials they have not graded yet (graders are blind to each other)."""
     if task:
         row = session.execute(select(Task).where(Task.slug == task,
                                                  Task.deleted_at.is_(None))).scalar_one_or_none()
@@ -156,8 +157,11 @@ def export_trials_csv(
             raise InvalidData(f"no policy '{policy}' in benchmark '{bench.name}'",
                               code="unknown_policy")
         policy_ids = [pid]
+    campaign_ids = None
+    if hidden := grades.campaigns_not_yet_graded_by(session, viewer=viewer):
+        campaign_ids = sorted(set(session.execute(select(Campaign.id)).scalars()) - hidden)
     frame = trial_frame(session, benchmark_id=bench.id, task_ids=task_ids,
-                        policy_ids=policy_ids, with_text=True)
+                        policy_ids=policy_ids, campaign_ids=campaign_ids, with_text=True)
     if frame.empty:
         return ",".join(frame.columns) + "\n"
     return scoring.TrialSet.from_frame(frame, rubric, source="database").to_csv()

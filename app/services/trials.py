@@ -247,7 +247,8 @@ def update_trial(
     if changes:
         record(session, entity="trial", entity_id=trial.id, action="update", changes=changes,
                actor=actor, reason=data.reason, trial_id=trial.id)
-    if data.scores is not None and ctx.campaign.grades_per_trial > 1:
+    if (data.scores is not None and ctx.campaign.grades_per_trial > 1
+            and _pairs_of(data.scores) != _pairs_of(_scores(session, [trial.id])[trial.id])):
         raise Conflict(f"trial {trial.id} is double-graded: its scores come from its grades. "
                        "Submit your grade (POST /api/v1/trials/{id}/grades) or, as a "
                        "researcher, adjudicate (POST /api/v1/trials/{id}/adjudication)",
@@ -339,6 +340,10 @@ def _update_scores(session: Session, trial: Trial, task: Task, data: TrialUpdate
                    changes=changes, actor=actor, reason=data.reason, trial_id=trial.id)
             n += 1
     return n
+
+
+def _pairs_of(scores) -> list[tuple[int, bool]]:
+    return [(int(s.score), bool(s.intervention)) for s in scores]
 
 
 def _by_uuid(session: Session, uuid: str) -> int | None:

@@ -77,6 +77,18 @@ def test_a_second_grader_sees_nothing_until_they_grade(client, double, graders, 
     assert outcomes.stored(db) == {(double["id"], "22/01"): 1}
 
 
+def test_an_export_leaves_out_trials_a_grader_has_not_graded(client, double, graders,
+                                                              researcher):
+    ann, bob = graders
+    t = _trial(client, ann, double["id"], 3, 1)
+    url = f"{API}/exports/trials?task=peg_insertion"
+    assert "peg_insertion,ViTacFormer" not in client.get(url, headers=bob).text
+    assert "peg_insertion,ViTacFormer,1,2,1" in client.get(url, headers=ann).text
+    assert "peg_insertion,ViTacFormer,1,2,1" in client.get(url, headers=researcher).text
+    client.post(f"{API}/trials/{t['id']}/grades", headers=bob, json={"scores": _scores(3, 1)})
+    assert "peg_insertion,ViTacFormer,1,2,1" in client.get(url, headers=bob).text
+
+
 def test_hidden_history_and_refusals(client, double, graders, researcher, db):
     ann, bob = graders
     t = _trial(client, ann, double["id"], 3, 2)
@@ -94,6 +106,11 @@ def test_hidden_history_and_refusals(client, double, graders, researcher, db):
         "version": client.get(f"{API}/trials/{t['id']}", headers=ann).json()["version"],
         "scores": _scores(0, 0), "reason": "oops"})
     assert r.status_code == 409 and r.json()["error"]["code"] == "double_graded"
+    current = client.get(f"{API}/trials/{t['id']}", headers=ann).json()
+    r = client.patch(f"{API}/trials/{t['id']}", headers=ann, json={  # same scores: fine
+        "version": current["version"], "scores": current["scores"], "notes": "re-racked",
+        "reason": "a note"})
+    assert r.status_code == 200 and r.json()["notes"] == "re-racked"
     single = client.post(f"{API}/campaigns", headers=researcher, json={
         "task": "peg_insertion", "policy": "ACT"}).json()
     s = _trial(client, ann, single["id"], 3, 2)
