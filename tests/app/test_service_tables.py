@@ -48,7 +48,10 @@ def test_leaderboard_is_the_librarys(client, viewer, paper, library, task, crite
      {"policies": ["ACT", "ViTacFormer"]}),
 ])
 def test_tables_are_the_librarys_exports(client, viewer, paper, library, table, query, kwargs):
-    built = scoring.build_table(table, library, **kwargs)
+    # The service tells the library how many trials were double-graded and adjudicated (none).
+    graded = library.with_grading({t: scoring.GradingCounts() for t in library.tasks})
+    built = scoring.build_table(table, graded, **kwargs)
+    assert built.meta["grading"]["double_graded"] == 0
     for fmt in ("json", "csv", "latex", "md"):
         r = client.get(f"{API}/tables/{table}?format={fmt}&{query}", headers=viewer)
         assert r.status_code == 200, r.text
