@@ -185,6 +185,21 @@ def test_agreement_endpoints(client, double, graders, researcher, db):
     assert none["overall"]["alpha"]["reason"] == "no trial has two grades yet"
 
 
+def test_a_campaign_turned_double_graded_keeps_its_first_grades(client, campaign, graders,
+                                                                researcher, db):
+    ann, bob = graders
+    t = _trial(client, ann, campaign["id"], 2, 2)  # recorded while one grade was enough
+    r = client.patch(f"{API}/campaigns/{campaign['id']}", headers=researcher, json={
+        "version": campaign["version"], "grades_per_trial": 2})
+    assert r.status_code == 200 and r.json()["grades_per_trial"] == 2
+    assert client.get(f"{API}/trials/{t['id']}", headers=bob).json()["scores_hidden"] is True
+    r = client.post(f"{API}/trials/{t['id']}/grades", headers=bob, json={"scores": _scores(3, 3)})
+    assert r.status_code == 201, r.text
+    assert [(g["number"], g["grader"]) for g in r.json()["grades"]] == [(1, "ann"), (2, "bob")]
+    assert [s["score"] for s in r.json()["resolved"]] == [2, 2]  # 2.5 rounds down
+    _check_counts(db)
+
+
 def test_blind_campaign_agreement_is_withheld(client, rubric, researcher, graders):
     ann, _ = graders
     blind = client.post(f"{API}/campaigns", headers=researcher, json={
