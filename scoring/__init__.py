@@ -1,7 +1,8 @@
 """vitaceval's scoring library: rubrics, HNS, success criteria, statistics, tables, exports.
 
 Pure and deterministic: it imports only the standard library, numpy, pandas, scipy and
-statsmodels, works on plain data, and takes every random seed explicitly.
+statsmodels (krippendorff and scikit-learn for grader agreement), works on plain data,
+and takes every random seed explicitly.
 """
 
 from ._agreement import RankAgreement, rank_agreement
@@ -22,6 +23,20 @@ from ._errors import (
     UnknownNameError,
 )
 from ._export import HIGHLIGHTS, ExportOptions, latex_escape
+from ._grading import (
+    DEFAULT_THRESHOLD,
+    RESOLUTION_RULE,
+    Agreement,
+    GradingAgreement,
+    GradingCounts,
+    StageAgreement,
+    disagreements,
+    grading_agreement,
+    krippendorff_alpha,
+    quadratic_kappa,
+    resolve_grades,
+    round_half_down,
+)
 from ._histogram import histogram
 from ._paired import (
     ArmTrials,
@@ -92,13 +107,16 @@ from ._trials import TaskScores, TrialSet, read_trials_csv
 __all__ = [
     "BUILTIN_BENCHMARKS",
     "DEFAULT_BENCHMARK",
+    "DEFAULT_THRESHOLD",
     "FORMATS",
     "FORMAT_SPECS",
     "HIGHLIGHTS",
     "MAX_SCORE",
+    "RESOLUTION_RULE",
     "TABLES",
     "TABLE_SPECS",
     "ArmTrials",
+    "Agreement",
     "AuditFinding",
     "Benchmark",
     "BenchmarkError",
@@ -113,6 +131,8 @@ __all__ = [
     "PairedComparison",
     "PairedDiff",
     "PairedPowerResult",
+    "GradingAgreement",
+    "GradingCounts",
     "Penalty",
     "Policy",
     "PowerResult",
@@ -123,6 +143,7 @@ __all__ = [
     "ScheduledTrial",
     "ScoringError",
     "Stage",
+    "StageAgreement",
     "Table",
     "TableSpec",
     "TallySet",
@@ -148,13 +169,16 @@ __all__ = [
     "counterbalancing",
     "discordant_pairs",
     "draw_schedule",
+    "disagreements",
     "equivalence_pvalue",
     "exact_test_pvalue",
     "export",
     "format_for_extension",
     "format_spec",
+    "grading_agreement",
     "histogram",
     "holm_adjust",
+    "krippendorff_alpha",
     "latex_escape",
     "leaderboard",
     "load_benchmark",
@@ -171,9 +195,12 @@ __all__ = [
     "position_counts",
     "power_exact",
     "power_paired",
+    "quadratic_kappa",
     "rank_agreement",
     "rate_diff_interval",
     "read_trials_csv",
+    "resolve_grades",
+    "round_half_down",
     "sample_size",
     "sample_size_paired",
     "stage_funnel",

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._errors import Problem, ScoringError, TrialDataError
+from ._grading import GradingCounts
 from ._rubric import MAX_SCORE, Benchmark, Task
 from ._trials import TaskScores, _apply_penalties, _policy_order
 
@@ -245,8 +246,10 @@ class TallySet:
     rubric fingerprint (a stale one raises ScoringError: recompute it from the outcomes).
     """
 
-    def __init__(self, benchmark: Benchmark, cells: dict[str, dict[str, CellTally]]):
+    def __init__(self, benchmark: Benchmark, cells: dict[str, dict[str, CellTally]],
+                 grading: dict[str, GradingCounts] | None = None):
         self.benchmark = benchmark
+        self.grading = grading
         blocks: dict[str, TaskTallies] = {}
         for t in benchmark.tasks:
             by_policy = {p: c for p, c in cells.get(t.slug, {}).items() if c.n > 0}
@@ -285,4 +288,16 @@ class TallySet:
     def tallies(self, task: str) -> TaskTallies:
         """The cells of one task (see :meth:`block`)."""
         return self.block(task)
+
+    def with_grading(self, grading: dict[str, GradingCounts]) -> TallySet:
+        """The same cells, told how many trials were double-graded and adjudicated per task."""
+        out = object.__new__(TallySet)
+        out.benchmark, out.blocks, out.grading = self.benchmark, self.blocks, dict(grading)
+        return out
+
+    def grading_counts(self, tasks: list[str]) -> GradingCounts | None:
+        """The double-graded and adjudicated counts over ``tasks`` (None: not known)."""
+        if self.grading is None:
+            return None
+        return sum((self.grading.get(t, GradingCounts()) for t in tasks), GradingCounts())
 

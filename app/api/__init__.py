@@ -8,6 +8,7 @@ from app.api import (
     benchmarks,
     campaigns,
     evaluations,
+    grades,
     imports,
     policies,
     schedules,
@@ -26,7 +27,7 @@ api_router.include_router(evaluations.router)
 for module_router in (auth.router, users.router, benchmarks.router, tasks.router,
                       policies.router, policies.checkpoints, campaigns.router, trials.router,
                       tables.router, snapshots.router, schedules.router, schedules.comparisons,
-                      schedules.plans):
+                      schedules.plans, grades.router):
     api_router.include_router(module_router, dependencies=_json)
 api_router.include_router(benchmarks.document_router)
 api_router.include_router(imports.router)

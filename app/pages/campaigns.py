@@ -9,13 +9,13 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
 from app.deps import PageForm, Reader, ResearcherUser, SessionDep
-from app.errors import AppError, InvalidData
+from app.errors import AppError, Forbidden, InvalidData
 from app.models import CampaignCreate, CampaignUpdate
 from app.pages._common import cache, checked_id, form_error, secret
 from app.pages._render import redirect, render
 from app.pages._route import PageRoute
 from app.services import campaigns as campaign_service
-from app.services import grading, planning, policies, results, trials
+from app.services import grades, grading, planning, policies, results, trials
 
 router = APIRouter(route_class=PageRoute, include_in_schema=False)
 Rate = Annotated[float, Query(ge=0, le=1)]
@@ -62,13 +62,18 @@ def create_campaign(request: Request, session: SessionDep, user: ResearcherUser,
         "name": str(form.get("name", "")).strip(), "notes": str(form.get("notes", "")).strip(),
         "planned_trials": str(form.get("planned_trials", "10")), "blind": bool(form.get("blind")),
         "checkpoint_id": str(form.get("checkpoint_id", "")),
+        "grades_per_trial": str(form.get("grades_per_trial", "1")),
+        "adjudication_threshold": str(form.get("adjudication_threshold", "1")),
     }
     try:
         data = CampaignCreate(
             task=values["task"], policy=values["policy"], name=values["name"] or None,
             planned_trials=_int(values["planned_trials"], "planned trials"),
             blind=values["blind"], notes=values["notes"],
-            checkpoint_id=_int(values["checkpoint_id"], "checkpoint") or None)
+            checkpoint_id=_int(values["checkpoint_id"], "checkpoint") or None,
+            grades_per_trial=_int(values["grades_per_trial"], "grades per trial", default=1),
+            adjudication_threshold=_int(values["adjudication_threshold"],
+                                        "adjudication threshold", default=1))
         row = campaign_service.create_campaign(session, data=data, actor=user)
     except ValidationError as exc:
         return _form(request, session, values=values, error=form_error(exc)[0], status_code=422)
@@ -90,8 +95,18 @@ def campaign_page(request: Request, campaign_id: int, session: SessionDep, user:
                                       cache=cache(request))
     return render(request, "campaigns/detail.html", {
         "c": row, "outcomes": outcomes, "total": total, "offset": offset, "page": PAGE,
-        "criteria": list(outcomes[0].criteria or {}) if outcomes else [],
+        "criteria": next((list(o.criteria) for o in outcomes if o.criteria), []),
+        "agreement": _agreement(request, session, user, campaign_id=row.id)
+        if row.grades_per_trial > 1 else None,
     })
+
+
+def _agreement(request: Request, session, user, **where) -> dict | None:
+    """Grader agreement as the viewer may see it (None while the results are withheld)."""
+    try:
+        return grades.agreement(session, viewer=user, cache=cache(request), **where)
+    except Forbidden:
+        return None
 
 
 @router.post("/campaigns/{campaign_id}/status")

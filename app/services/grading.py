@@ -17,7 +17,7 @@ from sqlmodel import Session, select
 import scoring
 from app.errors import Conflict, InvalidData
 from app.models import TaskPublic, Trial, TrialPublic, User
-from app.services import campaigns, schedules, trials
+from app.services import campaigns, grades, schedules, trials
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
 from app.services.tasks import get_task, get_task_row
@@ -43,6 +43,7 @@ class GradingContext:
     recent: list[TrialOutcome] = field(default_factory=list)
     slot: schedules.SlotRow | None = None
     schedule_title: str = ""
+    awaiting: list[TrialPublic] = field(default_factory=list)
 
     def rubric_json(self) -> str:
         """The rubric the in-page preview computes with (weights, criteria, penalties)."""
@@ -77,8 +78,10 @@ def grading_context(session: Session, *, campaign_id: int, viewer: User | None, 
                            code="slot_not_pending")
         title = schedules.schedule_view(session, schedule_id=slot.schedule_id, viewer=viewer,
                                         secret=secret).title
+    awaiting = (grades.awaiting_grade(session, campaign_id=campaign_id, viewer=viewer)
+                if row.grades_per_trial > 1 else [])
     return GradingContext(campaign=row, task=task, next_index=int(top or 0) + 1, recent=outcomes,
-                          slot=slot, schedule_title=title)
+                          slot=slot, schedule_title=title, awaiting=awaiting)
 
 
 def trial_outcomes(session: Session, *, task_slug: str, items: list[TrialPublic],
@@ -93,7 +96,7 @@ def trial_outcomes(session: Session, *, task_slug: str, items: list[TrialPublic]
     task = bench.task(task_slug)
     out = []
     for t in items:
-        if seen.withholds(row.id):
+        if seen.withholds(row.id) or t.scores_hidden:
             out.append(TrialOutcome(trial=t, effective=None, hns=None, criteria=None))
             continue
         raw = [s.score for s in t.scores]

@@ -23,7 +23,7 @@ from sqlmodel import Session, select
 import scoring
 from app.errors import Forbidden, InvalidData
 from app.models import Benchmark, Campaign, Policy, Stage, Task, Trial, User
-from app.services import campaigns, tallies
+from app.services import campaigns, grades, tallies
 from app.services import policies as policies_service
 from app.services import tasks as tasks_service
 from app.services._cache import ResultCache
@@ -140,10 +140,12 @@ def load_tallies(
         cell = cells.setdefault(tasks[tid], {})
         name = policies[pid]
         cell[name] = cell[name] + tally if name in cell else tally
-    after = _version(session, benchmark_id)
     if not cells:
-        return None, version, after == version
-    return scoring.TallySet(bench, cells), version, after == version
+        return None, version, _version(session, benchmark_id) == version
+    # every table says how many trials were double-graded and adjudicated
+    counted = grades.grading_counts(session, benchmark_id=benchmark_id, task_ids=task_ids)
+    after = _version(session, benchmark_id)
+    return scoring.TallySet(bench, cells, counted), version, after == version
 
 
 def _int_matrix(session: Session, sql: str, width: int) -> np.ndarray:
