@@ -1,7 +1,8 @@
 """Scoring speed on 1,000,000 stage-score rows (40 tasks × 50 policies × 100 trials × 5 stages).
 
 Prints: validation time, aggregation without intervals vs one pandas groupby-mean over the
-same rows (ratio), and the time of all four tables with intervals.
+same rows (ratio), and the time of all four tables with intervals: from the validated rows
+(cell tallies recomputed each time), from outcome counts, and from stored cell tallies.
 
     python bench/scoring_tables.py [--tasks 40 --policies 50 --trials 100 --stages 5 --repeat 5]
 """
@@ -91,24 +92,39 @@ def main() -> None:
             scoring.build_table("ablation", trials, reference="P00"),
         ]
 
+    def fresh(ts):  # the per-task tallies are computed inside the timing, every time
+        ts.__dict__.pop("_tallies", None)
+        return ts
+
     scoring._exact._boschloo_less.cache_clear()
     scoring._exact._fisher_statistic.cache_clear()
     t0 = time.perf_counter()
     all_tables()
     cold = time.perf_counter() - t0
-    t_tables, _ = timed(all_tables, max(1, a.repeat // 2))
+    t_tables, _ = timed(lambda: (fresh(trials), all_tables())[1], max(3, a.repeat))
     print(f"all four tables with intervals: {cold * 1000:8.1f} ms cold (empty p-value cache), "
-          f"{t_tables * 1000:8.1f} ms warm")
+          f"{t_tables * 1000:8.1f} ms warm (tallies recomputed from the 1M rows each time)")
+    t_cached, _ = timed(all_tables, max(3, a.repeat))
+    print(f"  the same with the TrialSet's tallies kept: {t_cached * 1000:8.1f} ms")
     t_counts, counts = timed(lambda: scoring.TrialSet.from_frame(outcome_counts(df), bm), 1)
     print(f"the same rows as outcome counts: {len(counts.to_frame()):,} rows "
           f"(collapsing + validating {t_counts * 1000:.0f} ms)")
     t_from_counts, _ = timed(lambda: [
+        fresh(counts),
         scoring.build_table("success-matrix", counts),
         scoring.build_table("task-detail", counts, task="t00"),
         scoring.build_table("long-horizon", counts, task=long_task),
-        scoring.build_table("ablation", counts, reference="P00")], max(1, a.repeat // 2))
+        scoring.build_table("ablation", counts, reference="P00")], max(3, a.repeat))
     print(f"all four tables with intervals from the counts: {t_from_counts * 1000:8.1f} ms warm")
-
+    tallies = {t: dict(zip(trials.tallies(t).policies, trials.tallies(t).cells, strict=True))
+               for t in trials.tasks}
+    t_tally, _ = timed(lambda: [
+        scoring.build_table("success-matrix", ts := scoring.TallySet(bm, tallies)),
+        scoring.build_table("task-detail", ts, task="t00"),
+        scoring.build_table("long-horizon", ts, task=long_task),
+        scoring.build_table("ablation", ts, reference="P00")], max(3, a.repeat))
+    print(f"all four tables with intervals from stored cell tallies (the service's path): "
+          f"{t_tally * 1000:8.1f} ms")
 
 def outcome_counts(df: pd.DataFrame) -> pd.DataFrame:
     """One row per distinct (task, policy, scores, interventions) outcome with its count."""

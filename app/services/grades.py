@@ -75,7 +75,7 @@ def submit_grade(session: Session, *, trial_id: int, data: GradeCreate,
         raise InvalidData(f"campaign {campaign.id} asks for one grade per trial; a researcher "
                           "can set grades_per_trial to 2–5 to double-grade it",
                           code="single_grading")
-    trials._ensure_open(campaign)
+    trials._ensure_open(session, campaign)
     grader = trials.grader_of_new_trial(data.grader, actor)
     trials._check_scores(session, task, len(data.scores))
     rows = _grade_rows(session, [trial.id]).get(trial.id, [])
@@ -148,7 +148,7 @@ def adjudicate(session: Session, *, trial_id: int, data: AdjudicationCreate,
         raise InvalidData("say why these are the final scores (reason): it is kept in the "
                           "trial's history", code="reason_required")
     trial, campaign, task = _locked(session, trial_id)
-    trials._ensure_open(campaign)
+    trials._ensure_open(session, campaign)
     trials._check_scores(session, task, len(data.scores))
     if len(_grade_rows(session, [trial.id]).get(trial.id, [])) < 2:
         raise InvalidData(f"trial {trial.index} has fewer than two grades: there is nothing "

@@ -25,7 +25,7 @@ from app.models import Benchmark, CampaignTally, OutcomeCount, Task
 from app.models import Campaign as CampaignRow
 from app.services._rubric import criterion_rows, penalty_rows, stage_rows, task_doc, validate_task
 
-_TASKS: OrderedDict[tuple[int, int], scoring.Task] = OrderedDict()
+_TASKS: OrderedDict[tuple, scoring.Task] = OrderedDict()
 _TASKS_LOCK = threading.Lock()
 _TASKS_MAX = 512
 
@@ -36,9 +36,12 @@ _UPSERT = text(
 
 
 def scoring_task(session: Session, task_id: int) -> scoring.Task:
-    """A task's rubric as the scoring library reads it (cached per task version)."""
+    """A task's rubric as the scoring library reads it (cached per database and task version:
+    every rubric edit bumps the version)."""
     task = session.get(Task, task_id)
-    key = (task_id, task.version)
+    bind = session.get_bind()
+    url = getattr(bind, "url", None) or bind.engine.url  # an Engine, or a migration's Connection
+    key = (url.render_as_string(hide_password=True), task_id, task.version, task.updated_at)
     with _TASKS_LOCK:
         hit = _TASKS.get(key)
         if hit is not None:
