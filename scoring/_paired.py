@@ -33,6 +33,7 @@ from scipy import stats
 from statsmodels.stats.contingency_tables import mcnemar
 
 from ._errors import ScoringError
+from ._stats import _check_rate
 
 MCNEMAR = "exact McNemar test (two-sided, statsmodels)"
 PAIRED_BOOTSTRAP = "paired bootstrap over {n} matched pairs (percentile, {r} resamples, seed {s})"
@@ -271,11 +272,10 @@ def discordant_pairs(p_a: float, p_b: float, discordant: float | None = None
     outcomes, p_a(1 − p_b) + p_b(1 − p_a) (pairing that makes outcomes agree lowers it). It
     must lie between |p_a − p_b| and min(p_a + p_b, 2 − p_a − p_b).
     """
-    for p, name in ((p_a, "p_a"), (p_b, "p_b")):
-        if not 0.0 <= p <= 1.0 or math.isnan(p):
-            raise ValueError(f"{name} must be a success rate between 0 and 1, got {p}")
+    p_a, p_b = _check_rate(p_a, "p_a"), _check_rate(p_b, "p_b")
     if discordant is None:
         discordant = p_a * (1 - p_b) + p_b * (1 - p_a)
+    discordant = round(float(discordant), 12)  # no subnormal shares (scipy's pmf overflows)
     low, high = abs(p_a - p_b), min(p_a + p_b, 2 - p_a - p_b)
     if not low - 1e-12 <= discordant <= high + 1e-12:
         raise ValueError(f"with success rates {p_a:g} and {p_b:g} the share of discordant "

@@ -241,8 +241,7 @@ def power_exact(p_a: float, p_b: float, n: int, alpha: float = 0.05,
     exact enumeration for the test the tables use, so the planner has no jump where a
     normal approximation used to take over. Above ``max_exact_n``: Cohen's h approximation.
     """
-    _check_rate(p_a, "p_a")
-    _check_rate(p_b, "p_b")
+    p_a, p_b = _check_rate(p_a, "p_a"), _check_rate(p_b, "p_b")
     if n < 1:
         raise ValueError("n must be at least 1 trial per arm")
     if n <= max_exact_n:
@@ -263,8 +262,7 @@ def sample_size(p_a: float, p_b: float, power: float = 0.8, alpha: float = 0.05,
     The search starts at 0.7× the normal-approximation estimate (exact tests need more
     trials than the approximation, never far fewer) and steps up one trial at a time.
     """
-    _check_rate(p_a, "p_a")
-    _check_rate(p_b, "p_b")
+    p_a, p_b = _check_rate(p_a, "p_a"), _check_rate(p_b, "p_b")
     if p_a == p_b:
         raise ValueError("p_a equals p_b: no number of trials detects no difference")
     h = abs(float(proportion_effectsize(p_a, p_b)))
@@ -276,6 +274,9 @@ def sample_size(p_a: float, p_b: float, power: float = 0.8, alpha: float = 0.05,
     raise ValueError(f"more than {max_n} trials per arm would be needed")
 
 
-def _check_rate(p: float, name: str) -> None:
+def _check_rate(p: float, name: str) -> float:
+    """A planning rate, checked and rounded to 12 decimals (rates closer to 0 or 1 than that
+    are 0 or 1 for any feasible number of trials, and subnormal ones overflow scipy's pmf)."""
     if not (0.0 <= p <= 1.0) or math.isnan(p):
         raise ValueError(f"{name} must be a success rate between 0 and 1, got {p}")
+    return round(float(p), 12)

@@ -42,6 +42,7 @@ class ImportBatch(SQLModel, table=True):
     """One all-or-nothing import of trial rows."""
 
     __tablename__ = "import_batch"
+    __table_args__ = (sa.Index("ix_import_batch_sha256", "benchmark_id", "sha256"),)  # retries
 
     id: int | None = Field(default=None, primary_key=True)
     benchmark_id: int = Field(foreign_key="benchmark.id")

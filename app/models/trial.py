@@ -55,7 +55,7 @@ class Trial(TrialBase, table=True):
     campaign_id: int = Field(foreign_key="campaign.id", index=True)
     index: int  # 1-based within the campaign
     client_uuid: str | None = Field(default=None, max_length=36, unique=True)
-    import_id: int | None = Field(default=None, foreign_key="import_batch.id")
+    import_id: int | None = Field(default=None, foreign_key="import_batch.id", index=True)
     version: int = 1
     created_by_id: int | None = Field(default=None, foreign_key="user_account.id")
     created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)

@@ -47,8 +47,10 @@ def _add_counts(session: Session, changes: dict[tuple[int, str], int]) -> None:
     session.execute(text(
         "INSERT INTO outcome_count (campaign_id, outcome, n) VALUES (:c, :o, :d) "
         "ON CONFLICT (campaign_id, outcome) DO UPDATE SET n = outcome_count.n + excluded.n"), rows)
-    session.execute(delete(OutcomeCount).where(
-        OutcomeCount.campaign_id.in_({c for c, _ in changes}), OutcomeCount.n <= 0))
+    taken = [{"c": c, "o": o} for (c, o), d in changes.items() if d < 0]
+    if taken:  # only the outcomes that lost trials can reach 0: one key lookup each
+        session.execute(text("DELETE FROM outcome_count WHERE campaign_id = :c AND outcome = :o "
+                             "AND n <= 0"), taken)
 
 
 def trial_outcome(session: Session, trial_id: int) -> str:

@@ -22,7 +22,7 @@ from sqlmodel import Session, select
 
 import scoring
 from app.errors import Forbidden, InvalidData
-from app.models import Benchmark, Campaign, Policy, Stage, Task, Trial, User
+from app.models import Benchmark, Campaign, CampaignTally, Policy, Stage, Task, User
 from app.services import campaigns, grades, tallies
 from app.services import policies as policies_service
 from app.services import tasks as tasks_service
@@ -366,13 +366,14 @@ def task_rows(session: Session, *, viewer: User | None) -> list[TaskRow]:
 
 
 def _task_stats(session: Session) -> dict[int, tuple[int, int]]:
+    """Per task: live trials and policies with trials, from the campaign tallies (one row per
+    campaign, never the trials)."""
     rows = session.exec(
-        select(Campaign.task_id, func.count(Trial.id),
+        select(Campaign.task_id, func.sum(CampaignTally.n),
                func.count(func.distinct(Campaign.policy_id)))
-        .join(Trial, Trial.campaign_id == Campaign.id)
+        .join(CampaignTally, CampaignTally.campaign_id == Campaign.id)
         .join(Policy, Policy.id == Campaign.policy_id)
-        .where(Trial.deleted_at.is_(None), Campaign.deleted_at.is_(None),
-               Policy.deleted_at.is_(None))
+        .where(CampaignTally.n > 0, Campaign.deleted_at.is_(None), Policy.deleted_at.is_(None))
         .group_by(Campaign.task_id)).all()
     return {tid: (int(n), int(p)) for tid, n, p in rows}
 

@@ -1,4 +1,5 @@
-"""campaign tallies: each campaign's sufficient statistics, filled from the outcome counts
+"""campaign tallies: each campaign's sufficient statistics, filled from the outcome counts;
+indexes for finding a resent import (by digest) and its trials
 
 Revision ID: 0008
 Revises: 0007
@@ -25,6 +26,8 @@ def upgrade() -> None:
         sa.Column("tally", sa.Text(), nullable=False),
         sa.PrimaryKeyConstraint("campaign_id"),
     )
+    op.create_index("ix_import_batch_sha256", "import_batch", ["benchmark_id", "sha256"])
+    op.create_index("ix_trial_import_id", "trial", ["import_id"])
     from app.services.tallies import rebuild
 
     with sa.orm.Session(bind=op.get_bind()) as session:
@@ -33,4 +36,6 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
+    op.drop_index("ix_trial_import_id", table_name="trial")
+    op.drop_index("ix_import_batch_sha256", table_name="import_batch")
     op.drop_table("campaign_tally")

@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 import scoring
-from app.services import outcomes, results, seed, tallies
+from app.services import grades, outcomes, results, seed, tallies
 from app.services._rubric import scoring_benchmark
 
 API = "/api/v1"
@@ -56,7 +56,8 @@ def test_import_counts_and_results_from_tallies_equal_results_from_trials(paper,
     by_tally, _, _ = results.load_tallies(db, benchmark_id=bench_id)
     frame = results.trial_frame(db, benchmark_id=bench_id)
     bench, _ = scoring_benchmark(db, benchmark_id=bench_id)
-    by_trial = scoring.TrialSet.from_frame(frame, bench)
+    by_trial = scoring.TrialSet.from_frame(frame, bench).with_grading(
+        grades.grading_counts(db, benchmark_id=bench_id))
     assert len(by_tally) == len(by_trial) == 350
     for name in ("success-matrix", "long-horizon", "ablation", "task-detail"):
         opts = {"task": "make_hamburger"} if name == "task-detail" else {}

@@ -97,7 +97,8 @@ def _writing(settings, baseline: int, conn) -> bool:
         return wal.exists() and wal.stat().st_size > baseline + 256 * 1024
     return bool(conn.execute(text(
         "SELECT count(*) FROM pg_stat_activity WHERE datname = current_database() "
-        "AND state = 'active' AND query ILIKE 'INSERT INTO%' AND pid <> pg_backend_pid()"
+        "AND state = 'active' AND (query ILIKE 'INSERT INTO%' OR query ILIKE 'COPY %') "
+        "AND pid <> pg_backend_pid()"
     )).scalar())
 
 
