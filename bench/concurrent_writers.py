@@ -2,7 +2,8 @@
 
 At the same time: 16 clients each post 50 one-trial CSV imports, every one sent twice (a
 client retrying after a lost answer); 16 clients each post 50 trials with client UUIDs;
-4 readers poll the leaderboards; one more client polls ``/api/v1/health`` every 20 ms.
+4 readers poll the leaderboards (each every 0.25 s after its answer; ``--poll 0`` for a
+closed loop that asks again at once); one more client polls ``/api/v1/health`` every 20 ms.
 Printed: the wall time, p50/p99 latency per request kind, status codes, and the check that
 exactly 1,600 distinct trials were stored.
 
@@ -49,6 +50,7 @@ class Plan:
     clients: int
     each: int
     readers: int = 4
+    poll: float = 0.25  # seconds between a reader's answer and its next request (0: at once)
 
 
 @dataclass
@@ -109,7 +111,8 @@ async def run_load(url: str, plan: Plan) -> Load:
         start = time.perf_counter()
         writers = [_importer(client, load, k, plan.each) for k in range(plan.clients)]
         writers += [_grader(client, load, cid, plan.each) for cid in plan.campaign_ids]
-        others = [_reader(client, load, done, i) for i in range(plan.readers)] + [_health(client, load, done)]
+        others = [_reader(client, load, done, i, plan.poll) for i in range(plan.readers)]
+        others.append(_health(client, load, done))
         background = [asyncio.ensure_future(c) for c in others]
         await asyncio.gather(*writers)
         load.elapsed_s = time.perf_counter() - start
@@ -141,10 +144,13 @@ async def _grader(client: httpx.AsyncClient, load: Load, campaign_id: int, each:
             "scores": [{"score": 3}, {"score": n % 4, "intervention": n % 7 == 0}]}))
 
 
-async def _reader(client: httpx.AsyncClient, load: Load, done: asyncio.Event, i: int) -> None:
+async def _reader(client: httpx.AsyncClient, load: Load, done: asyncio.Event, i: int,
+                  poll: float) -> None:
     task = (IMPORT_TASK, TRIAL_TASK)[i % 2]
     while not done.is_set():
         await _timed(load, "leaderboard", client.get(f"{API}/tasks/{task}/leaderboard"))
+        if poll:
+            await asyncio.sleep(poll)
 
 
 async def _health(client: httpx.AsyncClient, load: Load, done: asyncio.Event) -> None:
@@ -207,11 +213,13 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=16)
     parser.add_argument("--each", type=int, default=50)
     parser.add_argument("--readers", type=int, default=4)
+    parser.add_argument("--poll", type=float, default=0.25,
+                        help="seconds a reader waits between leaderboard requests (0: none)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp), database_url=args.database_url, secret_key="bench")
         plan = prepare(settings, clients=args.clients, each=args.each)
-        plan.readers = args.readers
+        plan.readers, plan.poll = args.readers, args.poll
         proc, url = _serve(settings, Path(tmp) / "uvicorn.log")
         try:
             load = asyncio.run(run_load(url, plan))

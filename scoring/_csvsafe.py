@@ -27,13 +27,21 @@ def neutralise_formulas(frame: pd.DataFrame) -> pd.DataFrame:
 
 
 def restore_formulas(frame: pd.DataFrame) -> pd.DataFrame:
-    """Undo :func:`neutralise_formulas` on text read back from our own CSV."""
-    out = frame.copy()
-    for column in _text_columns(out):
-        values = out[column].astype(str)
-        hit = values.str.contains(_QUOTED, regex=True)
+    """Undo :func:`neutralise_formulas` on text read back from our own CSV (``frame`` itself
+    when no cell was quoted: only distinct values starting with an apostrophe are looked at)."""
+    out = None
+    for column in _text_columns(frame):
+        values = frame[column].astype(str)
+        if not values.str.startswith("'").any():
+            continue
+        codes, distinct = pd.factorize(values, use_na_sentinel=False)
+        quoted = pd.Series(distinct, dtype=object).str.contains(_QUOTED, regex=True).to_numpy()
+        if not quoted.any():
+            continue
+        hit = quoted[codes]
+        out = frame.copy() if out is None else out
         out.loc[hit, column] = values[hit].str.slice(1)
-    return out
+    return frame if out is None else out
 
 
 def _text_columns(frame: pd.DataFrame) -> list:

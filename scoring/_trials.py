@@ -243,7 +243,9 @@ def read_trials_csv(
         if not isinstance(handle, str) and isinstance(src, str | Path) and hasattr(handle, "close"):
             handle.close()
     df.columns = [str(c).strip().lower() for c in df.columns]
-    return _build(restore_formulas(df), benchmark, source=name, line_offset=2)
+    is_path = isinstance(src, Path) or (isinstance(src, str) and "\n" not in src and "," not in src)
+    quoted = is_path or not isinstance(src, str) or "'" in src  # text with no apostrophe: none
+    return _build(restore_formulas(df) if quoted else df, benchmark, source=name, line_offset=2)
 
 
 class _Problems:

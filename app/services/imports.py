@@ -322,7 +322,11 @@ def _target_campaigns(session: Session, frame: pd.DataFrame, task_ids: dict[str,
     out: dict[tuple[str, str], int] = {}
     now = utcnow()
     problems = []
-    for (task, policy), group in frame.groupby(["task", "policy"], sort=False):
+    pairs = list(zip(frame["task"].tolist(), frame["policy"].tolist(), strict=True))
+    starts = [0] + [i for i in range(1, len(pairs)) if pairs[i] != pairs[i - 1]]  # sorted rows
+    bounds = list(zip(starts, starts[1:] + [len(pairs)], strict=True))
+    for a, z in bounds:
+        (task, policy), group = pairs[a], frame.iloc[a:z]
         tid, pid = task_ids[task], policy_ids[policy]
         cid = session.execute(select(Campaign.id).where(
             Campaign.task_id == tid, Campaign.policy_id == pid, Campaign.status == "open",

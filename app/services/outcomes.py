@@ -68,21 +68,23 @@ def frame_outcomes(frame: pd.DataFrame, campaigns: dict[tuple, int]) -> dict[tup
     and each trial's outcome text is one row of bytes.
     """
     out: Counter = Counter()
-    keys = ["task", "policy", "trial"]
-    for _, rows in frame.groupby("task", sort=False):
-        sizes = rows.groupby(keys, sort=False).size().to_numpy()
-        k = int(sizes[0])
-        score = (rows["score"].to_numpy(np.int64) + 48).astype(np.uint8).reshape(-1, k)
-        iv = np.where(rows["intervention"].to_numpy(bool), 49, 48).astype(np.uint8).reshape(-1, k)
-        slash = np.full((len(score), 1), 47, np.uint8)
-        text = np.ascontiguousarray(np.concatenate([score, slash, iv], axis=1))
-        keys_text = text.view(f"S{2 * k + 1}").ravel().astype(str)
-        first = rows.iloc[::k]
-        camp = [campaigns[(t, p)] for t, p in zip(first["task"], first["policy"], strict=True)]
-        counted = pd.Series(1, index=pd.MultiIndex.from_arrays([camp, keys_text])).groupby(
-            level=[0, 1]).sum()
-        for (c, o), n in counted.items():
-            out[(int(c), str(o))] += int(n)
+    task = frame["task"].to_numpy(dtype=object)
+    policy = frame["policy"].to_numpy(dtype=object)
+    trial = frame["trial"].to_numpy(np.int64)
+    score = frame["score"].to_numpy(np.int64)
+    flag = frame["intervention"].to_numpy(bool)
+    cut = np.flatnonzero(task[1:] != task[:-1]) + 1
+    for a, z in zip(np.concatenate([[0], cut]), np.concatenate([cut, [len(task)]]), strict=True):
+        new = np.ones(z - a, dtype=bool)
+        new[1:] = (trial[a + 1:z] != trial[a:z - 1]) | (policy[a + 1:z] != policy[a:z - 1])
+        k = (z - a) // int(new.sum())  # stages of this task
+        chars = np.concatenate([(score[a:z] + 48).astype(np.uint8).reshape(-1, k),
+                                np.full(((z - a) // k, 1), 47, np.uint8),
+                                np.where(flag[a:z], 49, 48).astype(np.uint8).reshape(-1, k)],
+                               axis=1)
+        texts = np.ascontiguousarray(chars).view(f"S{2 * k + 1}").ravel().astype(str).tolist()
+        firsts = range(a, z, k)
+        out.update(zip((campaigns[(task[i], policy[i])] for i in firsts), texts, strict=True))
     return dict(out)
 
 
