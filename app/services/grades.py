@@ -219,26 +219,32 @@ def grading_counts(session: Session, *, benchmark_id: int,
                    task_ids: Any = None) -> dict[str, scoring.GradingCounts]:
     """Per task slug: live trials with two or more grades, and adjudicated ones.
 
-    Read from the grades and adjudications (joined to their live trials), so the cost follows
-    the double-graded trials, not all trials: it is on every table's path.
+    Read from the grades and adjudications first, then only their trials, so the cost follows
+    the double-graded trials whatever the planner thinks of the trial table: it is on every
+    table's path.
     """
-    def live(stmt, model):
-        stmt = (stmt.join(Trial, Trial.id == model.trial_id)
-                .join(Campaign, Campaign.id == Trial.campaign_id)
-                .join(Task, Task.id == Campaign.task_id)
-                .where(Task.benchmark_id == benchmark_id, Trial.deleted_at.is_(None),
-                       Campaign.deleted_at.is_(None)))
-        return stmt.where(Task.id.in_(list(task_ids))) if task_ids is not None else stmt
-
-    doubled = session.exec(live(
-        select(Task.slug, func.count(func.distinct(TrialGrade.trial_id))).select_from(TrialGrade)
-        .where(TrialGrade.number == 2), TrialGrade).group_by(Task.slug)).all()
-    judged = session.exec(live(
-        select(Task.slug, func.count(Adjudication.id)).select_from(Adjudication), Adjudication)
-        .group_by(Task.slug)).all()
     slugs = session.exec(select(Task.slug).where(Task.benchmark_id == benchmark_id)).all()
-    d, a = dict(doubled), dict(judged)
-    return {s: scoring.GradingCounts(int(d.get(s, 0)), int(a.get(s, 0))) for s in slugs}
+    doubled_ids = set(session.exec(select(TrialGrade.trial_id).where(TrialGrade.number == 2)))
+    judged_ids = list(session.exec(select(Adjudication.trial_id)))
+    task_of: dict[int, str] = {}
+    wanted = sorted(doubled_ids | set(judged_ids))
+    for i in range(0, len(wanted), 900):
+        stmt = (select(Trial.id, Task.slug).join(Campaign, Campaign.id == Trial.campaign_id)
+                .join(Task, Task.id == Campaign.task_id)
+                .where(Trial.id.in_(wanted[i:i + 900]), Task.benchmark_id == benchmark_id,
+                       Trial.deleted_at.is_(None), Campaign.deleted_at.is_(None)))
+        if task_ids is not None:
+            stmt = stmt.where(Task.id.in_(list(task_ids)))
+        task_of.update(session.exec(stmt).all())
+    d: dict[str, int] = {}
+    a: dict[str, int] = {}
+    for tid in doubled_ids:
+        if tid in task_of:
+            d[task_of[tid]] = d.get(task_of[tid], 0) + 1
+    for tid in judged_ids:
+        if tid in task_of:
+            a[task_of[tid]] = a.get(task_of[tid], 0) + 1
+    return {s: scoring.GradingCounts(d.get(s, 0), a.get(s, 0)) for s in slugs}
 
 
 def agreement(session: Session, *, viewer: User | None, campaign_id: int | None = None,
