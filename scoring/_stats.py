@@ -16,6 +16,7 @@ Coverage of each printed interval is measured by ``bench/coverage.py``.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -266,8 +267,12 @@ def sample_size(p_a: float, p_b: float, power: float = 0.8, alpha: float = 0.05,
     if p_a == p_b:
         raise ValueError("p_a equals p_b: no number of trials detects no difference")
     h = abs(float(proportion_effectsize(p_a, p_b)))
-    guess = float(NormalIndPower().solve_power(effect_size=h, alpha=alpha, power=power, ratio=1.0))
-    for n in range(max(2, int(0.7 * guess)), max_n + 1):
+    with warnings.catch_warnings():  # the solver may fail to converge (tiny alpha): then start at 2
+        warnings.simplefilter("ignore")
+        solved = NormalIndPower().solve_power(effect_size=h, alpha=alpha, power=power, ratio=1.0)
+    guess = float(np.ravel(solved)[0]) if np.size(solved) else float("nan")
+    start = int(0.7 * guess) if math.isfinite(guess) else 2
+    for n in range(max(2, min(start, max_n)), max_n + 1):
         res = power_exact(p_a, p_b, n, alpha)
         if res.power >= power:
             return res
