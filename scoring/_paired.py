@@ -294,6 +294,9 @@ def _reject_given_discordant(q: float, max_d: int, alpha: float) -> np.ndarray:
     return out
 
 
+MAX_EXACT_PAIRS = 2000
+
+
 def power_paired(p_a: float, p_b: float, n: int, alpha: float = 0.05,
                  discordant: float | None = None) -> PairedPowerResult:
     """Power of the two-sided exact McNemar test with n pairs.
@@ -304,6 +307,9 @@ def power_paired(p_a: float, p_b: float, n: int, alpha: float = 0.05,
     """
     if n < 1:
         raise ValueError("n must be at least 1 pair")
+    if n > MAX_EXACT_PAIRS:  # the enumeration grows with n²
+        raise ValueError(f"exact McNemar power is enumerated for at most {MAX_EXACT_PAIRS:,} "
+                         f"pairs; {n:,} asked")
     return _power(p_a, p_b, n, alpha, discordant, None)
 
 
