@@ -57,6 +57,8 @@ def serve(
                                      "(a separate process; see `vitaceval worker`).")] = True,
 ) -> None:
     """Run the web service (migrating the database first)."""
+    import signal
+
     import uvicorn
 
     from app.jobs.worker import spawn_worker_process
@@ -66,14 +68,24 @@ def serve(
     _upgrade(settings)
     if demo:
         _demo(settings, host, port)
+    server = uvicorn.Server(uvicorn.Config(
+        create_app(settings), host=host, port=port, log_level="info", proxy_headers=True,
+        forwarded_allow_ips=settings.trusted_proxies))
+    # From here on a stop signal asks the server to stop, even before uvicorn has installed
+    # its own handlers. Python's default SIGINT handler raises KeyboardInterrupt wherever the
+    # main thread is, and one raised inside a garbage-collection callback is swallowed: the
+    # signal was lost and serve ran on with its worker.
+    previous = {sig: signal.signal(sig, server.handle_exit)
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     process = spawn_worker_process(settings) if worker else None
     try:
-        uvicorn.run(create_app(settings), host=host, port=port, log_level="info",
-                    proxy_headers=True, forwarded_allow_ips=settings.trusted_proxies)
+        server.run()
     finally:
         if process is not None:
             process.terminate()
             process.wait(timeout=30)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def db_upgrade() -> None:
