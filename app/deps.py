@@ -71,6 +71,10 @@ def bearer_user(request: Request, session: Session) -> User | None:
     if scheme.lower() != "bearer" or not token.strip():
         raise Unauthenticated("use 'Authorization: Bearer <token>' (create a token with "
                               "`vitaceval token create USER`)")
+    checked = getattr(request.state, "bearer_checked", None)
+    if checked is not None and checked[0] == token.strip():
+        # AuthenticateFirst looked this token up moments ago for this request (a write).
+        return session.merge(checked[1], load=False)
     user = users.user_for_token(session, token=token.strip())
     if user is None:
         raise Unauthenticated("this API token is unknown, revoked or expired")

@@ -89,6 +89,12 @@ def _has_credentials(request: Request) -> bool:
     with Session(request.app.state.engine, expire_on_commit=False) as session:
         scheme, _, token = request.headers.get("authorization", "").partition(" ")
         if scheme:
-            return (scheme.lower() == "bearer" and bool(token.strip())
-                    and users.user_for_token(session, token=token.strip()) is not None)
+            if scheme.lower() != "bearer" or not token.strip():
+                return False
+            user = users.user_for_token(session, token=token.strip())
+            if user is None:
+                return False
+            # The route's dependency takes this user instead of looking the token up again.
+            request.state.bearer_checked = (token.strip(), user)
+            return True
         return cookie_identity(request, session) is not None

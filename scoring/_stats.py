@@ -16,7 +16,9 @@ Coverage of each printed interval is measured by ``bench/coverage.py``.
 from __future__ import annotations
 
 import math
+import threading
 import warnings
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -80,19 +82,61 @@ def rate_diff_interval(k1, n1, k2, n2, confidence: float = CONFIDENCE) -> tuple[
 
 def mean_interval(hists: Sequence[Histogram], confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
     """Betting interval of the mean of each histogram of [0, 1] scores (see :mod:`scoring._betting`)."""
-    if not hists:
-        return np.array([]), np.array([])
-    values, counts = padded(hists)
-    return betting_interval(values, counts, 1 - confidence)
+    keys = [(confidence, _hist_key(h)) for h in hists]
+    return _MEMO.intervals(keys, lambda missing: betting_interval(
+        *padded([hists[i] for i in missing]), 1 - confidence))
 
 
 def mean_diff_interval(pairs: Sequence[tuple[Histogram, Histogram]],
                        confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
     """Betting interval of mean(a) − mean(b) for each pair of histograms (independent arms)."""
-    if not pairs:
-        return np.array([]), np.array([])
-    a, b = padded([p[0] for p in pairs]), padded([p[1] for p in pairs])
-    return betting_diff_interval(a, b, 1 - confidence)
+    keys = [(confidence, _hist_key(a), _hist_key(b)) for a, b in pairs]
+    return _MEMO.intervals(keys, lambda missing: betting_diff_interval(
+        padded([pairs[i][0] for i in missing]), padded([pairs[i][1] for i in missing]),
+        1 - confidence))
+
+
+def _hist_key(hist: Histogram) -> bytes:
+    v, c = hist
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    return len(v).to_bytes(4, "little") + v.tobytes() + np.ascontiguousarray(
+        c, dtype=np.float64).tobytes()
+
+
+class _IntervalMemo:
+    """Betting bounds already computed, by histogram (bounded, least recently used out).
+
+    A cell's bounds depend only on its histogram and the level (padding to a common width adds
+    zero counts), so a table recomputed after one write bisects only the cells it changed.
+    """
+
+    def __init__(self, size: int = 8192) -> None:
+        self._done: OrderedDict[tuple, tuple[float, float]] = OrderedDict()
+        self._lock = threading.Lock()
+        self._size = size
+
+    def intervals(self, keys: list[tuple], compute) -> tuple[np.ndarray, np.ndarray]:
+        with self._lock:
+            found = [self._done.get(k) for k in keys]
+            for k, f in zip(keys, found, strict=True):
+                if f is not None:
+                    self._done.move_to_end(k)
+        missing = [i for i, f in enumerate(found) if f is None]
+        if missing:
+            low, high = compute(missing)
+            with self._lock:
+                for i, lo, hi in zip(missing, low.tolist(), high.tolist(), strict=True):
+                    found[i] = (lo, hi)
+                    self._done[keys[i]] = (lo, hi)
+                while len(self._done) > self._size:
+                    self._done.popitem(last=False)
+        if not keys:
+            return np.array([]), np.array([])
+        bounds = np.array(found, dtype=np.float64)
+        return bounds[:, 0], bounds[:, 1]
+
+
+_MEMO = _IntervalMemo()
 
 
 def bootstrap_mean_ci(

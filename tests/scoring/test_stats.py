@@ -26,8 +26,9 @@ from scoring import (
     sample_size,
     wilson_interval,
 )
+from scoring._betting import betting_interval
 from scoring._exact import one_sided_pvalues, two_sided_pvalues
-from scoring._histogram import histogram
+from scoring._histogram import histogram, padded
 
 
 def test_wilson_matches_scipy_and_known_values():
@@ -137,6 +138,21 @@ def test_betting_interval_from_counts_equals_the_trials():
     assert (a[0][0], a[1][0]) == (b[0][0], b[1][0])
     d_lo, d_hi = mean_diff_interval([(histogram(x), histogram(np.ones(1)))])  # a one-trial arm
     assert d_lo[0] < x.mean() - 1 < d_hi[0]
+
+
+def test_a_cells_interval_is_its_own_whatever_else_the_table_holds():
+    # Bounds are remembered per histogram, so a table recomputed after one write bisects only
+    # the changed cell: what it prints must equal a fresh computation, alone or in any company.
+    rng = np.random.default_rng(11)
+    hists = [histogram(rng.integers(0, 13, n) / 12) for n in (3, 10, 40)]
+    fresh_lo, fresh_hi = betting_interval(*padded(hists), 0.05)
+    lo, hi = mean_interval(hists)
+    assert lo.tolist() == fresh_lo.tolist() and hi.tolist() == fresh_hi.tolist()
+    mixed_lo, mixed_hi = mean_interval([hists[2], histogram(np.ones(5)), hists[0]])
+    assert (mixed_lo[0], mixed_hi[0]) == (lo[2], hi[2])
+    assert (mixed_lo[2], mixed_hi[2]) == (lo[0], hi[0])
+    alone = mean_interval([hists[1]], confidence=0.9)
+    assert alone[0][0] > lo[1] and alone[1][0] < hi[1]  # the level is part of what is remembered
 
 
 def test_bca_from_histograms_agrees_with_scipy():
