@@ -92,11 +92,13 @@ def main() -> None:
             scoring.build_table("ablation", trials, reference="P00"),
         ]
 
-    def fresh(ts):  # the per-task tallies are computed inside the timing, every time
+    def fresh(ts):  # tallies and betting bounds are computed inside the timing, every time
         ts.__dict__.pop("_tallies", None)
+        scoring._stats._MEMO.clear()
         return ts
 
     scoring._exact._boschloo_less.cache_clear()
+    scoring._stats._MEMO.clear()
     scoring._exact._fisher_statistic.cache_clear()
     t0 = time.perf_counter()
     all_tables()
@@ -104,8 +106,10 @@ def main() -> None:
     t_tables, _ = timed(lambda: (fresh(trials), all_tables())[1], max(3, a.repeat))
     print(f"all four tables with intervals: {cold * 1000:8.1f} ms cold (empty p-value cache), "
           f"{t_tables * 1000:8.1f} ms warm (tallies recomputed from the 1M rows each time)")
-    t_cached, _ = timed(all_tables, max(3, a.repeat))
+    t_cached, _ = timed(lambda: (scoring._stats._MEMO.clear(), all_tables())[1], max(3, a.repeat))
     print(f"  the same with the TrialSet's tallies kept: {t_cached * 1000:8.1f} ms")
+    t_kept, _ = timed(all_tables, max(3, a.repeat))
+    print(f"  and the betting bounds remembered too (no cell changed): {t_kept * 1000:8.1f} ms")
     t_counts, counts = timed(lambda: scoring.TrialSet.from_frame(outcome_counts(df), bm), 1)
     print(f"the same rows as outcome counts: {len(counts.to_frame()):,} rows "
           f"(collapsing + validating {t_counts * 1000:.0f} ms)")
@@ -119,6 +123,7 @@ def main() -> None:
     tallies = {t: dict(zip(trials.tallies(t).policies, trials.tallies(t).cells, strict=True))
                for t in trials.tasks}
     t_tally, _ = timed(lambda: [
+        scoring._stats._MEMO.clear(),
         scoring.build_table("success-matrix", ts := scoring.TallySet(bm, tallies)),
         scoring.build_table("task-detail", ts, task="t00"),
         scoring.build_table("long-horizon", ts, task=long_task),

@@ -344,9 +344,9 @@ def main() -> None:
                   "(success matrix, LaTeX)")
             print(f"SQL GROUP BY (n, HNS, k):      {r['group_by_p50_ms']:8.1f} ms   ratio "
                   f"leaderboard/GROUP BY: cached {r['leaderboard_p50_ms'] / r['group_by_p50_ms']:.3f}"
-                  f", after a write {r['leaderboard_cold_ms'] / r['group_by_p50_ms']:.1f}")
+                  f", first request {r['leaderboard_cold_ms'] / r['group_by_p50_ms']:.2f}")
             print(f"table export p50 (cached):     {r['table_p50_ms']:8.2f} ms   "
-                  f"(success matrix, LaTeX; after a write {r['table_cold_ms']:.1f} ms)")
+                  f"(success matrix, LaTeX; first request, empty cache, {r['table_cold_ms']:.1f} ms)")
             print(f"single trial POST p50:         {r['post_p50_ms']:8.2f} ms   "
                   f"(GET /health p50 {r['health_p50_ms']:.2f} ms: the HTTP floor)")
     print(f"\nleaderboard growth on {engine_name} (after a trial POST / cached / SQL GROUP BY):")

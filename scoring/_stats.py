@@ -135,6 +135,11 @@ class _IntervalMemo:
         bounds = np.array(found, dtype=np.float64)
         return bounds[:, 0], bounds[:, 1]
 
+    def clear(self) -> None:
+        """Forget every remembered bound (benchmarks time a table computed from nothing)."""
+        with self._lock:
+            self._done.clear()
+
 
 _MEMO = _IntervalMemo()
 

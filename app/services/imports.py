@@ -205,8 +205,10 @@ def _target_benchmark(session: Session, csv_text: str | None, rows: list[dict] |
         return default_benchmark(session, name=name)
     live = session.execute(select(Benchmark).where(Benchmark.deleted_at.is_(None))
                            .limit(2)).scalars().all()
-    if len(live) <= 1:
-        return default_benchmark(session, name=None)
+    if len(live) == 1:
+        return live[0]
+    if not live:
+        return default_benchmark(session, name=None)  # says there is none and what to do
     tasks = {t for t in _task_names(csv_text, rows) if SLUG_RE.match(t)}
     ids = set(session.execute(select(Task.benchmark_id).where(
         Task.slug.in_(tasks), Task.deleted_at.is_(None))).scalars()) if tasks else set()
