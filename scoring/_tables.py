@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
@@ -55,10 +56,16 @@ class Table:
     name: str
     title: str
     cells: list[CellSummary]
-    frame: pd.DataFrame
+    # The numeric frame is built on first use (exports use it; a leaderboard's JSON does not).
+    build_frame: Callable[[], pd.DataFrame] = field(repr=False, compare=False)
     display_rows: list[tuple[str, list[CellSummary | None]]]
     display_columns: list[tuple[str, Column]]  # (group, column); group "" for single-task tables
     meta: dict
+
+    @cached_property
+    def frame(self) -> pd.DataFrame:
+        """One row per displayed policy: every number of the table, unrounded."""
+        return self.build_frame()
 
     @property
     def rows(self) -> list[dict]:
@@ -106,7 +113,7 @@ def success_matrix(
     meta = _meta("success-matrix", trials, cells, chosen, criterion=criterion, intervals=intervals,
                  confidence=confidence, n_resamples=n_resamples, seed=seed, bootstrap=False)
     meta.update(comparison)
-    return Table("success-matrix", f"Success rate ({criterion})", cells, frame, display,
+    return Table("success-matrix", f"Success rate ({criterion})", cells, lambda: frame, display,
                  [("", c) for _, c in columns], meta)
 
 
@@ -198,7 +205,8 @@ def ablation(
                 delta_hns_ci=BETTING_DIFF if intervals else None,
                 comparison=f"two-sided {comparison_method(designs)} of each ablation against "
                            f"{reference}, Holm-adjusted over the whole table, α = {ALPHA}")
-    return Table("ablation", f"Ablations of {reference}", cells, frame, display, columns, meta)
+    return Table("ablation", f"Ablations of {reference}", cells, lambda: frame, display, columns,
+                 meta)
 
 
 def leaderboard(
@@ -222,13 +230,15 @@ def leaderboard(
     for rank, c in enumerate(cells, 1):
         c.extra["rank"] = rank
         c.extra["role"] = _role(trials.benchmark, c.policy)
-    position = {p: i for i, p in enumerate(table.frame["policy"])}
-    frame = table.frame.iloc[[position[c.policy] for c in cells]].reset_index(drop=True)
-    frame = frame.assign(**{key: [c.extra[key] for c in cells] for key in rule.flags()})
+    def build_frame() -> pd.DataFrame:
+        position = {p: i for i, p in enumerate(table.frame["policy"])}
+        frame = table.frame.iloc[[position[c.policy] for c in cells]].reset_index(drop=True)
+        return frame.assign(**{key: [c.extra[key] for c in cells] for key in rule.flags()})
+
     meta = dict(table.meta, table="leaderboard", criterion=criterion, **comparison)
     display = [(c.policy, [c] * len(table.display_columns)) for c in cells]
-    return replace(table, name="leaderboard", cells=cells, frame=frame, display_rows=display,
-                   meta=meta)
+    return replace(table, name="leaderboard", cells=cells, build_frame=build_frame,
+                   display_rows=display, meta=meta)
 
 
 # --- helpers --------------------------------------------------------------------------------
@@ -262,8 +272,8 @@ def _per_task_table(name, trials, task, policies, intervals, confidence, n_resam
     meta = _meta(name, trials, cells, [task], criterion=None, intervals=intervals,
                  confidence=confidence, n_resamples=n_resamples, seed=seed, bootstrap=True)
     display = [(c.policy, [c] * len(columns)) for c in cells]
-    return Table(name, t.name, cells, pd.DataFrame(rows), display, [("", c) for c in columns],
-                 meta)
+    return Table(name, t.name, cells, lambda: pd.DataFrame(rows), display,
+                 [("", c) for c in columns], meta)
 
 
 def _stage_mean(i: int) -> Callable[[CellSummary], float]:

@@ -107,6 +107,7 @@ def import_trials(
         return earlier
     policy_ids = _ensure_policies(session, bench.id, new_policies)
     batch = ImportBatch(benchmark_id=bench.id, source=source[:200], sha256=digest,
+                        n_trials=len(trials), n_scores=len(frame),
                         created_by_id=actor.id if actor else None,
                         actor=actor.username if actor else "cli")
     session.add(batch)
@@ -116,7 +117,9 @@ def import_trials(
     if graded is not None:
         _insert_grades(session, graded, targets, batch, actor)
     outcomes.add(session, outcomes.frame_outcomes(frame, targets))
-    batch.n_trials, batch.n_scores = n_trials, n_scores
+    if (n_trials, n_scores) != (batch.n_trials, batch.n_scores):  # never: a broken invariant
+        raise RuntimeError(f"import stored {n_trials} trials and {n_scores} scores, not "
+                           f"{batch.n_trials} and {batch.n_scores}")
     commit(session)
     return ImportReport(import_id=batch.id, benchmark=bench.name, trials=n_trials,
                         stage_scores=n_scores, campaigns=sorted(set(targets.values())),

@@ -41,7 +41,7 @@ def scoring_task(session: Session, task_id: int) -> scoring.Task:
     task = session.get(Task, task_id)
     bind = session.get_bind()
     url = getattr(bind, "url", None) or bind.engine.url  # an Engine, or a migration's Connection
-    key = (url.render_as_string(hide_password=True), task_id, task.version, task.updated_at)
+    key = (url, task_id, task.version, task.updated_at)  # a URL is immutable and hashable
     with _TASKS_LOCK:
         hit = _TASKS.get(key)
         if hit is not None:
@@ -69,8 +69,7 @@ def apply(session: Session, changes: dict[tuple[int, str], int]) -> None:
     if not by_campaign:
         return
     ids = sorted(by_campaign)
-    task_of = _task_of(session, ids)
-    stored = _stored(session, ids)
+    task_of, stored = _tasks_and_stored(session, ids)
     stale: list[int] = []
     rows = []
     for cid in ids:
@@ -115,8 +114,9 @@ def read(session: Session, stored: Iterable[tuple[int, int, str | None, str | No
     stored ones under the current rubric as they are, the others recomputed (not written)."""
     out: dict[int, scoring.CellTally] = {}
     recompute: dict[int, int] = {}
+    rubrics: dict[int, scoring.Task] = {}
     for cid, task_id, fingerprint, body in stored:
-        task = scoring_task(session, task_id)
+        task = rubrics.get(task_id) or rubrics.setdefault(task_id, scoring_task(session, task_id))
         if body is not None and fingerprint == task.fingerprint:
             out[cid] = scoring.CellTally.from_json(body)
         else:
@@ -174,6 +174,22 @@ def _task_of(session: Session, campaign_ids: Sequence[int]) -> dict[int, int]:
         out.update(session.execute(select(CampaignRow.id, CampaignRow.task_id)
                                    .where(CampaignRow.id.in_(chunk))).all())
     return out
+
+
+def _tasks_and_stored(session: Session, campaign_ids: Sequence[int]
+                      ) -> tuple[dict[int, int], dict[int, scoring.CellTally]]:
+    """Each campaign's task and its stored tally (if any), in one statement per chunk."""
+    task_of: dict[int, int] = {}
+    stored: dict[int, scoring.CellTally] = {}
+    for chunk in _chunks(sorted(set(campaign_ids))):
+        for cid, task_id, body in session.execute(
+                select(CampaignRow.id, CampaignRow.task_id, CampaignTally.tally)
+                .outerjoin(CampaignTally, CampaignTally.campaign_id == CampaignRow.id)
+                .where(CampaignRow.id.in_(chunk))):
+            task_of[cid] = task_id
+            if body is not None:
+                stored[cid] = scoring.CellTally.from_json(body)
+    return task_of, stored
 
 
 def _stored(session: Session, campaign_ids: Sequence[int]) -> dict[int, scoring.CellTally]:
