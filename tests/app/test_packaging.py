@@ -26,11 +26,17 @@ OFFLINE = ("torch", "safetensors", "h5py", "opencv-python-headless", "pyarrow", 
 MODULES = OFFLINE + ("pil", "cv2", "opencv_python_headless")  # import and wheel names
 
 
+# One worker builds the wheel for both tests: two `pip wheel` runs in one source tree at once
+# race on setuptools' build folder (seen once in CI).
+pytestmark = pytest.mark.xdist_group("wheel")
+
+
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("dist")
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(ROOT)],
-                   check=True, capture_output=True, timeout=300)
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out),
+                            str(ROOT)], capture_output=True, text=True, timeout=300)
+    assert built.returncode == 0, f"pip wheel failed:\n{built.stdout}\n{built.stderr}"
     (found,) = out.glob("vitaceval-*.whl")
     return found
 
