@@ -9,6 +9,8 @@ cookie-authenticated request that changes something must carry the session's CSR
 
 Nothing here touches the database on the event loop: the lookups are sync dependencies
 (FastAPI runs them in its threadpool); only the form's CSRF field is awaited, without a query.
+The guards that only look at what those lookups found are ``async def``: each sync dependency
+costs a hop to a worker thread and back, and under load the hops cost more than the checks.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from app.settings import Settings
 _FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     """The settings the app was created with."""
     return request.app.state.settings
 
@@ -51,7 +53,7 @@ def get_secret(request: Request) -> str:
     return value
 
 
-def get_cache(request: Request) -> ResultCache:
+async def get_cache(request: Request) -> ResultCache:
     """The app's result cache."""
     return request.app.state.cache
 
@@ -113,7 +115,7 @@ async def _sent_csrf(request: Request, found: Credentials) -> str | None:
     return sent
 
 
-def get_optional_user(request: Request, found: Credentials,
+async def get_optional_user(request: Request, found: Credentials,
                       sent: Annotated[str | None, Depends(_sent_csrf)]) -> User | None:
     """Who is asking, for the API and the pages alike: a bearer token, or the session cookie
     (then an unsafe request must carry the session's CSRF token); None when anonymous."""
@@ -134,7 +136,7 @@ def get_optional_user(request: Request, found: Credentials,
 OptionalUser = Annotated[User | None, Depends(get_optional_user)]
 
 
-def get_current_user(user: OptionalUser) -> User:
+async def get_current_user(user: OptionalUser) -> User:
     """The signed-in user; 401 when there is none."""
     if user is None:
         raise Unauthenticated("sign in first (browser) or send 'Authorization: Bearer <token>'")
@@ -144,7 +146,7 @@ def get_current_user(user: OptionalUser) -> User:
 CurrentUser = Annotated[User, Depends(get_current_user)]
 
 
-def get_reader(user: OptionalUser, settings: SettingsDep) -> User | None:
+async def get_reader(user: OptionalUser, settings: SettingsDep) -> User | None:
     """Who may read: any signed-in user, or anyone when ``public_read`` is on."""
     if user is None and not settings.public_read:
         raise Unauthenticated("sign in first (browser) or send 'Authorization: Bearer <token>'")
@@ -157,7 +159,7 @@ Reader = Annotated[User | None, Depends(get_reader)]
 def require_role(role: Role):
     """A guard that lets through signed-in users of ``role`` or above (403 otherwise)."""
 
-    def dependency(user: CurrentUser) -> User:
+    async def dependency(user: CurrentUser) -> User:
         if Role(user.role).rank < role.rank:
             raise Forbidden(f"this needs the {role.value} role or above; you are signed in as "
                             f"{user.username} ({Role(user.role).value}). Ask an admin if you "
@@ -172,7 +174,7 @@ ResearcherUser = Annotated[User, Depends(require_role(Role.researcher))]
 AdminUser = Annotated[User, Depends(require_role(Role.admin))]
 
 
-def if_match_version(if_match: Annotated[str | None, Header()] = None) -> int | None:
+async def if_match_version(if_match: Annotated[str | None, Header()] = None) -> int | None:
     """The version in an ``If-Match`` header (``"3"``, ``W/"3"`` or ``3``), if any."""
     if if_match is None:
         return None
@@ -186,7 +188,7 @@ def if_match_version(if_match: Annotated[str | None, Header()] = None) -> int | 
 IfMatch = Annotated[int | None, Depends(if_match_version)]
 
 
-def require_json(request: Request) -> None:
+async def require_json(request: Request) -> None:
     """Bodies of JSON endpoints must say ``Content-Type: application/json``."""
     if request.method not in auth.UNSAFE_METHODS:
         return
