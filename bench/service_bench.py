@@ -9,6 +9,7 @@ a third of the trials on the 11-stage Make Hamburger, so 100k trials ≈ 500k st
   per policy on the same database in the same run (ratio printed);
 - a table export (success matrix as LaTeX): p50 and cold;
 - a single trial POST p50 (each one a write that bumps the data version);
+- the server's resident memory at the end and its peak (``/proc``, Linux);
 - the first leaderboard request after a trial POST on the same task (p50 over ``--repeat``
   writes): what a grader's save costs the next reader. Results read campaign tallies
   (``app.services.tallies``); SQL-generated trials get their outcome counts in SQL and their
@@ -164,6 +165,16 @@ def generate_in_sql(engine, n_trials: int, policies: list[str]) -> None:
         db.commit()
 
 
+SERVER_PIDS: dict[str, int] = {}
+
+
+def server_memory_mb(url: str) -> tuple[float, float]:
+    """The server process's resident memory now and at its peak (VmRSS, VmHWM), in MiB."""
+    fields = dict(line.split(":", 1) for line in
+                  Path(f"/proc/{SERVER_PIDS[url]}/status").read_text().splitlines() if ":" in line)
+    return tuple(int(fields[k].split()[0]) / 1024 for k in ("VmRSS", "VmHWM"))
+
+
 @contextmanager
 def uvicorn_server(folder: Path, database_url: str | None):
     """The app in its own uvicorn process (one worker) on the benchmark's database."""
@@ -179,6 +190,7 @@ def uvicorn_server(folder: Path, database_url: str | None):
                              "--port", str(port), "--log-level", "warning", "--no-access-log"],
                             cwd=ROOT, env=env)
     url = f"http://127.0.0.1:{port}"
+    SERVER_PIDS[url] = proc.pid
     try:
         for _ in range(300):
             try:
@@ -278,6 +290,7 @@ def run_size(n_trials: int, repeat: int, folder: Path, database_url: str | None 
         group_by_again = p50(timed(group_by, max(3, repeat // 5)))
         out["group_by_after_p50_ms"] = group_by_again
         out["health_p50_ms"] = p50(timed(lambda: client.get(f"{API}/health"), repeat))
+        out["rss_mb"], out["peak_rss_mb"] = server_memory_mb(url_base)
     engine.dispose()
     return out
 
@@ -349,6 +362,8 @@ def main() -> None:
                   f"(success matrix, LaTeX; first request, empty cache, {r['table_cold_ms']:.1f} ms)")
             print(f"single trial POST p50:         {r['post_p50_ms']:8.2f} ms   "
                   f"(GET /health p50 {r['health_p50_ms']:.2f} ms: the HTTP floor)")
+            print(f"server memory at the end:      {r['rss_mb']:8.0f} MiB resident, peak "
+                  f"{r['peak_rss_mb']:.0f} MiB (the HTTP import of the small sizes included)")
     print(f"\nleaderboard growth on {engine_name} (after a trial POST / cached / SQL GROUP BY):")
     for r in results:
         print(f"  {r['trials']:>9,} trials: {r['after_write_p50_ms']:9.1f} ms / "
