@@ -224,7 +224,8 @@ def read_trials_csv(
     src: str | Path | io.IOBase, benchmark: Benchmark, *, source: str | None = None
 ) -> TrialSet:
     """Read and validate the tidy trial CSV from a path, a file object or CSV text."""
-    if isinstance(src, Path) or (isinstance(src, str) and "\n" not in src and "," not in src):
+    is_path = isinstance(src, Path) or (isinstance(src, str) and "\n" not in src and "," not in src)
+    if is_path:
         name = source or str(src)
         try:
             handle: io.IOBase | str = open(src, encoding="utf-8", newline="")  # noqa: SIM115
@@ -243,7 +244,6 @@ def read_trials_csv(
         if not isinstance(handle, str) and isinstance(src, str | Path) and hasattr(handle, "close"):
             handle.close()
     df.columns = [str(c).strip().lower() for c in df.columns]
-    is_path = isinstance(src, Path) or (isinstance(src, str) and "\n" not in src and "," not in src)
     quoted = is_path or not isinstance(src, str) or "'" in src  # text with no apostrophe: none
     return _build(restore_formulas(df) if quoted else df, benchmark, source=name, line_offset=2)
 

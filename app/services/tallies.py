@@ -116,7 +116,9 @@ def read(session: Session, stored: Iterable[tuple[int, int, str | None, str | No
     recompute: dict[int, int] = {}
     rubrics: dict[int, scoring.Task] = {}
     for cid, task_id, fingerprint, body in stored:
-        task = rubrics.get(task_id) or rubrics.setdefault(task_id, scoring_task(session, task_id))
+        if task_id not in rubrics:
+            rubrics[task_id] = scoring_task(session, task_id)
+        task = rubrics[task_id]
         if body is not None and fingerprint == task.fingerprint:
             out[cid] = scoring.CellTally.from_json(body)
         else:
@@ -149,7 +151,7 @@ def differences(session: Session) -> list[dict]:
     (missing and stale ones included)."""
     ids = [cid for cid, in session.execute(select(CampaignRow.id))]
     want = from_counts(session, ids)
-    have = _stored(session, ids)
+    _, have = _tasks_and_stored(session, ids)
     out = []
     for cid in ids:
         stored = have.get(cid)
@@ -190,15 +192,6 @@ def _tasks_and_stored(session: Session, campaign_ids: Sequence[int]
             if body is not None:
                 stored[cid] = scoring.CellTally.from_json(body)
     return task_of, stored
-
-
-def _stored(session: Session, campaign_ids: Sequence[int]) -> dict[int, scoring.CellTally]:
-    out: dict[int, scoring.CellTally] = {}
-    for chunk in _chunks(sorted(set(campaign_ids))):
-        for cid, body in session.execute(select(CampaignTally.campaign_id, CampaignTally.tally)
-                                         .where(CampaignTally.campaign_id.in_(chunk))):
-            out[cid] = scoring.CellTally.from_json(body)
-    return out
 
 
 def _chunks(ids: Sequence[int], size: int = 900) -> Iterable[list[int]]:
