@@ -55,6 +55,11 @@ def serve(
     worker: Annotated[bool, typer.Option(
         "--worker/--no-worker", help="Also run a job worker for offline evaluations "
                                      "(a separate process; see `vitaceval worker`).")] = True,
+    workers: Annotated[int, typer.Option(
+        "--workers", min=1, max=64,
+        help="Web server processes on one port (uvicorn's). Two or more use more than one "
+             "core; writers in all of them queue on one write lock (SQLite) or on row locks "
+             "(PostgreSQL). Settings come from the environment, as for one process.")] = 1,
 ) -> None:
     """Run the web service (migrating the database first)."""
     import signal
@@ -68,18 +73,27 @@ def serve(
     _upgrade(settings)
     if demo:
         _demo(settings, host, port)
-    server = uvicorn.Server(uvicorn.Config(
-        create_app(settings), host=host, port=port, log_level="info", proxy_headers=True,
-        forwarded_allow_ips=settings.trusted_proxies))
+    options = dict(host=host, port=port, log_level="info", proxy_headers=True,
+                   forwarded_allow_ips=settings.trusted_proxies)
+    if workers == 1:
+        server = uvicorn.Server(uvicorn.Config(create_app(settings), **options))
+        run, stop = server.run, server.handle_exit
+    else:
+        # Each process builds its own app from the environment (the settings above came from
+        # it too); the supervisor queues stop signals from its construction on.
+        from uvicorn.supervisors import Multiprocess
+
+        config = uvicorn.Config("app.main:create_app", factory=True, workers=workers, **options)
+        supervisor = Multiprocess(config, sockets=[config.bind_socket()])
+        run, stop = supervisor.run, lambda *_: supervisor.should_exit.set()
     # From here on a stop signal asks the server to stop, even before uvicorn has installed
     # its own handlers. Python's default SIGINT handler raises KeyboardInterrupt wherever the
     # main thread is, and one raised inside a garbage-collection callback is swallowed: the
     # signal was lost and serve ran on with its worker.
-    previous = {sig: signal.signal(sig, server.handle_exit)
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     process = spawn_worker_process(settings) if worker else None
     try:
-        server.run()
+        run()
     finally:
         if process is not None:
             process.terminate()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
+import resource
 import socket
 import subprocess
 import sys
@@ -61,6 +62,8 @@ class Load:
     statuses: dict[str, dict[int, int]] = field(
         default_factory=lambda: defaultdict(lambda: defaultdict(int)))
     elapsed_s: float = 0.0
+    server_cpu_s: float = 0.0  # CPU time (user + system) the server spent during the run
+    client_cpu_s: float = 0.0  # and this process, every client in it
 
     def note(self, kind: str, seconds: float, status: int) -> None:
         """Record one answered request."""
@@ -100,9 +103,27 @@ def prepare(settings: Settings, *, clients: int = 16, each: int = 50) -> Plan:
     return Plan(token=token, campaign_ids=ids, clients=clients, each=each)
 
 
-async def run_load(url: str, plan: Plan) -> Load:
+def cpu_seconds(pid: int) -> float:
+    """User plus system CPU time so far of process ``pid`` and its live children (uvicorn's
+    workers), from Linux's /proc; 0 where it cannot be read."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return 0.0
+    own = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return own + sum(cpu_seconds(int(child)) for child in children)
+
+
+def _own_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+async def run_load(url: str, plan: Plan, server_pid: int | None = None) -> Load:
     """Run the writers, readers and the health poller; returns what was measured."""
     load = Load()
+    server0, own0 = cpu_seconds(server_pid) if server_pid else 0.0, _own_cpu()
     done = asyncio.Event()
     headers = {"Authorization": f"Bearer {plan.token}"}
     limits = httpx.Limits(max_connections=200, max_keepalive_connections=200)
@@ -116,6 +137,8 @@ async def run_load(url: str, plan: Plan) -> Load:
         background = [asyncio.ensure_future(c) for c in others]
         await asyncio.gather(*writers)
         load.elapsed_s = time.perf_counter() - start
+        load.server_cpu_s = cpu_seconds(server_pid) - server0 if server_pid else 0.0
+        load.client_cpu_s = _own_cpu() - own0
         done.set()
         await asyncio.gather(*background)
     return load
@@ -174,7 +197,8 @@ def stored_trials(settings: Settings) -> dict[str, int]:
 
 def report(load: Load, counts: dict[str, int]) -> str:
     """The figures as a small table."""
-    lines = [f"all writes done in {load.elapsed_s:.1f} s",
+    lines = [f"all writes done in {load.elapsed_s:.1f} s (CPU: server {load.server_cpu_s:.1f} s, "
+             f"clients {load.client_cpu_s:.1f} s)",
              f"{'kind':<16}{'n':>6}{'p50 ms':>9}{'p99 ms':>9}  statuses"]
     for kind in ("import", "import (resent)", "trial", "leaderboard", "health"):
         if load.latency[kind]:
@@ -186,7 +210,7 @@ def report(load: Load, counts: dict[str, int]) -> str:
     return "\n".join(lines)
 
 
-def _serve(settings: Settings, log: Path) -> tuple[subprocess.Popen, str]:
+def _serve(settings: Settings, log: Path, workers: int) -> tuple[subprocess.Popen, str]:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
@@ -194,7 +218,8 @@ def _serve(settings: Settings, log: Path) -> tuple[subprocess.Popen, str]:
            "VITACEVAL_DATABASE_URL": settings.database_url or "", "VITACEVAL_SECRET_KEY": "bench"}
     proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
                              "--port", str(port), "--log-level", "warning",
-                             "--timeout-keep-alive", "60"], cwd=ROOT, env=env,
+                             "--timeout-keep-alive", "60", "--workers", str(workers)],
+                            cwd=ROOT, env=env,
                             stdout=log.open("wb"), stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     for _ in range(300):
@@ -213,6 +238,8 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=16)
     parser.add_argument("--each", type=int, default=50)
     parser.add_argument("--readers", type=int, default=4)
+    parser.add_argument("--workers", type=int, default=1,
+                        help="uvicorn worker processes (`vitaceval serve --workers`)")
     parser.add_argument("--poll", type=float, default=0.25,
                         help="seconds a reader waits between leaderboard requests (0: none)")
     args = parser.parse_args()
@@ -220,9 +247,9 @@ def main() -> None:
         settings = Settings(data_dir=Path(tmp), database_url=args.database_url, secret_key="bench")
         plan = prepare(settings, clients=args.clients, each=args.each)
         plan.readers, plan.poll = args.readers, args.poll
-        proc, url = _serve(settings, Path(tmp) / "uvicorn.log")
+        proc, url = _serve(settings, Path(tmp) / "uvicorn.log", args.workers)
         try:
-            load = asyncio.run(run_load(url, plan))
+            load = asyncio.run(run_load(url, plan, proc.pid))
         finally:
             proc.terminate()
             proc.wait(10)

@@ -306,12 +306,12 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
                f"'{task.iloc[i]}' has {int(n_stages[i])} stages")
     p.raise_if_any()
 
-    tidy = pd.DataFrame({
+    tidy = pd.DataFrame({  # one constructor call: a column set later costs as much again
         "task": task, "policy": policy, "trial": trial, "stage": stage.astype(np.int64),
         "score": score.astype(np.int8), "intervention": intervention,
+        **{col: _text(df[col]) if col in df.columns else np.full(len(df), "", dtype=object)
+           for col in OPTIONAL_COLUMNS},
     })
-    for col in OPTIONAL_COLUMNS:
-        tidy[col] = _text(df[col]) if col in df.columns else ""
     if COUNT_COLUMN in df.columns:
         tidy[COUNT_COLUMN] = _integers(df[COUNT_COLUMN], p, COUNT_COLUMN, low=1, high=10**12,
                                        what="a trial count ≥ 1")
@@ -446,9 +446,10 @@ def _plain_integers(col: pd.Series) -> np.ndarray | None:
 def _booleans(col: pd.Series, p: _Problems) -> np.ndarray:
     if pd.api.types.is_bool_dtype(col.dtype):
         return col.to_numpy(dtype=bool)
-    text = col.astype(str).str.strip().str.lower()
-    is_true = text.isin(_TRUE).to_numpy()
-    bad = ~(is_true | text.isin(_FALSE).to_numpy())
+    codes, names = _factor(col)  # each distinct spelling read once
+    lowered = [name.lower() for name in names]
+    is_true = np.array([name in _TRUE for name in lowered], dtype=bool)[codes]
+    bad = ~(is_true | np.array([name in _FALSE for name in lowered], dtype=bool)[codes])
     p.add_rows(bad, "intervention", lambda i: f"{col.iloc[i]!r} is not true/false")
     return is_true
 

@@ -22,19 +22,24 @@ from app.deps import SessionDep, require_json
 
 api_router = APIRouter()
 _json = [Depends(require_json)]
-# Before the checkpoints router, whose /checkpoints/{id} would otherwise catch /checkpoints/files.
-api_router.include_router(evaluations.router)
-for module_router in (auth.router, users.router, benchmarks.router, tasks.router,
-                      policies.router, policies.checkpoints, campaigns.router, trials.router,
-                      tables.router, snapshots.router, schedules.router, schedules.comparisons,
-                      schedules.plans, grades.router):
-    api_router.include_router(module_router, dependencies=_json)
-api_router.include_router(benchmarks.document_router)
-api_router.include_router(imports.router)
 
 
+# First: FastAPI tries the routes in order, and monitors ask for this one every few seconds.
 @api_router.get("/health", tags=["health"])
 def health(session: SessionDep) -> dict:
     """Whether the service and its database answer."""
     session.execute(text("SELECT 1"))
     return {"status": "ok", "database": session.get_bind().dialect.name}
+
+
+# The stations' writes and the leaderboards next (their paths overlap no other router's).
+api_router.include_router(imports.router)
+for module_router in (trials.router, tasks.router):
+    api_router.include_router(module_router, dependencies=_json)
+# Before the checkpoints router, whose /checkpoints/{id} would otherwise catch /checkpoints/files.
+api_router.include_router(evaluations.router)
+for module_router in (auth.router, users.router, benchmarks.router, policies.router,
+                      policies.checkpoints, campaigns.router, tables.router, snapshots.router,
+                      schedules.router, schedules.comparisons, schedules.plans, grades.router):
+    api_router.include_router(module_router, dependencies=_json)
+api_router.include_router(benchmarks.document_router)

@@ -210,9 +210,12 @@ def paper_csv() -> Path:
 
 
 class LiveServer:
-    """The app in a real uvicorn process on a free port, configured through the environment."""
+    """The app in a real uvicorn process on a free port, configured through the environment
+    (``workers`` processes on that port, as ``vitaceval serve --workers`` runs it)."""
 
-    def __init__(self, settings: Settings, log_path: Path) -> None:
+    start_timeout_s = 90
+
+    def __init__(self, settings: Settings, log_path: Path, workers: int = 1) -> None:
         with socket.socket() as sock:
             sock.bind(("127.0.0.1", 0))
             self.port = sock.getsockname()[1]
@@ -225,12 +228,13 @@ class LiveServer:
         self._log = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
-             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
+             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning",
+             "--workers", str(workers)],
             cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
         self._wait_ready()
 
-    def _wait_ready(self, timeout: float = 90) -> None:
-        deadline = time.monotonic() + timeout
+    def _wait_ready(self) -> None:
+        deadline = time.monotonic() + self.start_timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 break
@@ -265,12 +269,12 @@ class LiveServer:
 
 
 @pytest.fixture
-def live_server(settings, tmp_path) -> Iterator[Callable[[], LiveServer]]:
+def live_server(settings, tmp_path) -> Iterator[Callable[..., LiveServer]]:
     """Start uvicorn processes on the test's database; all are stopped afterwards."""
     started: list[LiveServer] = []
 
-    def start() -> LiveServer:
-        server = LiveServer(settings, tmp_path / f"uvicorn-{len(started)}.log")
+    def start(workers: int = 1) -> LiveServer:
+        server = LiveServer(settings, tmp_path / f"uvicorn-{len(started)}.log", workers)
         started.append(server)
         return server
 

@@ -28,17 +28,16 @@ from tests.app.conftest import (  # noqa: F401 - fixtures
 class LiveServer(_LiveServer):
     """The service tests' live uvicorn, with a longer start-up allowance (a busy CI box)."""
 
-    def _wait_ready(self, timeout: float = 120) -> None:
-        super()._wait_ready(timeout)
+    start_timeout_s = 120
 
 
 @pytest.fixture
-def live_server(settings, tmp_path) -> Iterator[Callable[[], LiveServer]]:  # noqa: F811
+def live_server(settings, tmp_path) -> Iterator[Callable[..., LiveServer]]:  # noqa: F811
     """Start uvicorn processes on the test's database; all are stopped afterwards."""
     started: list[LiveServer] = []
 
-    def start() -> LiveServer:
-        server = LiveServer(settings, tmp_path / f"uvicorn-{len(started)}.log")
+    def start(workers: int = 1) -> LiveServer:
+        server = LiveServer(settings, tmp_path / f"uvicorn-{len(started)}.log", workers)
         started.append(server)
         return server
 

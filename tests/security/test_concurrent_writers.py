@@ -2,7 +2,9 @@
 
 The load is ``bench/concurrent_writers.py``'s: stations importing one-trial CSVs (each sent
 twice, as a client retrying after a lost answer), stations posting trials with client UUIDs,
-four readers polling leaderboards and a health poller, all at once. Each station posts
+four readers polling leaderboards and a health poller, all at once, against one server
+process and against two (``vitaceval serve --workers 2``: on SQLite the processes' writers
+queue on one file lock). Each station posts
 ``VITACEVAL_LOAD_EACH`` batches (5 here; the issue's figure is 50, see the bench). Timing
 limits are asserted with ``VITACEVAL_LOAD_TIMING=1`` (on a machine of its own: a shared CI
 box measures its neighbours); what was stored is asserted always.
@@ -25,10 +27,11 @@ CLIENTS = 16
 
 
 @pytest.mark.slow
-def test_sixteen_stations_write_at_once_without_doubles_or_errors(settings, live_server):
+@pytest.mark.parametrize("workers", [1, 2], ids=["one-process", "two-processes"])
+def test_sixteen_stations_write_at_once_without_doubles_or_errors(settings, live_server, workers):
     plan = prepare(settings, clients=CLIENTS, each=EACH)
-    server = live_server()
-    load = asyncio.run(run_load(server.url, plan))
+    server = live_server(workers)
+    load = asyncio.run(run_load(server.url, plan, server.proc.pid))
     counts = stored_trials(settings)
     print(report(load, counts))
     want = CLIENTS * EACH * 2

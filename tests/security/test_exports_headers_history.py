@@ -153,3 +153,82 @@ def _alive(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return state != "Z"
+
+
+@pytest.mark.slow
+def test_serve_with_two_workers_takes_writes_in_both_and_stops_with_all_its_processes(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from app.settings import Settings
+    from bench.concurrent_writers import IMPORT_TASK, prepare, station, stored_trials
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    url = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "VITACEVAL_DATA_DIR": str(tmp_path),
+           "VITACEVAL_SECRET_KEY": "k"}
+    env.pop("VITACEVAL_DATABASE_URL", None)
+    settings = Settings(data_dir=tmp_path, secret_key="k")
+    plan = prepare(settings, clients=2, each=10)
+    serve = subprocess.Popen([sys.executable, "-m", "app", "serve", "--port", str(port),
+                              "--workers", "2"], env=env, cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(f"{url}{API}/health", timeout=120)
+        web = [p for p in _descendants(serve.pid) if b"spawn_main" in _cmdline(p)]
+        assert len(web) == 2, f"expected two web processes, found {web}"
+        headers = {"Authorization": f"Bearer {plan.token}"}
+
+        def trial(n: int) -> int:
+            return httpx.post(f"{url}{API}/trials", headers=headers, timeout=60, json={
+                "campaign_id": plan.campaign_ids[n % 2], "client_uuid": f"{n:08d}-0000-4000-8000-"
+                "000000000000", "scores": [{"score": 3}, {"score": n % 4}]}).status_code
+
+        def batch(n: int) -> int:
+            body = (f"task,policy,trial,stage,score,intervention\n{IMPORT_TASK},{station(0)},"
+                    f"{n},1,3,false\n{IMPORT_TASK},{station(0)},{n},2,1,false\n")
+            return httpx.post(f"{url}{API}/imports/trials", content=body, timeout=60,
+                              headers={**headers, "Content-Type": "text/csv"}).status_code
+
+        with ThreadPoolExecutor(8) as pool:
+            codes = list(pool.map(trial, range(20))) + list(pool.map(batch, range(1, 21)))
+        assert codes == [201] * 40
+        assert stored_trials(settings)["distinct"] == 40
+        everyone = _descendants(serve.pid)
+        os.kill(serve.pid, signal.SIGTERM)
+        serve.wait(60)
+        deadline = time.monotonic() + 30
+        while any(_alive(p) for p in everyone) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not [p for p in everyone if _alive(p)], "processes outlived serve"
+    finally:
+        if serve.poll() is None:
+            serve.kill()
+
+
+def _wait_for(url: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(url, timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise AssertionError(f"{url} did not answer")
+
+
+def _descendants(pid: int) -> list[int]:
+    try:
+        children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except FileNotFoundError:
+        return []
+    return children + [d for c in children for d in _descendants(c)]
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except FileNotFoundError:
+        return b""
