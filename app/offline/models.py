@@ -120,7 +120,11 @@ class _Policy(nn.Module):
         """(B, cameras, H, W, 3) uint8 -> (B, cameras * h * w, D) with position and camera codes."""
         batch, cameras = images.shape[:2]
         # Converting here, not in the data pipeline, moves a quarter of the bytes to the device.
-        pixels = images.flatten(0, 1).permute(0, 3, 1, 2).float().div_(255.0)
+        # Made contiguous in NCHW while converting: the permuted view is channels-last, and
+        # oneDNN's channels-last backward convolution corrupted the heap on an AVX-512 CPU
+        # (small channel counts, stride 2; seen with torch 2.13.0+cpu).
+        pixels = (images.flatten(0, 1).permute(0, 3, 1, 2)
+                  .to(torch.float32, memory_format=torch.contiguous_format).div_(255.0))
         features = self.input_proj_image(self.backbone(pixels))
         height, width = features.shape[-2:]
         tokens = features.flatten(2).transpose(1, 2)

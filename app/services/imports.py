@@ -99,6 +99,11 @@ def import_trials(
     campaigns.refuse_blind_import(
         session, task_ids=[task_ids[t] for t in frame["task"].unique() if t in task_ids],
         actor=actor)
+    # Everything the rows decide is worked out before the first write: on SQLite the write
+    # lock is held from that write to the commit, on PostgreSQL the benchmark's row lock.
+    rows = _Rows.of(frame, actor)
+    groups = _groups(frame, graded)
+    counted = outcomes.frame_outcomes(frame, {pair: pair for pair in groups})
     lock_benchmark(session, bench.id,
                    task_ids=[task_ids[t] for t in frame["task"].unique() if t in task_ids])
     # Under the lock: a concurrent retry of the same rows has committed or not started.
@@ -112,11 +117,12 @@ def import_trials(
                         actor=actor.username if actor else "cli")
     session.add(batch)
     session.flush()
-    targets = _target_campaigns(session, frame, task_ids, policy_ids, actor, graded)
-    n_trials, n_scores = _insert(session, frame, targets, batch, actor)
+    targets = _target_campaigns(session, groups, task_ids, policy_ids, actor)
+    n_trials, n_scores = _insert(session, rows, targets, batch)
     if graded is not None:
         _insert_grades(session, graded, targets, batch, actor)
-    outcomes.add(session, outcomes.frame_outcomes(frame, targets))
+    outcomes.add(session, {(targets[pair], outcome): n
+                           for (pair, outcome), n in counted.items()})
     if (n_trials, n_scores) != (batch.n_trials, batch.n_scores):  # never: a broken invariant
         raise RuntimeError(f"import stored {n_trials} trials and {n_scores} scores, not "
                            f"{batch.n_trials} and {batch.n_scores}")
@@ -318,41 +324,54 @@ def _ensure_policies(session: Session, benchmark_id: int, new: list[str]) -> dic
         Policy.benchmark_id == benchmark_id, Policy.deleted_at.is_(None))).all())
 
 
-def _target_campaigns(session: Session, frame: pd.DataFrame, task_ids: dict[str, int],
-                      policy_ids: dict[str, int], actor: User | None,
-                      graded: pd.DataFrame | None = None) -> dict[tuple, int]:
+@dataclass
+class _Group:
+    """The rows of one (task, policy) in an import: its trial numbers (sorted, distinct) and
+    the most grades one of its trials carries."""
+
+    trials: np.ndarray
+    most_grades: int
+
+
+def _groups(frame: pd.DataFrame, graded: pd.DataFrame | None) -> dict[tuple[str, str], _Group]:
+    """Each (task, policy) of a frame sorted by task, policy, trial and stage."""
+    most = _grades_per_trial(graded)
+    pairs = list(zip(frame["task"].tolist(), frame["policy"].tolist(), strict=True))
+    trial = frame["trial"].to_numpy(np.int64)
+    starts = [0] + [i for i in range(1, len(pairs)) if pairs[i] != pairs[i - 1]]
+    return {pairs[a]: _Group(np.unique(trial[a:z]), most.get(pairs[a], 1))
+            for a, z in zip(starts, starts[1:] + [len(pairs)], strict=True)}
+
+
+def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group],
+                      task_ids: dict[str, int], policy_ids: dict[str, int],
+                      actor: User | None) -> dict[tuple, int]:
     """The campaign of every (task, policy): its newest open one, or a new one (asking for as
     many grades per trial as the rows carry)."""
-    most = _grades_per_trial(graded)
     out: dict[tuple[str, str], int] = {}
     now = utcnow()
     problems = []
-    pairs = list(zip(frame["task"].tolist(), frame["policy"].tolist(), strict=True))
-    starts = [0] + [i for i in range(1, len(pairs)) if pairs[i] != pairs[i - 1]]  # sorted rows
-    bounds = list(zip(starts, starts[1:] + [len(pairs)], strict=True))
-    for a, z in bounds:
-        (task, policy), group = pairs[a], frame.iloc[a:z]
+    for (task, policy), group in groups.items():
         tid, pid = task_ids[task], policy_ids[policy]
-        cid = session.execute(select(Campaign.id).where(
+        newest = session.execute(select(Campaign.id, Campaign.grades_per_trial).where(
             Campaign.task_id == tid, Campaign.policy_id == pid, Campaign.status == "open",
-            Campaign.deleted_at.is_(None)).order_by(Campaign.id.desc()).limit(1)).scalar()
-        if cid is None:
+            Campaign.deleted_at.is_(None)).order_by(Campaign.id.desc()).limit(1)).first()
+        if newest is None:
             camp = Campaign(name=f"{policy} on {task} (import {now:%Y-%m-%d})", task_id=tid,
-                            policy_id=pid, planned_trials=int(group["trial"].nunique()),
-                            grades_per_trial=most.get((task, policy), 1),
+                            policy_id=pid, planned_trials=len(group.trials),
+                            grades_per_trial=group.most_grades,
                             created_by_id=actor.id if actor else None)
             session.add(camp)
             session.flush()
             cid = camp.id
         else:
-            k = session.execute(select(Campaign.grades_per_trial).where(
-                Campaign.id == cid)).scalar_one()
-            if most.get((task, policy), 1) > k:
+            cid, k = newest
+            if group.most_grades > k:
                 raise InvalidData(
                     f"campaign {cid} ('{policy}' on '{task}') asks for {k} grade(s) per trial; "
-                    f"these rows carry {most[(task, policy)]}: a researcher can raise its "
+                    f"these rows carry {group.most_grades}: a researcher can raise its "
                     "grades_per_trial first", code="too_many_grades")
-            wanted = np.unique(group["trial"].to_numpy())
+            wanted = group.trials
             # A range, not an IN list: a group can hold more trials than SQL has parameters.
             stored = np.fromiter(session.execute(select(Trial.index).where(
                 Trial.campaign_id == cid, Trial.index.between(int(wanted[0]), int(wanted[-1]))
@@ -371,23 +390,56 @@ def _target_campaigns(session: Session, frame: pd.DataFrame, task_ids: dict[str,
     return out
 
 
-def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
-            batch: ImportBatch, actor: User | None) -> tuple[int, int]:
+@dataclass
+class _Rows:
+    """What an import writes, taken from the sorted frame before the lock: per trial its
+    (task, policy), number, grader, initial condition and block; per stage score its trial's
+    position, stage, score, intervention and note."""
+
+    pairs: list[tuple[str, str]]
+    index: np.ndarray
+    graders: list[str]
+    conditions: list[str]
+    blocks: list[int | None]
+    sizes: np.ndarray
+    stages: list[int]
+    scores: list[int]
+    interventions: list[bool]
+    notes: list[str]
+    actor_id: int | None
+
+    @classmethod
+    def of(cls, frame: pd.DataFrame, actor: User | None) -> _Rows:
+        task = frame["task"].to_numpy(dtype=object)
+        policy = frame["policy"].to_numpy(dtype=object)
+        trial = frame["trial"].to_numpy(np.int64)
+        new = np.ones(len(frame), dtype=bool)  # rows sorted by task, policy, trial, stage
+        new[1:] = (trial[1:] != trial[:-1]) | (policy[1:] != policy[:-1]) | (task[1:] != task[:-1])
+        starts = np.flatnonzero(new)
+        sizes = np.diff(np.append(starts, len(frame)))
+        first = frame.iloc[starts]
+        blocks = (first["block"].astype(object).where(first["block"].notna(), None).tolist()
+                  if "block" in first.columns else [None] * len(first))
+        conditions = (first["initial_condition"].astype(str).tolist()
+                      if "initial_condition" in first.columns else [""] * len(first))
+        return cls(
+            pairs=list(zip(task[starts].tolist(), policy[starts].tolist(), strict=True)),
+            index=trial[starts], graders=[g[:200] for g in first["grader"].astype(str).tolist()],
+            conditions=conditions, blocks=[None if b is None else int(b) for b in blocks],
+            sizes=sizes, stages=frame["stage"].to_numpy(np.int64).tolist(),
+            scores=frame["score"].to_numpy(np.int64).tolist(),
+            interventions=frame["intervention"].to_numpy(bool).tolist(),
+            notes=frame["notes"].astype(str).tolist(), actor_id=actor.id if actor else None)
+
+
+def _insert(session: Session, rows: _Rows, campaigns: dict[tuple, int],
+            batch: ImportBatch) -> tuple[int, int]:
     """Insert trials then their scores through the driver (executemany on SQLite, COPY on
     PostgreSQL), in the service's transaction; returns (trials, stage scores).
 
     Timestamps go through the column's own bind processor, so rows are stored exactly as
     single-trial writes store them.
     """
-    keys = ["task", "policy", "trial"]
-    sizes = frame.groupby(keys, sort=False).size().to_numpy()  # rows sorted by task, policy, …
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-    first = frame.iloc[starts]
-    blocks = (first["block"].astype(object).where(first["block"].notna(), None).tolist()
-              if "block" in first.columns else [None] * len(first))
-    blocks = [None if b is None else int(b) for b in blocks]
-    conditions = (first["initial_condition"].astype(str).tolist()
-                  if "initial_condition" in first.columns else [""] * len(first))
     conn = session.connection()
     dialect = conn.dialect
     stamp = Trial.__table__.c.created_at.type.bind_processor(dialect)
@@ -395,14 +447,14 @@ def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
     pg = dialect.name == "postgresql"
     if not pg:
         now = now.isoformat(" ")  # what sqlite3's datetime adapter writes, once, not per row
-    actor_id = actor.id if actor else None
-    camp = np.array([campaigns[(t, p)] for t, p in zip(first["task"], first["policy"], strict=True)],
-                    dtype=np.int64)
-    index = first["trial"].to_numpy(np.int64)
-    graders = [g[:200] for g in first["grader"].astype(str).tolist()]
+    actor_id = rows.actor_id
+    camp = np.array([campaigns[pair] for pair in rows.pairs], dtype=np.int64)
+    index = rows.index
     columns = ('campaign_id, "index", grader, import_id, created_by_id, created_at, updated_at, '
                "version, initial_condition, block, station, video_url, notes")
-    trial_rows = list(zip(camp.tolist(), index.tolist(), graders, conditions, blocks, strict=True))
+    trial_rows = list(zip(camp.tolist(), index.tolist(), rows.graders, rows.conditions,
+                          rows.blocks, strict=True))
+    sizes = rows.sizes
     cursor = conn.connection.driver_connection.cursor()
     try:
         cursor.execute("SELECT COALESCE(MAX(id), 0) FROM trial")
@@ -422,18 +474,16 @@ def _insert(session: Session, frame: pd.DataFrame, campaigns: dict[tuple, int],
         order = np.lexsort((got[:, 1], got[:, 0]))
         stored_keys = got[order, 0] * (MAX_ID + 1) + got[order, 1]
         ids = got[order, 2][np.searchsorted(stored_keys, camp * (MAX_ID + 1) + index)]
-        rows = zip(np.repeat(ids, sizes).tolist(), frame["stage"].to_numpy(np.int64).tolist(),
-                   frame["score"].to_numpy(np.int64).tolist(),
-                   frame["intervention"].to_numpy(bool).tolist(),
-                   frame["notes"].astype(str).tolist(), strict=True)
+        scores = zip(np.repeat(ids, sizes).tolist(), rows.stages, rows.scores,
+                     rows.interventions, rows.notes, strict=True)
         if pg:
             with cursor.copy("COPY stage_score (trial_id, stage, score, intervention, rationale) "
                              "FROM STDIN") as copy:
-                for row in rows:
+                for row in scores:
                     copy.write_row(row)
         else:
             cursor.executemany("INSERT INTO stage_score (trial_id, stage, score, intervention, "
-                               "rationale) VALUES (?, ?, ?, ?, ?)", rows)
+                               "rationale) VALUES (?, ?, ?, ?, ?)", scores)
     finally:
         cursor.close()
     return len(ids), int(sizes.sum())

@@ -55,8 +55,16 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
     uuid = str(data.client_uuid) if data.client_uuid else None
     if uuid and (existing := _by_uuid(session, uuid)) is not None:
         return get_trial(session, trial_id=existing, viewer=actor), False
-    benchmark_id, task_id = _benchmark_of_campaign(session, data.campaign_id)
-    lock_benchmark(session, benchmark_id, task_ids=[task_id])
+    # Checked before the first write (on SQLite the write lock is held from there to the
+    # commit), then read again under the lock: a concurrent writer may have changed them.
+    ctx, n_stages = _context_for_write(session, data.campaign_id)
+    _ensure_open(session, ctx.campaign)
+    _check_scores(session, ctx.task, len(data.scores), n_stages=n_stages)
+    seen = sight(session, actor)
+    key = outcomes.outcome_key((s.score, s.intervention) for s in data.scores)
+    scores = [StageScorePublic(stage=i, score=s.score, intervention=s.intervention,
+                               rationale=s.rationale) for i, s in enumerate(data.scores, 1)]
+    lock_benchmark(session, ctx.task.benchmark_id, task_ids=[ctx.task.id])
     # Under the lock: a concurrent retry with the same UUID has committed or not started.
     if uuid and (existing := _by_uuid(session, uuid)) is not None:
         session.rollback()  # nothing to write: release the lock, keep the data version
@@ -96,12 +104,9 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
     if ctx.campaign.grades_per_trial > 1:
         add_grade_rows(session, trial_id=trial.id, number=1, grader=grader, actor=actor,
                        notes=data.notes, scores=data.scores)
-    key = outcomes.outcome_key((s.score, s.intervention) for s in data.scores)
     outcomes.add(session, {(ctx.campaign.id, key): 1})
-    scores = [StageScorePublic(stage=i, score=s.score, intervention=s.intervention,
-                               rationale=s.rationale) for i, s in enumerate(data.scores, 1)]
     graded = {trial.id: 1} if ctx.campaign.grades_per_trial > 1 else {}
-    public = _public(trial, ctx, scores, sight(session, actor), graded, {trial.id}, actor)
+    public = _public(trial, ctx, scores, seen, graded, {trial.id}, actor)
     commit(session)  # the answer is built first: the commit expires the rows it reads
     return public, True
 
