@@ -140,9 +140,8 @@ def test_the_job_worker_ends_with_serve_whatever_stops_it(tmp_path, stop):
 def _child(pid: int, timeout: float) -> int:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
-        if children:
-            return int(children[0])
+        if children := _descendants(pid):
+            return children[0]
         time.sleep(0.2)
     raise AssertionError("serve started no worker")
 
