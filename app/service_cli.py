@@ -57,9 +57,10 @@ def serve(
                                      "(a separate process; see `vitaceval worker`).")] = True,
     workers: Annotated[int, typer.Option(
         "--workers", min=1, max=64,
-        help="Web server processes on one port (uvicorn's). Two or more use more than one "
-             "core; writers in all of them queue on one write lock (SQLite) or on row locks "
-             "(PostgreSQL). Settings come from the environment, as for one process.")] = 1,
+        help="Web server processes on one port, each accepting its own share of the "
+             "connections (Linux). Two or more use more than one core; writers in all of them "
+             "queue on one write lock (SQLite) or on row locks (PostgreSQL). Settings come "
+             "from the environment, as for one process.")] = 1,
 ) -> None:
     """Run the web service (migrating the database first)."""
     import signal
@@ -80,12 +81,11 @@ def serve(
         run, stop = server.run, server.handle_exit
     else:
         # Each process builds its own app from the environment (the settings above came from
-        # it too); the supervisor queues stop signals from its construction on.
-        from uvicorn.supervisors import Multiprocess
+        # it too) and accepts on its own socket (app.serving).
+        from app.serving import ServerPool
 
-        config = uvicorn.Config("app.main:create_app", factory=True, workers=workers, **options)
-        supervisor = Multiprocess(config, sockets=[config.bind_socket()])
-        run, stop = supervisor.run, lambda *_: supervisor.should_exit.set()
+        pool = ServerPool("app.main:create_app", workers, options)
+        run, stop = pool.run, pool.stop
     # From here on a stop signal asks the server to stop, even before uvicorn has installed
     # its own handlers. Python's default SIGINT handler raises KeyboardInterrupt wherever the
     # main thread is, and one raised inside a garbage-collection callback is swallowed: the

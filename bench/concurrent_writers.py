@@ -216,9 +216,8 @@ def _serve(settings: Settings, log: Path, workers: int) -> tuple[subprocess.Pope
         port = sock.getsockname()[1]
     env = {**os.environ, "PYTHONPATH": str(ROOT), "VITACEVAL_DATA_DIR": str(settings.data_dir),
            "VITACEVAL_DATABASE_URL": settings.database_url or "", "VITACEVAL_SECRET_KEY": "bench"}
-    proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
-                             "--port", str(port), "--log-level", "warning",
-                             "--timeout-keep-alive", "60", "--workers", str(workers)],
+    proc = subprocess.Popen([sys.executable, "-m", "app", "serve", "--port", str(port),
+                             "--workers", str(workers), "--no-worker"],
                             cwd=ROOT, env=env,
                             stdout=log.open("wb"), stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"

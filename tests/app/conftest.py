@@ -227,9 +227,8 @@ class LiveServer:
         self.log_path = log_path
         self._log = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "app.main:create_app", "--factory",
-             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning",
-             "--workers", str(workers)],
+            [sys.executable, "-m", "app", "serve", "--host", "127.0.0.1", "--port",
+             str(self.port), "--workers", str(workers), "--no-worker"],
             cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
         self._wait_ready()
 

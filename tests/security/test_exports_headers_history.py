@@ -5,6 +5,7 @@ trial numbers bounded like the API's index, and a job worker that ends with ``se
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import signal
@@ -157,9 +158,10 @@ def _alive(pid: int) -> bool:
 @pytest.mark.slow
 def test_serve_with_two_workers_takes_writes_in_both_and_stops_with_all_its_processes(tmp_path):
     from concurrent.futures import ThreadPoolExecutor
+    from threading import Barrier
 
     from app.settings import Settings
-    from bench.concurrent_writers import IMPORT_TASK, prepare, station, stored_trials
+    from bench.concurrent_writers import IMPORT_TASK, cpu_seconds, prepare, station, stored_trials
 
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -178,22 +180,49 @@ def test_serve_with_two_workers_takes_writes_in_both_and_stops_with_all_its_proc
         web = [p for p in _descendants(serve.pid) if b"spawn_main" in _cmdline(p)]
         assert len(web) == 2, f"expected two web processes, found {web}"
         headers = {"Authorization": f"Bearer {plan.token}"}
+        stations = 16
+        at_once = Barrier(stations)
 
-        def trial(n: int) -> int:
-            return httpx.post(f"{url}{API}/trials", headers=headers, timeout=60, json={
-                "campaign_id": plan.campaign_ids[n % 2], "client_uuid": f"{n:08d}-0000-4000-8000-"
-                "000000000000", "scores": [{"score": 3}, {"score": n % 4}]}).status_code
+        def station_writes(k: int) -> list[int]:
+            # Sixteen stations that connect at the same moment and keep their connections.
+            with httpx.Client(base_url=url, headers=headers, timeout=60) as client:
+                at_once.wait()
+                codes = []
+                for n in range(k * 2, k * 2 + 2):
+                    codes.append(client.post(f"{API}/trials", json={
+                        "campaign_id": plan.campaign_ids[n % 2],
+                        "client_uuid": f"{n:08d}-0000-4000-8000-000000000000",
+                        "scores": [{"score": 3}, {"score": n % 4}]}).status_code)
+                    body = (f"task,policy,trial,stage,score,intervention\n{IMPORT_TASK},"
+                            f"{station(0)},{n + 1},1,3,false\n{IMPORT_TASK},{station(0)},{n + 1},"
+                            "2,1,false\n")
+                    codes.append(client.post(f"{API}/imports/trials", content=body, headers={
+                        "Content-Type": "text/csv"}).status_code)
+                return codes
 
-        def batch(n: int) -> int:
-            body = (f"task,policy,trial,stage,score,intervention\n{IMPORT_TASK},{station(0)},"
-                    f"{n},1,3,false\n{IMPORT_TASK},{station(0)},{n},2,1,false\n")
-            return httpx.post(f"{url}{API}/imports/trials", content=body, timeout=60,
-                              headers={**headers, "Content-Type": "text/csv"}).status_code
-
-        with ThreadPoolExecutor(8) as pool:
-            codes = list(pool.map(trial, range(20))) + list(pool.map(batch, range(1, 21)))
-        assert codes == [201] * 40
-        assert stored_trials(settings)["distinct"] == 40
+        before = {p: cpu_seconds(p) for p in web}
+        with ThreadPoolExecutor(stations) as pool:
+            codes = [c for codes in pool.map(station_writes, range(stations)) for c in codes]
+        used = {p: cpu_seconds(p) - before[p] for p in web}
+        assert codes == [201] * 4 * stations
+        assert stored_trials(settings)["distinct"] == 4 * stations
+        # Both processes took a share of the connections, not one of them all of it.
+        assert min(used.values()) > 0.05 * sum(used.values()), used
+        if sys.platform.startswith("linux"):  # each accepts on a socket of its own
+            listening = _listening_sockets(port)
+            owned = [listening & _socket_inodes(p) for p in web]
+            assert len(listening) == 2 and all(len(o) == 1 for o in owned), owned
+            assert owned[0] != owned[1]
+        # A web process that dies is replaced, and serve goes on answering.
+        os.kill(web[0], signal.SIGKILL)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            now = [p for p in _descendants(serve.pid) if b"spawn_main" in _cmdline(p)]
+            if len(now) == 2 and web[0] not in now:
+                break
+            time.sleep(0.2)
+        assert len(now) == 2 and web[0] not in now, now
+        _wait_for(f"{url}{API}/health", timeout=60)
         everyone = _descendants(serve.pid)
         os.kill(serve.pid, signal.SIGTERM)
         serve.wait(60)
@@ -204,6 +233,28 @@ def test_serve_with_two_workers_takes_writes_in_both_and_stops_with_all_its_proc
     finally:
         if serve.poll() is None:
             serve.kill()
+
+
+def _listening_sockets(port: int) -> set[str]:
+    """Inodes of the TCP sockets listening on ``port`` (Linux's /proc/net/tcp, state 0A)."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == port:
+                found.add(fields[9])
+    return found
+
+
+def _socket_inodes(pid: int) -> set[str]:
+    """Inodes of the sockets process ``pid`` has open."""
+    out = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            target = os.readlink(fd)
+            if target.startswith("socket:["):
+                out.add(target[8:-1])
+    return out
 
 
 def _wait_for(url: str, timeout: float) -> None:

@@ -138,7 +138,8 @@ def test_cookies_are_secure_over_https_from_a_trusted_proxy(server, grace):
 
 
 def test_an_untrusted_proxy_cannot_claim_https(live_server, grace, monkeypatch):
-    monkeypatch.setenv("FORWARDED_ALLOW_IPS", "10.9.9.9")
+    # serve passes VITACEVAL_TRUSTED_PROXIES to uvicorn: the test client (127.0.0.1) is not one
+    monkeypatch.setenv("VITACEVAL_TRUSTED_PROXIES", "10.9.9.9")
     with browser(live_server()) as b:
         page = b.get("/login", headers={"X-Forwarded-Proto": "https"})
         assert "secure" not in page.headers["set-cookie"].lower()
