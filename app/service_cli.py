@@ -75,7 +75,8 @@ def serve(
     if demo:
         _demo(settings, host, port)
     options = dict(host=host, port=port, log_level="info", proxy_headers=True,
-                   forwarded_allow_ips=settings.trusted_proxies)
+                   forwarded_allow_ips=settings.trusted_proxies,
+                   timeout_keep_alive=settings.keep_alive_s)
     if workers == 1:
         server = uvicorn.Server(uvicorn.Config(create_app(settings), **options))
         run, stop = server.run, server.handle_exit

@@ -32,6 +32,10 @@ class Settings(BaseSettings):
     trusted_proxies: str = Field(default="127.0.0.1", description=(
         "Addresses whose X-Forwarded-Proto/-For headers are believed (uvicorn's "
         "forwarded_allow_ips)."))
+    keep_alive_s: int = Field(default=65, ge=1, le=3600, description=(
+        "How long serve keeps an idle connection open. A station that posts again after the "
+        "server closed its connection can lose that request (uvicorn's 5 s default made this "
+        "common for stations that post every few seconds)."))
     sqlite_busy_timeout_ms: int = 15_000
     concurrent_writes: int = Field(default=2, ge=1, le=64, description=(
         "Writing requests handled at once; the rest queue without holding a thread."))

@@ -1,7 +1,8 @@
 """The JSON API under /api/v1: one router per resource."""
 
-from fastapi import APIRouter, Depends
-from sqlalchemy import text
+import anyio
+from fastapi import APIRouter, Depends, Request
+from sqlalchemy import Engine, text
 
 from app.api import (
     auth,
@@ -18,18 +19,26 @@ from app.api import (
     trials,
     users,
 )
-from app.deps import SessionDep, require_json
+from app.deps import require_json
 
 api_router = APIRouter()
 _json = [Depends(require_json)]
 
 
+def _ping(engine: Engine) -> str:
+    with engine.connect() as conn:
+        conn.execute(text("SELECT 1"))
+    return engine.dialect.name
+
+
 # First: FastAPI tries the routes in order, and monitors ask for this one every few seconds.
 @api_router.get("/health", tags=["health"])
-def health(session: SessionDep) -> dict:
-    """Whether the service and its database answer."""
-    session.execute(text("SELECT 1"))
-    return {"status": "ok", "database": session.get_bind().dialect.name}
+async def health(request: Request) -> dict:
+    """Whether the service and its database answer. The query runs in a worker thread, in
+    one hop there and back: a sync route with a session dependency takes three, and under
+    load each hop waits its turn for the interpreter."""
+    database = await anyio.to_thread.run_sync(_ping, request.app.state.engine)
+    return {"status": "ok", "database": database}
 
 
 # The stations' writes and the leaderboards next (their paths overlap no other router's).

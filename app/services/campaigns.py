@@ -95,13 +95,15 @@ def sees_everything(viewer: User | None) -> bool:
     return viewer is not None and Role(viewer.role).rank >= Role.researcher.rank
 
 
+_OPEN_BLIND = select(Campaign.id, Campaign.task_id).where(
+    Campaign.blind.is_(True), Campaign.status == "open", Campaign.deleted_at.is_(None))
+
+
 def sight(session: Session, viewer: User | None) -> Sight:
     """What ``viewer`` may see now (one query; see the module docstring for the rule)."""
     if sees_everything(viewer):
         return Sight(everything=True)
-    rows = session.exec(select(Campaign.id, Campaign.task_id).where(
-        Campaign.blind.is_(True), Campaign.status == "open",
-        Campaign.deleted_at.is_(None))).all()
+    rows = session.execute(_OPEN_BLIND).all()
     return Sight(everything=False, hidden_campaigns=frozenset(c for c, _ in rows),
                  withheld_tasks=frozenset(t for _, t in rows))
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import func, select
+from sqlalchemy import bindparam, func, select
 from sqlmodel import Session
 
 import scoring
@@ -94,8 +94,9 @@ def import_trials(
     for name in new_policies:
         _check_policy_name(name)
     _check_texts(frame)
-    task_ids = dict(session.execute(select(Task.slug, Task.id).where(
-        Task.benchmark_id == bench.id, Task.deleted_at.is_(None))).all())
+    # The task rows, kept referenced: the tallies, under the lock, find them in the session.
+    live_tasks = session.execute(_LIVE_TASKS, {"benchmark_id": bench.id}).scalars().all()
+    task_ids = {t.slug: t.id for t in live_tasks}
     campaigns.refuse_blind_import(
         session, task_ids=[task_ids[t] for t in frame["task"].unique() if t in task_ids],
         actor=actor)
@@ -192,9 +193,8 @@ def trials_csv(
 
 def _replayed(session: Session, bench: Benchmark, digest: str) -> ImportReport | None:
     """The report of an earlier import of exactly these rows whose trials are all still stored."""
-    batch = session.execute(select(ImportBatch).where(
-        ImportBatch.benchmark_id == bench.id, ImportBatch.sha256 == digest)
-        .order_by(ImportBatch.id.desc()).limit(1)).scalar_one_or_none()
+    batch = session.execute(_EARLIER_IMPORT, {"benchmark_id": bench.id, "sha256": digest}
+                            ).scalar_one_or_none()
     if batch is None or batch.n_trials == 0:
         return None
     campaigns = sorted(session.execute(select(Trial.campaign_id).where(
@@ -212,8 +212,7 @@ def _target_benchmark(session: Session, csv_text: str | None, rows: list[dict] |
     """The named benchmark, the only one there is, or the one the rows' tasks belong to."""
     if name:
         return default_benchmark(session, name=name)
-    live = session.execute(select(Benchmark).where(Benchmark.deleted_at.is_(None))
-                           .limit(2)).scalars().all()
+    live = session.execute(_LIVE_BENCHMARKS).scalars().all()
     if len(live) == 1:
         return live[0]
     if not live:
@@ -343,6 +342,22 @@ def _groups(frame: pd.DataFrame, graded: pd.DataFrame | None) -> dict[tuple[str,
             for a, z in zip(starts, starts[1:] + [len(pairs)], strict=True)}
 
 
+# Statements every import runs, built once (building one costs more than running it).
+_NEWEST_OPEN = (select(Campaign.id, Campaign.grades_per_trial).where(
+    Campaign.task_id == bindparam("task_id"), Campaign.policy_id == bindparam("policy_id"),
+    Campaign.status == "open", Campaign.deleted_at.is_(None))
+    .order_by(Campaign.id.desc()).limit(1))
+_INDEXES_BETWEEN = select(Trial.index).where(
+    Trial.campaign_id == bindparam("campaign_id"),
+    Trial.index.between(bindparam("first"), bindparam("last")))
+_EARLIER_IMPORT = (select(ImportBatch).where(
+    ImportBatch.benchmark_id == bindparam("benchmark_id"),
+    ImportBatch.sha256 == bindparam("sha256")).order_by(ImportBatch.id.desc()).limit(1))
+_LIVE_TASKS = select(Task).where(Task.benchmark_id == bindparam("benchmark_id"),
+                                 Task.deleted_at.is_(None))
+_LIVE_BENCHMARKS = select(Benchmark).where(Benchmark.deleted_at.is_(None)).limit(2)
+
+
 def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group],
                       task_ids: dict[str, int], policy_ids: dict[str, int],
                       actor: User | None) -> dict[tuple, int]:
@@ -353,9 +368,7 @@ def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group],
     problems = []
     for (task, policy), group in groups.items():
         tid, pid = task_ids[task], policy_ids[policy]
-        newest = session.execute(select(Campaign.id, Campaign.grades_per_trial).where(
-            Campaign.task_id == tid, Campaign.policy_id == pid, Campaign.status == "open",
-            Campaign.deleted_at.is_(None)).order_by(Campaign.id.desc()).limit(1)).first()
+        newest = session.execute(_NEWEST_OPEN, {"task_id": tid, "policy_id": pid}).first()
         if newest is None:
             camp = Campaign(name=f"{policy} on {task} (import {now:%Y-%m-%d})", task_id=tid,
                             policy_id=pid, planned_trials=len(group.trials),
@@ -373,9 +386,9 @@ def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group],
                     "grades_per_trial first", code="too_many_grades")
             wanted = group.trials
             # A range, not an IN list: a group can hold more trials than SQL has parameters.
-            stored = np.fromiter(session.execute(select(Trial.index).where(
-                Trial.campaign_id == cid, Trial.index.between(int(wanted[0]), int(wanted[-1]))
-            )).scalars(), dtype=np.int64)
+            stored = np.fromiter(session.execute(_INDEXES_BETWEEN, {
+                "campaign_id": cid, "first": int(wanted[0]), "last": int(wanted[-1])}).scalars(),
+                dtype=np.int64)
             problems += [{"task": task, "policy": policy, "trial": int(t), "campaign_id": cid}
                          for t in np.intersect1d(wanted, stored)]
         out[(task, policy)] = cid

@@ -39,18 +39,22 @@ def add(session: Session, changes: dict[tuple[int, str], int]) -> None:
     tallies.apply(session, changes)
 
 
+_ADD_COUNT = text(
+    "INSERT INTO outcome_count (campaign_id, outcome, n) VALUES (:c, :o, :d) "
+    "ON CONFLICT (campaign_id, outcome) DO UPDATE SET n = outcome_count.n + excluded.n")
+_DROP_EMPTY_COUNT = text(
+    "DELETE FROM outcome_count WHERE campaign_id = :c AND outcome = :o AND n <= 0")
+
+
 def _add_counts(session: Session, changes: dict[tuple[int, str], int]) -> None:
     """The outcome counts part of :func:`add` (the tallies untouched)."""
     if not changes:
         return
     rows = [{"c": c, "o": o, "d": d} for (c, o), d in changes.items()]
-    session.execute(text(
-        "INSERT INTO outcome_count (campaign_id, outcome, n) VALUES (:c, :o, :d) "
-        "ON CONFLICT (campaign_id, outcome) DO UPDATE SET n = outcome_count.n + excluded.n"), rows)
+    session.execute(_ADD_COUNT, rows)
     taken = [{"c": c, "o": o} for (c, o), d in changes.items() if d < 0]
     if taken:  # only the outcomes that lost trials can reach 0: one key lookup each
-        session.execute(text("DELETE FROM outcome_count WHERE campaign_id = :c AND outcome = :o "
-                             "AND n <= 0"), taken)
+        session.execute(_DROP_EMPTY_COUNT, taken)
 
 
 def trial_outcome(session: Session, trial_id: int) -> str:

@@ -17,7 +17,7 @@ import threading
 from collections import OrderedDict, defaultdict
 from collections.abc import Iterable, Sequence
 
-from sqlalchemy import delete, select, text
+from sqlalchemy import bindparam, delete, select, text
 from sqlmodel import Session
 
 import scoring
@@ -178,16 +178,18 @@ def _task_of(session: Session, campaign_ids: Sequence[int]) -> dict[int, int]:
     return out
 
 
+_STORED = (select(CampaignRow.id, CampaignRow.task_id, CampaignTally.tally)
+           .outerjoin(CampaignTally, CampaignTally.campaign_id == CampaignRow.id)
+           .where(CampaignRow.id.in_(bindparam("ids", expanding=True))))
+
+
 def _tasks_and_stored(session: Session, campaign_ids: Sequence[int]
                       ) -> tuple[dict[int, int], dict[int, scoring.CellTally]]:
     """Each campaign's task and its stored tally (if any), in one statement per chunk."""
     task_of: dict[int, int] = {}
     stored: dict[int, scoring.CellTally] = {}
     for chunk in _chunks(sorted(set(campaign_ids))):
-        for cid, task_id, body in session.execute(
-                select(CampaignRow.id, CampaignRow.task_id, CampaignTally.tally)
-                .outerjoin(CampaignTally, CampaignTally.campaign_id == CampaignRow.id)
-                .where(CampaignRow.id.in_(chunk))):
+        for cid, task_id, body in session.execute(_STORED, {"ids": chunk}):
             task_of[cid] = task_id
             if body is not None:
                 stored[cid] = scoring.CellTally.from_json(body)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sqlalchemy import func, insert
+from sqlalchemy import bindparam, func, insert
 from sqlmodel import Session, select
 
 from app.errors import Conflict, Forbidden, InvalidData, NotFound
@@ -367,8 +367,20 @@ def _pairs_of(scores) -> list[tuple[int, bool]]:
     return [(int(s.score), bool(s.intervention)) for s in scores]
 
 
+# The statements of every trial POST, built once: building one costs more than running it.
+_BY_UUID = select(Trial.id).where(Trial.client_uuid == bindparam("uuid"))
+_CONTEXT_FOR_WRITE = (
+    select(Campaign, Task, Policy, select(func.count(Stage.id))
+           .where(Stage.task_id == Task.id, Stage.deleted_at.is_(None))
+           .correlate(Task).scalar_subquery())
+    .join(Task, Task.id == Campaign.task_id).join(Policy, Policy.id == Campaign.policy_id)
+    .where(Campaign.id == bindparam("campaign_id"), Campaign.deleted_at.is_(None))
+    .execution_options(populate_existing=True))
+_LAST_INDEX = select(func.max(Trial.index)).where(Trial.campaign_id == bindparam("campaign_id"))
+
+
 def _by_uuid(session: Session, uuid: str) -> int | None:
-    return session.exec(select(Trial.id).where(Trial.client_uuid == uuid)).first()
+    return session.execute(_BY_UUID, {"uuid": uuid}).scalar()
 
 
 def _benchmark_of_campaign(session: Session, campaign_id: int,
@@ -402,15 +414,7 @@ def _context(session: Session, campaign_id: int, include_deleted: bool = False) 
 
 def _context_for_write(session: Session, campaign_id: int) -> tuple[_Context, int]:
     """Campaign, task, policy and the task's stage count, freshly read in one statement."""
-    n_stages = (select(func.count(Stage.id)).where(Stage.task_id == Task.id,
-                                                   Stage.deleted_at.is_(None))
-                .correlate(Task).scalar_subquery())
-    row = session.execute(
-        select(Campaign, Task, Policy, n_stages)
-        .join(Task, Task.id == Campaign.task_id).join(Policy, Policy.id == Campaign.policy_id)
-        .where(Campaign.id == campaign_id, Campaign.deleted_at.is_(None))
-        .execution_options(populate_existing=True)
-    ).first()
+    row = session.execute(_CONTEXT_FOR_WRITE, {"campaign_id": campaign_id}).first()
     if row is None:
         raise NotFound(f"no campaign with id {campaign_id}")
     return _Context(row[0], row[1], row[2]), int(row[3])
@@ -434,7 +438,7 @@ def _check_scores(session: Session, task: Task, n_scores: int,
 
 
 def _next_index(session: Session, campaign_id: int) -> int:
-    top = session.exec(select(func.max(Trial.index)).where(Trial.campaign_id == campaign_id)).one()
+    top = session.execute(_LAST_INDEX, {"campaign_id": campaign_id}).scalar()
     return int(top or 0) + 1
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from datetime import timedelta
 
+from sqlalchemy import bindparam
 from sqlmodel import Session, select
 
 from app.auth import hash_password, hash_token, new_token, verify_password
@@ -155,13 +156,13 @@ def user_by_id(session: Session, *, user_id: int) -> User | None:
     return user
 
 
+_TOKEN_OWNER = (select(User, ApiToken).join(ApiToken, ApiToken.user_id == User.id)
+                .where(ApiToken.token_hash == bindparam("token_hash")))
+
+
 def user_for_token(session: Session, *, token: str) -> User | None:
     """The active user a bearer token belongs to, or None if unknown, revoked or expired."""
-    row = session.exec(
-        select(User, ApiToken)
-        .join(ApiToken, ApiToken.user_id == User.id)
-        .where(ApiToken.token_hash == hash_token(token))
-    ).first()
+    row = session.execute(_TOKEN_OWNER, {"token_hash": hash_token(token)}).first()
     if row is None:
         return None
     user, tok = row

@@ -232,7 +232,9 @@ def test_serve_with_two_workers_takes_writes_in_both_and_stops_with_all_its_proc
         assert not [p for p in everyone if _alive(p)], "processes outlived serve"
     finally:
         if serve.poll() is None:
-            serve.kill()
+            for pid in [*_descendants(serve.pid), serve.pid]:
+                with contextlib.suppress(OSError):
+                    os.kill(pid, signal.SIGKILL)
 
 
 def _listening_sockets(port: int) -> set[str]:
