@@ -3,7 +3,8 @@
 At the same time: 16 clients each post 50 one-trial CSV imports, every one sent twice (a
 client retrying after a lost answer); 16 clients each post 50 trials with client UUIDs;
 4 readers poll the leaderboards (each every 0.25 s after its answer; ``--poll 0`` for a
-closed loop that asks again at once); one more client polls ``/api/v1/health`` every 20 ms.
+closed loop that asks again at once); a monitor in a process of its own polls
+``/api/v1/health`` every 20 ms.
 Printed: the wall time, p50/p99 latency per request kind, status codes, and the check that
 exactly 1,600 distinct trials were stored.
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import multiprocessing
 import os
 import resource
 import socket
@@ -133,15 +135,59 @@ async def run_load(url: str, plan: Plan, server_pid: int | None = None) -> Load:
         writers = [_importer(client, load, k, plan.each) for k in range(plan.clients)]
         writers += [_grader(client, load, cid, plan.each) for cid in plan.campaign_ids]
         others = [_reader(client, load, done, i, plan.poll) for i in range(plan.readers)]
-        others.append(_health(client, load, done))
         background = [asyncio.ensure_future(c) for c in others]
-        await asyncio.gather(*writers)
-        load.elapsed_s = time.perf_counter() - start
-        load.server_cpu_s = cpu_seconds(server_pid) - server0 if server_pid else 0.0
-        load.client_cpu_s = _own_cpu() - own0
+        with HealthMonitor(url) as monitor:
+            await asyncio.gather(*writers)
+            load.elapsed_s = time.perf_counter() - start
+            load.server_cpu_s = cpu_seconds(server_pid) - server0 if server_pid else 0.0
+            load.client_cpu_s = _own_cpu() - own0 + cpu_seconds(monitor.pid)
         done.set()
         await asyncio.gather(*background)
+    for seconds, status in monitor.answers:
+        load.note("health", seconds, status)
     return load
+
+
+class HealthMonitor:
+    """``/api/v1/health`` polled every 20 ms from a process of its own, as a monitor would: in
+    the stations' process, the time a health answer waits for that busy event loop would count
+    as the server's."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.answers: list[tuple[float, int]] = []
+
+    def __enter__(self) -> HealthMonitor:
+        context = multiprocessing.get_context("spawn")
+        self._stop, (self._inbox, outbox) = context.Event(), context.Pipe(duplex=False)
+        self._process = context.Process(target=_monitor, args=(self.url, self._stop, outbox))
+        self._process.start()
+        self.pid = self._process.pid
+        ready = self._inbox.recv()  # the first answer: polling has begun
+        if ready != "polling":
+            raise RuntimeError(f"the health monitor did not start: {ready}")
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self.answers = self._inbox.recv()
+        self._process.join(30)
+
+
+def _monitor(url: str, stop, outbox) -> None:
+    async def poll() -> list[tuple[float, int]]:
+        answers = []
+        async with httpx.AsyncClient(base_url=url, timeout=120) as client:
+            await client.get(f"{API}/health")
+            outbox.send("polling")
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                status = (await client.get(f"{API}/health")).status_code
+                answers.append((time.perf_counter() - t0, status))
+                await asyncio.sleep(0.02)
+        return answers
+
+    outbox.send(asyncio.run(poll()))
 
 
 async def _timed(load: Load, kind: str, request) -> httpx.Response:
@@ -174,12 +220,6 @@ async def _reader(client: httpx.AsyncClient, load: Load, done: asyncio.Event, i:
         await _timed(load, "leaderboard", client.get(f"{API}/tasks/{task}/leaderboard"))
         if poll:
             await asyncio.sleep(poll)
-
-
-async def _health(client: httpx.AsyncClient, load: Load, done: asyncio.Event) -> None:
-    while not done.is_set():
-        await _timed(load, "health", client.get(f"{API}/health"))
-        await asyncio.sleep(0.02)
 
 
 def stored_trials(settings: Settings) -> dict[str, int]:
