@@ -29,8 +29,10 @@ STARTUP_FAILURE = 3  # uvicorn's exit code for a worker that could not start
 SPREADS_CONNECTIONS = sys.platform.startswith("linux") and hasattr(socket, "SO_REUSEPORT")
 
 
-def listening_socket(host: str, port: int, *, own: bool, backlog: int = 2048) -> socket.socket:
-    """A TCP socket bound to ``host:port``; ``own``: one of several bound with SO_REUSEPORT."""
+def listening_socket(host: str, port: int, *, own: bool,
+                     backlog: int | None = 2048) -> socket.socket:
+    """A TCP socket bound to ``host:port``; ``own``: one of several bound with SO_REUSEPORT;
+    ``backlog`` None: bound only, not listening."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     try:
@@ -38,7 +40,8 @@ def listening_socket(host: str, port: int, *, own: bool, backlog: int = 2048) ->
         if own:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         sock.bind((host, port))
-        sock.listen(backlog)
+        if backlog is not None:
+            sock.listen(backlog)
     except OSError:
         sock.close()
         raise
@@ -79,15 +82,12 @@ class ServerPool:
         # SO_REUSEPORT this socket holds the port but never listens: connections go to the
         # workers' sockets only.
         host, port = options.get("host", "127.0.0.1"), options.get("port", 8000)
+        try:  # a plain bind first: SO_REUSEPORT alone would share a port another serve holds
+            listening_socket(host, port, own=False, backlog=None).close()
+        except OSError as exc:
+            raise SystemExit(f"cannot listen on {host}:{port}: {exc.strerror}") from None
         if SPREADS_CONNECTIONS:
-            self._held = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
-            self._held.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self._held.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-            try:
-                self._held.bind((host, port))
-            except OSError:
-                self._held.close()
-                raise
+            self._held = listening_socket(host, port, own=True, backlog=None)
             self._shared = None
         else:
             self._held = self._shared = listening_socket(host, port, own=False)

@@ -127,6 +127,21 @@ def test_serve_demo_on_a_fresh_machine(tmp_path, paper_csv):
         proc.wait(15)
 
 
+def test_serve_with_workers_refuses_a_port_in_use_and_says_which(tmp_path):
+    # SO_REUSEPORT alone would let a second serve share the port and take half its connections.
+    with __import__("socket").socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        env = {k: v for k, v in os.environ.items() if not k.startswith("VITACEVAL_")}
+        env.update(PYTHONPATH=str(ROOT), VITACEVAL_DATA_DIR=str(tmp_path / "var"))
+        done = subprocess.run([sys.executable, "-m", "app", "serve", "--port", str(port),
+                               "--workers", "2", "--no-worker"], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert f"cannot listen on 127.0.0.1:{port}: Address already in use" in done.stderr
+
+
 def test_check_counts_finds_drift_and_repairs_it(cli, db):
     cli("db", "upgrade")
     assert cli("seed", "paper", "--with-trials").exit_code == 0
