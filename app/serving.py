@@ -96,11 +96,6 @@ class ServerPool:
         """Ask the pool to stop (safe in a signal handler)."""
         self._exit.set()
 
-    @property
-    def pids(self) -> list[int]:
-        """The worker processes' ids."""
-        return [p.pid for p in self._processes if p.pid is not None]
-
     def run(self) -> None:
         """Start the workers, keep them running until :meth:`stop`, then stop them all."""
         try:

@@ -162,6 +162,7 @@ class HealthMonitor:
         self._stop, (self._inbox, outbox) = context.Event(), context.Pipe(duplex=False)
         self._process = context.Process(target=_monitor, args=(self.url, self._stop, outbox))
         self._process.start()
+        outbox.close()  # the child's end: if the child dies, recv() raises instead of waiting
         self.pid = self._process.pid
         ready = self._inbox.recv()  # the first answer: polling has begun
         if ready != "polling":

@@ -45,6 +45,21 @@ from app.services._rubric import scoring_benchmark
 from app.services.benchmarks import default_benchmark
 from app.services.results import trial_frame
 
+# Statements every import runs, built once (building one costs more than running it).
+_NEWEST_OPEN = (select(Campaign.id, Campaign.grades_per_trial).where(
+    Campaign.task_id == bindparam("task_id"), Campaign.policy_id == bindparam("policy_id"),
+    Campaign.status == "open", Campaign.deleted_at.is_(None))
+    .order_by(Campaign.id.desc()).limit(1))
+_INDEXES_BETWEEN = select(Trial.index).where(
+    Trial.campaign_id == bindparam("campaign_id"),
+    Trial.index.between(bindparam("first"), bindparam("last")))
+_EARLIER_IMPORT = (select(ImportBatch).where(
+    ImportBatch.benchmark_id == bindparam("benchmark_id"),
+    ImportBatch.sha256 == bindparam("sha256")).order_by(ImportBatch.id.desc()).limit(1))
+_LIVE_TASKS = select(Task).where(Task.benchmark_id == bindparam("benchmark_id"),
+                                 Task.deleted_at.is_(None))
+_LIVE_BENCHMARKS = select(Benchmark).where(Benchmark.deleted_at.is_(None)).limit(2)
+
 
 @dataclass
 class ImportReport:
@@ -340,22 +355,6 @@ def _groups(frame: pd.DataFrame, graded: pd.DataFrame | None) -> dict[tuple[str,
     starts = [0] + [i for i in range(1, len(pairs)) if pairs[i] != pairs[i - 1]]
     return {pairs[a]: _Group(np.unique(trial[a:z]), most.get(pairs[a], 1))
             for a, z in zip(starts, starts[1:] + [len(pairs)], strict=True)}
-
-
-# Statements every import runs, built once (building one costs more than running it).
-_NEWEST_OPEN = (select(Campaign.id, Campaign.grades_per_trial).where(
-    Campaign.task_id == bindparam("task_id"), Campaign.policy_id == bindparam("policy_id"),
-    Campaign.status == "open", Campaign.deleted_at.is_(None))
-    .order_by(Campaign.id.desc()).limit(1))
-_INDEXES_BETWEEN = select(Trial.index).where(
-    Trial.campaign_id == bindparam("campaign_id"),
-    Trial.index.between(bindparam("first"), bindparam("last")))
-_EARLIER_IMPORT = (select(ImportBatch).where(
-    ImportBatch.benchmark_id == bindparam("benchmark_id"),
-    ImportBatch.sha256 == bindparam("sha256")).order_by(ImportBatch.id.desc()).limit(1))
-_LIVE_TASKS = select(Task).where(Task.benchmark_id == bindparam("benchmark_id"),
-                                 Task.deleted_at.is_(None))
-_LIVE_BENCHMARKS = select(Benchmark).where(Benchmark.deleted_at.is_(None)).limit(2)
 
 
 def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group],
