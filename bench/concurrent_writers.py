@@ -8,6 +8,10 @@ closed loop that asks again at once); a monitor in a process of its own polls
 Printed: the wall time, p50/p99 latency per request kind, status codes, and the check that
 exactly 1,600 distinct trials were stored.
 
+The stations are aiohttp clients: on the 2-core machine the load shares the cores with the
+server, and httpx's client spent 7 ms of CPU per request over 16 kept connections (aiohttp:
+0.4–0.5 ms), which the server's time then paid for. Real stations are machines of their own.
+
     PYTHONPATH=. python bench/concurrent_writers.py [--database-url URL] [--clients 16] [--each 50]
 """
 
@@ -28,6 +32,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import aiohttp
 import httpx
 import numpy as np
 from sqlalchemy import text
@@ -128,9 +133,7 @@ async def run_load(url: str, plan: Plan, server_pid: int | None = None) -> Load:
     server0, own0 = cpu_seconds(server_pid) if server_pid else 0.0, _own_cpu()
     done = asyncio.Event()
     headers = {"Authorization": f"Bearer {plan.token}"}
-    limits = httpx.Limits(max_connections=200, max_keepalive_connections=200)
-    async with httpx.AsyncClient(base_url=url, headers=headers, timeout=120,
-                                 limits=limits) as client:
+    async with _client(url, headers) as client:
         start = time.perf_counter()
         writers = [_importer(client, load, k, plan.each) for k in range(plan.clients)]
         writers += [_grader(client, load, cid, plan.each) for cid in plan.campaign_ids]
@@ -146,6 +149,13 @@ async def run_load(url: str, plan: Plan, server_pid: int | None = None) -> Load:
     for seconds, status in monitor.answers:
         load.note("health", seconds, status)
     return load
+
+
+def _client(url: str, headers: dict | None = None) -> aiohttp.ClientSession:
+    """Keep-alive connections, as many as the stations ask for, and a generous timeout."""
+    return aiohttp.ClientSession(base_url=url, headers=headers,
+                                 connector=aiohttp.TCPConnector(limit=200),
+                                 timeout=aiohttp.ClientTimeout(total=120))
 
 
 class HealthMonitor:
@@ -178,47 +188,52 @@ class HealthMonitor:
 def _monitor(url: str, stop, outbox) -> None:
     async def poll() -> list[tuple[float, int]]:
         answers = []
-        async with httpx.AsyncClient(base_url=url, timeout=120) as client:
-            await client.get(f"{API}/health")
+        async with _client(url) as client:
+            async with client.get(f"{API}/health") as first:
+                await first.read()
             outbox.send("polling")
             while not stop.is_set():
                 t0 = time.perf_counter()
-                status = (await client.get(f"{API}/health")).status_code
-                answers.append((time.perf_counter() - t0, status))
+                async with client.get(f"{API}/health") as answer:
+                    await answer.read()
+                answers.append((time.perf_counter() - t0, answer.status))
                 await asyncio.sleep(0.02)
         return answers
 
     outbox.send(asyncio.run(poll()))
 
 
-async def _timed(load: Load, kind: str, request) -> httpx.Response:
+async def _timed(load: Load, kind: str, client: aiohttp.ClientSession, method: str, path: str,
+                 **kwargs) -> int:
+    """Send one request, read its whole answer, note how long it took; its status."""
     t0 = time.perf_counter()
-    response = await request
-    load.note(kind, time.perf_counter() - t0, response.status_code)
-    return response
+    async with client.request(method, path, **kwargs) as response:
+        await response.read()
+    load.note(kind, time.perf_counter() - t0, response.status)
+    return response.status
 
 
-async def _importer(client: httpx.AsyncClient, load: Load, k: int, each: int) -> None:
+async def _importer(client: aiohttp.ClientSession, load: Load, k: int, each: int) -> None:
     for n in range(1, each + 1):
         body = (f"task,policy,trial,stage,score,intervention\n{IMPORT_TASK},{station(k)},{n},1,3,"
                 f"false\n{IMPORT_TASK},{station(k)},{n},2,{n % 4},false\n")
         for kind in ("import", "import (resent)"):
-            await _timed(load, kind, client.post(f"{API}/imports/trials", content=body,
-                                                 headers={"Content-Type": "text/csv"}))
+            await _timed(load, kind, client, "POST", f"{API}/imports/trials", data=body,
+                         headers={"Content-Type": "text/csv"})
 
 
-async def _grader(client: httpx.AsyncClient, load: Load, campaign_id: int, each: int) -> None:
+async def _grader(client: aiohttp.ClientSession, load: Load, campaign_id: int, each: int) -> None:
     for n in range(each):
-        await _timed(load, "trial", client.post(f"{API}/trials", json={
+        await _timed(load, "trial", client, "POST", f"{API}/trials", json={
             "campaign_id": campaign_id, "client_uuid": str(uuid.uuid4()),
-            "scores": [{"score": 3}, {"score": n % 4, "intervention": n % 7 == 0}]}))
+            "scores": [{"score": 3}, {"score": n % 4, "intervention": n % 7 == 0}]})
 
 
-async def _reader(client: httpx.AsyncClient, load: Load, done: asyncio.Event, i: int,
+async def _reader(client: aiohttp.ClientSession, load: Load, done: asyncio.Event, i: int,
                   poll: float) -> None:
     task = (IMPORT_TASK, TRIAL_TASK)[i % 2]
     while not done.is_set():
-        await _timed(load, "leaderboard", client.get(f"{API}/tasks/{task}/leaderboard"))
+        await _timed(load, "leaderboard", client, "GET", f"{API}/tasks/{task}/leaderboard")
         if poll:
             await asyncio.sleep(poll)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import bindparam, select
+from sqlalchemy import bindparam, literal, select, union_all
 from sqlmodel import Session
 
 import scoring
@@ -102,20 +102,22 @@ def benchmark_document(session: Session, benchmark: Benchmark) -> dict[str, Any]
     }
 
 
-# Every scored request asks for the rubric key: its statements are built once.
-_TASK_VERSIONS = (select(Task.id, Task.version).where(
-    Task.benchmark_id == bindparam("benchmark_id"), Task.deleted_at.is_(None)).order_by(Task.id))
-_POLICY_VERSIONS = (select(Policy.id, Policy.version).where(
-    Policy.benchmark_id == bindparam("benchmark_id"), Policy.deleted_at.is_(None))
-    .order_by(Policy.id))
+# Every scored request asks for the rubric key: one statement, built once.
+_VERSIONS = union_all(
+    select(literal("task").label("kind"), Task.id, Task.version).where(
+        Task.benchmark_id == bindparam("benchmark_id"), Task.deleted_at.is_(None)),
+    select(literal("policy").label("kind"), Policy.id, Policy.version).where(
+        Policy.benchmark_id == bindparam("benchmark_id"), Policy.deleted_at.is_(None)),
+).order_by("kind", "id")
 
 
 def rubric_key(session: Session, bench: Benchmark) -> tuple:
     """What the scoring benchmark depends on: the versions of the benchmark and of its active
     tasks and policies (every edit of a rubric or policy bumps one; trials do not)."""
-    tasks = session.execute(_TASK_VERSIONS, {"benchmark_id": bench.id}).all()
-    policies = session.execute(_POLICY_VERSIONS, {"benchmark_id": bench.id}).all()
-    return bench.id, bench.version, tuple(map(tuple, tasks)), tuple(map(tuple, policies))
+    rows = session.execute(_VERSIONS, {"benchmark_id": bench.id}).all()
+    tasks = tuple((i, v) for kind, i, v in rows if kind == "task")
+    policies = tuple((i, v) for kind, i, v in rows if kind == "policy")
+    return bench.id, bench.version, tasks, policies
 
 
 def scoring_benchmark(

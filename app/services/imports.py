@@ -108,7 +108,6 @@ def import_trials(
         )
     for name in new_policies:
         _check_policy_name(name)
-    _check_texts(frame)
     # The task rows, kept referenced: the tallies, under the lock, find them in the session.
     live_tasks = session.execute(_LIVE_TASKS, {"benchmark_id": bench.id}).scalars().all()
     task_ids = {t.slug: t.id for t in live_tasks}
@@ -266,31 +265,6 @@ def _task_names(csv_text: str | None, rows: list[dict] | None) -> set[str]:
         return set(head["task"].str.strip()) if "task" in head.columns else set()
     except (ValueError, pd.errors.ParserError):
         return set()
-
-
-_CONTROL = r"[\x00-\x1f\x7f\ud800-\udfff]"
-_CONTROL_IN_TEXT = r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f\ud800-\udfff]"
-
-
-def _check_texts(frame: pd.DataFrame) -> None:
-    """Graders are single-line names; notes may not hold control characters either (each
-    distinct text is checked once)."""
-    problems = []
-    for column, pattern, longest in (("grader", _CONTROL, 200), ("notes", _CONTROL_IN_TEXT,
-                                                                 20_000)):
-        codes, distinct = pd.factorize(frame[column].astype(str), use_na_sentinel=False)
-        texts = pd.Series(distinct, dtype=object)
-        bad_text = (texts.str.contains(pattern, regex=True) | (texts.str.len() > longest)).to_numpy()
-        if not bad_text.any():
-            continue
-        for i in np.flatnonzero(bad_text[codes])[:20]:
-            row = frame.iloc[int(i)]
-            problems.append({"line": None, "field": column, "message": (
-                f"{column} of trial {row['trial']} of '{row['policy']}' on '{row['task']}', "
-                f"stage {row['stage']}: control characters or longer than {longest}")})
-    if problems:
-        raise InvalidData(f"{problems[0]['message']}", code="invalid_trials",
-                          details={"problems": problems})
 
 
 def _check_policy_name(name: str) -> None:

@@ -53,25 +53,26 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
     """Record a trial with one score per stage; returns (trial, created?)."""
     grader = grader_of_new_trial(data.grader, actor)
     uuid = str(data.client_uuid) if data.client_uuid else None
-    if uuid and (existing := _by_uuid(session, uuid)) is not None:
-        return get_trial(session, trial_id=existing, viewer=actor), False
     # Checked before the first write (on SQLite the write lock is held from there to the
     # commit), then read again under the lock: a concurrent writer may have changed them.
-    ctx, n_stages = _context_for_write(session, data.campaign_id)
-    _ensure_open(session, ctx.campaign)
-    _check_scores(session, ctx.task, len(data.scores), n_stages=n_stages)
+    facts = _write_facts(session, data.campaign_id, uuid)
+    if facts.existing is not None:
+        return get_trial(session, trial_id=facts.existing, viewer=actor), False
+    _ensure_open(session, facts.ctx.campaign)
+    _check_scores(session, facts.ctx.task, len(data.scores), n_stages=facts.n_stages)
     seen = sight(session, actor)
     key = outcomes.outcome_key((s.score, s.intervention) for s in data.scores)
     scores = [StageScorePublic(stage=i, score=s.score, intervention=s.intervention,
                                rationale=s.rationale) for i, s in enumerate(data.scores, 1)]
-    lock_benchmark(session, ctx.task.benchmark_id, task_ids=[ctx.task.id])
+    lock_benchmark(session, facts.ctx.task.benchmark_id, task_ids=[facts.ctx.task.id])
     # Under the lock: a concurrent retry with the same UUID has committed or not started.
-    if uuid and (existing := _by_uuid(session, uuid)) is not None:
+    facts = _write_facts(session, data.campaign_id, uuid)
+    if facts.existing is not None:
         session.rollback()  # nothing to write: release the lock, keep the data version
-        return get_trial(session, trial_id=existing, viewer=actor), False
-    ctx, n_stages = _context_for_write(session, data.campaign_id)
+        return get_trial(session, trial_id=facts.existing, viewer=actor), False
+    ctx = facts.ctx
     _ensure_open(session, ctx.campaign)
-    _check_scores(session, ctx.task, len(data.scores), n_stages=n_stages)
+    _check_scores(session, ctx.task, len(data.scores), n_stages=facts.n_stages)
     block, condition, slot = data.block, data.initial_condition, None
     if data.schedule_slot_id is not None:
         slot = schedules.claim_slot(session, slot_id=data.schedule_slot_id,
@@ -81,7 +82,7 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
                               code="wrong_slot")
         block, condition = slot.block, slot.initial_condition
     if data.index is None:
-        index = _next_index(session, ctx.campaign.id)
+        index = facts.last_index + 1
     else:
         index = data.index
         _ensure_free_index(session, ctx.campaign.id, index)
@@ -369,14 +370,26 @@ def _pairs_of(scores) -> list[tuple[int, bool]]:
 
 # The statements of every trial POST, built once: building one costs more than running it.
 _BY_UUID = select(Trial.id).where(Trial.client_uuid == bindparam("uuid"))
-_CONTEXT_FOR_WRITE = (
-    select(Campaign, Task, Policy, select(func.count(Stage.id))
-           .where(Stage.task_id == Task.id, Stage.deleted_at.is_(None))
-           .correlate(Task).scalar_subquery())
+# What a new trial needs, in one statement: its campaign, task, policy and stage count, the
+# trial already stored under its client UUID (a retry), and the campaign's last index.
+_WRITE_FACTS = (
+    select(Campaign, Task, Policy,
+           select(func.count(Stage.id)).where(Stage.task_id == Task.id, Stage.deleted_at.is_(None))
+           .correlate(Task).scalar_subquery(),
+           select(Trial.id).where(Trial.client_uuid == bindparam("uuid")).scalar_subquery(),
+           select(func.max(Trial.index)).where(Trial.campaign_id == Campaign.id)
+           .correlate(Campaign).scalar_subquery())
     .join(Task, Task.id == Campaign.task_id).join(Policy, Policy.id == Campaign.policy_id)
     .where(Campaign.id == bindparam("campaign_id"), Campaign.deleted_at.is_(None))
     .execution_options(populate_existing=True))
-_LAST_INDEX = select(func.max(Trial.index)).where(Trial.campaign_id == bindparam("campaign_id"))
+
+
+@dataclass(frozen=True)
+class _WriteFacts:
+    ctx: _Context
+    n_stages: int
+    existing: int | None  # the trial stored under the client UUID
+    last_index: int  # 0 in an empty campaign
 
 
 def _by_uuid(session: Session, uuid: str) -> int | None:
@@ -412,12 +425,15 @@ def _context(session: Session, campaign_id: int, include_deleted: bool = False) 
                     session.get(Policy, campaign.policy_id))
 
 
-def _context_for_write(session: Session, campaign_id: int) -> tuple[_Context, int]:
-    """Campaign, task, policy and the task's stage count, freshly read in one statement."""
-    row = session.execute(_CONTEXT_FOR_WRITE, {"campaign_id": campaign_id}).first()
+def _write_facts(session: Session, campaign_id: int, uuid: str | None) -> _WriteFacts:
+    """What creating a trial in ``campaign_id`` needs, freshly read (404: no such campaign)."""
+    row = session.execute(_WRITE_FACTS, {"campaign_id": campaign_id, "uuid": uuid}).first()
     if row is None:
+        if uuid and (existing := _by_uuid(session, uuid)) is not None:
+            # A retry whose campaign has gone since: the trial it stored is still the answer.
+            return _WriteFacts(None, 0, existing, 0)  # type: ignore[arg-type]
         raise NotFound(f"no campaign with id {campaign_id}")
-    return _Context(row[0], row[1], row[2]), int(row[3])
+    return _WriteFacts(_Context(row[0], row[1], row[2]), int(row[3]), row[4], int(row[5] or 0))
 
 
 def _ensure_open(session: Session, campaign: Campaign) -> None:
@@ -435,11 +451,6 @@ def _check_scores(session: Session, task: Task, n_scores: int,
             f"(got {n_scores})", code="wrong_stage_count",
             details={"expected": n_stages, "got": n_scores},
         )
-
-
-def _next_index(session: Session, campaign_id: int) -> int:
-    top = session.execute(_LAST_INDEX, {"campaign_id": campaign_id}).scalar()
-    return int(top or 0) + 1
 
 
 def _ensure_free_index(session: Session, campaign_id: int, index: int) -> None:
