@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import uuid
 
-from sqlalchemy import text
+from sqlalchemy import event, text
 
 API = "/api/v1"
 
@@ -47,6 +47,26 @@ def test_same_client_uuid_returns_the_first_trial(client, grader, campaign, db):
     assert again.json() == first.json()
     assert count(db, "trial") == 1 and count(db, "stage_score") == 2
 
+
+
+def test_a_trial_post_reads_what_it_needs_in_few_statements(app, client, grader, campaign):
+    """Each statement costs a round trip and the ORM's work: a station's trial POST reads its
+    campaign, retry and next index in one statement before the lock and one under it."""
+    post_trial(client, grader, campaign["id"], 3, 3)  # the first request warms what it caches
+    sent: list[str] = []
+
+    def note(_conn, _cursor, statement, *_):  # noqa: ANN001
+        sent.append(statement)
+
+    event.listen(app.state.engine, "before_cursor_execute", note)
+    try:
+        trial = post_trial(client, grader, campaign["id"], 2, 1,
+                           client_uuid=str(uuid.uuid4()))
+    finally:
+        event.remove(app.state.engine, "before_cursor_execute", note)
+    assert trial["index"] == 2
+    assert len(sent) <= 11, "\n".join(sent)
+    assert sum(s.lstrip().upper().startswith("SELECT") for s in sent) <= 6, "\n".join(sent)
 
 def test_stale_edit_is_409_not_a_silent_overwrite(client, grader, campaign):
     trial = post_trial(client, grader, campaign["id"], 2, 2)

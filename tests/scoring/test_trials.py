@@ -5,7 +5,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from scoring import TrialDataError, load_benchmark, read_trials_csv
+from scoring import TrialDataError, TrialSet, load_benchmark, read_trials_csv
 
 from .conftest import csv_text
 
@@ -109,6 +109,17 @@ def test_grader_and_notes_refuse_control_characters(seed_benchmark):
     ok = ['peg_insertion,ACT,1,1,3,false,ana,"two\nlines\tand a tab"', "peg_insertion,ACT,1,2,2,false,ana,"]
     assert read_trials_csv(csv_text(ok, header), seed_benchmark).to_frame()["notes"][0] == "two\nlines\tand a tab"
 
+
+
+def test_rows_with_lone_surrogates_in_grader_or_notes_are_refused(seed_benchmark):
+    # No UTF-8 file holds one, but rows handed over as Python objects (JSON) can.
+    frame = pd.DataFrame({"task": ["peg_insertion"] * 2, "policy": ["ACT"] * 2, "trial": [1, 1],
+                          "stage": [1, 2], "score": [3, 2], "intervention": [False, False],
+                          "grader": ["ana", "a\ud800na"], "notes": ["bad \udc00", ""]},
+                         dtype=object)  # arrow-backed strings cannot even hold them
+    with pytest.raises(TrialDataError) as err:
+        TrialSet.from_frame(frame, seed_benchmark, source="rows", line_offset=0)
+    assert sorted(p.field for p in err.value.problems) == ["grader", "notes"]
 
 def test_no_rows_is_an_empty_trial_set_and_tables_say_so(seed_benchmark):
     ts = read_trials_csv("task,policy,trial,stage,score,intervention\n", seed_benchmark)
