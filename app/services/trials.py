@@ -386,7 +386,7 @@ _WRITE_FACTS = (
 
 @dataclass(frozen=True)
 class _WriteFacts:
-    ctx: _Context
+    ctx: _Context | None  # None only for a retry whose campaign has gone
     n_stages: int
     existing: int | None  # the trial stored under the client UUID
     last_index: int  # 0 in an empty campaign
@@ -431,7 +431,7 @@ def _write_facts(session: Session, campaign_id: int, uuid: str | None) -> _Write
     if row is None:
         if uuid and (existing := _by_uuid(session, uuid)) is not None:
             # A retry whose campaign has gone since: the trial it stored is still the answer.
-            return _WriteFacts(None, 0, existing, 0)  # type: ignore[arg-type]
+            return _WriteFacts(None, 0, existing, 0)
         raise NotFound(f"no campaign with id {campaign_id}")
     return _WriteFacts(_Context(row[0], row[1], row[2]), int(row[3]), row[4], int(row[5] or 0))
 
