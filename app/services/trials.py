@@ -376,7 +376,7 @@ _WRITE_FACTS = (
     select(Campaign, Task, Policy,
            select(func.count(Stage.id)).where(Stage.task_id == Task.id, Stage.deleted_at.is_(None))
            .correlate(Task).scalar_subquery(),
-           select(Trial.id).where(Trial.client_uuid == bindparam("uuid")).scalar_subquery(),
+           _BY_UUID.scalar_subquery(),
            select(func.max(Trial.index)).where(Trial.campaign_id == Campaign.id)
            .correlate(Campaign).scalar_subquery())
     .join(Task, Task.id == Campaign.task_id).join(Policy, Policy.id == Campaign.policy_id)

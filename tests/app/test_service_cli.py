@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import socket
 import subprocess
 import sys
 import time
@@ -86,7 +87,7 @@ def test_user_add_refuses_a_short_password_and_a_duplicate(cli):
 
 @pytest.mark.slow
 def test_serve_demo_on_a_fresh_machine(tmp_path, paper_csv):
-    with __import__("socket").socket() as sock:
+    with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     env = {k: v for k, v in os.environ.items() if not k.startswith("VITACEVAL_")}
@@ -129,7 +130,7 @@ def test_serve_demo_on_a_fresh_machine(tmp_path, paper_csv):
 
 def test_serve_with_workers_refuses_a_port_in_use_and_says_which(tmp_path):
     # SO_REUSEPORT alone would let a second serve share the port and take half its connections.
-    with __import__("socket").socket() as taken:
+    with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
