@@ -9,10 +9,13 @@ gets one more, and reading takes exactly one away: ``=1+1`` → ``'=1+1`` → ``
 
 from __future__ import annotations
 
+import re
+
+import numpy as np
 import pandas as pd
 
 _TRIGGER = r"^'*[=+\-@\t\r]"
-_QUOTED = r"^'+[=+\-@\t\r]"
+_QUOTED_RE = re.compile(r"'+[=+\-@\t\r]")
 
 
 def neutralise_formulas(frame: pd.DataFrame) -> pd.DataFrame:
@@ -26,22 +29,17 @@ def neutralise_formulas(frame: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def restore_formulas(frame: pd.DataFrame) -> pd.DataFrame:
-    """Undo :func:`neutralise_formulas` on text read back from our own CSV (``frame`` itself
-    when no cell was quoted: only distinct values starting with an apostrophe are looked at)."""
-    out = None
-    for column in _text_columns(frame):
-        values = frame[column].astype(str)
-        if not values.str.startswith("'").any():
-            continue
-        codes, distinct = pd.factorize(values, use_na_sentinel=False)
-        quoted = pd.Series(distinct, dtype=object).str.contains(_QUOTED, regex=True).to_numpy()
-        if not quoted.any():
-            continue
-        hit = quoted[codes]
-        out = frame.copy() if out is None else out
-        out.loc[hit, column] = values[hit].str.slice(1)
-    return frame if out is None else out
+def restore_formulas(values: np.ndarray) -> np.ndarray:
+    """Undo :func:`neutralise_formulas` on a column of text read back from our own CSV
+    (``values`` itself when no cell was quoted: only distinct values are looked at)."""
+    codes, distinct = pd.factorize(values, use_na_sentinel=False)
+    quoted = np.array([isinstance(v, str) and _QUOTED_RE.match(v) is not None for v in distinct],
+                      dtype=bool)
+    if not quoted.any():
+        return values
+    restored = np.array([v[1:] if q else v for v, q in zip(distinct, quoted, strict=True)],
+                        dtype=object)
+    return restored[codes]
 
 
 def _text_columns(frame: pd.DataFrame) -> list:

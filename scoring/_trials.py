@@ -135,11 +135,11 @@ class TaskScores:
 class TrialSet:
     """Validated trial scores for one benchmark; build with :meth:`from_frame` or :func:`read_trials_csv`."""
 
-    def __init__(self, benchmark: Benchmark, frame: pd.DataFrame, blocks: dict[str, TaskScores],
-                 grades: pd.DataFrame | None = None,
+    def __init__(self, benchmark: Benchmark, columns: dict[str, np.ndarray],
+                 blocks: dict[str, TaskScores], grades: pd.DataFrame | None = None,
                  grading: dict[str, GradingCounts] | None = None):
         self.benchmark = benchmark
-        self._frame = frame
+        self._columns = columns
         self.blocks = blocks
         self._grades = grades
         self.grading = grading
@@ -153,7 +153,8 @@ class TrialSet:
 
         ``line_offset`` maps row i to a file line (2 for a CSV with a header); None reports rows.
         """
-        return _build(df, benchmark, source=source, line_offset=line_offset)
+        return _build(_frame_columns(df), len(df), benchmark, source=source,
+                      line_offset=line_offset)
 
     def __len__(self) -> int:
         return sum(b.n_trials for b in self.blocks.values())
@@ -183,9 +184,19 @@ class TrialSet:
             cache[task] = TaskTallies(b.task, b.policies, tuple(tally_block(b)))
         return cache[task]
 
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        """The tidy rows as read-only arrays by column, in :meth:`to_frame`'s order and row
+        order: what a caller that walks the rows reads without building a DataFrame."""
+        return dict(self._columns)
+
     def to_frame(self) -> pd.DataFrame:
         """The tidy rows, sorted by task (benchmark order), policy, trial and stage."""
         return self._frame.copy()
+
+    @cached_property
+    def _frame(self) -> pd.DataFrame:
+        return _frame_of(self._columns)
 
     def grades_frame(self) -> pd.DataFrame | None:
         """Every grade's rows (with ``grade``) when the data had a grade column, else None."""
@@ -193,7 +204,7 @@ class TrialSet:
 
     def with_grading(self, grading: dict[str, GradingCounts]) -> TrialSet:
         """The same trials, told how many were double-graded and adjudicated per task."""
-        return TrialSet(self.benchmark, self._frame, self.blocks, self._grades, dict(grading))
+        return TrialSet(self.benchmark, self._columns, self.blocks, self._grades, dict(grading))
 
     def grading_counts(self, tasks: list[str]) -> GradingCounts | None:
         """The double-graded and adjudicated counts over ``tasks`` (None: not known)."""
@@ -226,15 +237,26 @@ def read_trials_csv(
 ) -> TrialSet:
     """Read and validate the tidy trial CSV from a path, a file object or CSV text."""
     is_path = isinstance(src, Path) or (isinstance(src, str) and "\n" not in src and "," not in src)
+    name = source or (str(src) if is_path else "<csv>")
+    columns = None if is_path or not isinstance(src, str) else _plain_csv(src)
+    if columns is None:
+        columns = _parsed_csv(src, is_path=is_path, name=name)
+    n_rows = len(next(iter(columns.values()))) if columns else 0
+    if is_path or not isinstance(src, str) or "'" in src:  # text with no apostrophe: none quoted
+        columns = {c: restore_formulas(v) if v.dtype == object else v for c, v in columns.items()}
+    return _build(columns, n_rows, benchmark, source=name, line_offset=2)
+
+
+def _parsed_csv(src: str | Path | io.IOBase, *, is_path: bool, name: str) -> dict[str, np.ndarray]:
+    """The CSV's columns by lower-cased name, read by pandas' parser (every CSV dialect detail:
+    quotes, carriage returns, a byte-order mark)."""
     if is_path:
-        name = source or str(src)
         try:
             handle: io.IOBase | str = open(src, encoding="utf-8", newline="")  # noqa: SIM115
         except OSError as exc:
             raise TrialDataError([Problem(None, "file", f"cannot read: {exc.strerror}")],
                                  source=name) from None
     else:
-        name = source or "<csv>"
         handle = io.StringIO(src) if isinstance(src, str) else src
     try:
         df = pd.read_csv(handle, dtype=str, keep_default_na=False, skipinitialspace=True)
@@ -245,8 +267,56 @@ def read_trials_csv(
         if not isinstance(handle, str) and isinstance(src, str | Path) and hasattr(handle, "close"):
             handle.close()
     df.columns = [str(c).strip().lower() for c in df.columns]
-    quoted = is_path or not isinstance(src, str) or "'" in src  # text with no apostrophe: none
-    return _build(restore_formulas(df) if quoted else df, benchmark, source=name, line_offset=2)
+    return _frame_columns(df)
+
+
+# What splitting at newlines and commas would read otherwise than pandas' parser: quotes,
+# carriage returns, tabs, a byte-order mark, NUL, or a line that starts with a space.
+_NOT_PLAIN = re.compile(r'["\r\t\ufeff\x00]|(?:^|\n) ')
+_PLAIN_MAX = 1 << 16  # characters: larger files go to pandas' C parser, faster per row
+
+
+def _plain_csv(text: str) -> dict[str, np.ndarray] | None:
+    """The columns of a small CSV without quoting or other dialect details, split without
+    pandas (a one-trial file costs microseconds instead of a millisecond), as pandas' parser
+    would read them; None whenever it might not, and pandas reads it instead: rows of unequal
+    length, an empty or repeated column name, or anything ``_NOT_PLAIN`` finds."""
+    if len(text) > _PLAIN_MAX or _NOT_PLAIN.search(text):
+        return None
+    rows = [[f.lstrip(" ") for f in line.split(",")] for line in text.split("\n") if line]
+    if not rows:
+        return None
+    header = [h.strip().lower() for h in rows[0]]
+    if "" in header or len(set(header)) < len(header) or any(len(r) != len(header) for r in rows):
+        return None
+    if len(rows) == 1:
+        return {h: np.empty(0, dtype=object) for h in header}
+    cells = zip(*rows[1:], strict=True)
+    return {h: np.array(col, dtype=object) for h, col in zip(header, cells, strict=True)}
+
+
+def _frame_columns(df: pd.DataFrame) -> dict[str, np.ndarray]:
+    """A frame's columns as numpy arrays: booleans and integers as they are, anything else
+    (text, floats, nullable values) as objects for the checks to read."""
+    out = {}
+    for c in df.columns:
+        col = df[c]
+        kind = col.dtype.kind if isinstance(col.dtype, np.dtype) else "O"
+        if kind in "biu":
+            out[str(c)] = col.to_numpy()
+        elif kind == "f":
+            out[str(c)] = col.to_numpy(dtype=np.float64)
+        else:
+            out[str(c)] = col.to_numpy(dtype=object)
+    return out
+
+
+def _frame_of(columns: dict[str, np.ndarray]) -> pd.DataFrame:
+    """The tidy frame of validated columns: text as objects, ``block`` as nullable integers."""
+    return pd.DataFrame({
+        c: pd.array(v, dtype="Int64") if c == "block"
+        else pd.Series(v, dtype=object, copy=False) if v.dtype == object else v
+        for c, v in columns.items()})
 
 
 class _Problems:
@@ -272,18 +342,23 @@ class _Problems:
             raise TrialDataError(self.items, source=self.source, total=self.total)
 
 
-def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: int | None) -> TrialSet:
-    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
+def _build(columns: dict[str, np.ndarray], n: int, benchmark: Benchmark, *, source: str,
+           line_offset: int | None) -> TrialSet:
+    """Validate columns of ``n`` rows (numpy arrays by name) into a TrialSet.
+
+    Everything here is numpy on the columns, distinct values checked once: a one-trial file
+    and a million-row one take the same path, and the tidy DataFrame is built only if asked.
+    """
+    missing = [c for c in REQUIRED_COLUMNS if c not in columns]
     if missing:
         raise TrialDataError(
             [Problem(None, c, f"missing column (required: {', '.join(REQUIRED_COLUMNS)})") for c in missing],
             source=source,
         )
-    df = df.reset_index(drop=True)
     p = _Problems(source, line_offset)
     # Names repeat on every row: validate each distinct value once, then map back by code.
-    task_codes, task_names = _factor(df["task"])
-    policy_codes, policy_names = _factor(df["policy"])
+    task_codes, task_names = _factor(columns["task"])
+    policy_codes, policy_names = _factor(columns["policy"])
     known_tasks = {t.slug: t for t in benchmark.tasks}
     known = ", ".join(known_tasks)
     bad_task = np.array([name not in known_tasks for name in task_names], dtype=bool)
@@ -292,38 +367,37 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     bad_name = np.array([not name or len(name) > 200 or bool(_CONTROL.search(name))
                          for name in policy_names], dtype=bool)
     p.add_rows(bad_name[policy_codes], "policy", "policy name must be 1–200 printable characters")
-    task = pd.Series(task_names[task_codes], dtype=object)
-    policy = pd.Series(policy_names[policy_codes], dtype=object)
+    task = task_names[task_codes]
+    policy = policy_names[policy_codes]
     # Bounded like the service's trial index (a PostgreSQL integer).
-    trial = _integers(df["trial"], p, "trial", low=1, high=2**31 - 1,
+    trial = _integers(columns["trial"], p, "trial", low=1, high=2**31 - 1,
                       what="a trial number 1–2147483647")
-    stage = _integers(df["stage"], p, "stage", low=1, high=10**6, what="a stage number ≥ 1")
-    score = _integers(df["score"], p, "score", low=0, high=MAX_SCORE, what="an integer score 0–3")
-    intervention = _booleans(df["intervention"], p)
+    stage = _integers(columns["stage"], p, "stage", low=1, high=10**6, what="a stage number ≥ 1")
+    score = _integers(columns["score"], p, "score", low=0, high=MAX_SCORE,
+                      what="an integer score 0–3")
+    intervention = _booleans(columns["intervention"], p)
     stages_of = np.array([known_tasks[t].n_stages if t in known_tasks else 10**9 for t in task_names])
     n_stages = stages_of[task_codes]
     over = (stage > n_stages) & (stage > 0)
     p.add_rows(over, "stage", lambda i: f"stage {stage[i]} does not exist; task "
-               f"'{task.iloc[i]}' has {int(n_stages[i])} stages")
+               f"'{task[i]}' has {int(n_stages[i])} stages")
     p.raise_if_any()
 
-    tidy = pd.DataFrame({  # one constructor call: a column set later costs as much again
-        "task": task, "policy": policy, "trial": trial, "stage": stage.astype(np.int64),
-        "score": score.astype(np.int8), "intervention": intervention,
-        **{col: _text(df[col]) if col in df.columns else np.full(len(df), "", dtype=object)
-           for col in OPTIONAL_COLUMNS},
-    })
-    if COUNT_COLUMN in df.columns:
-        tidy[COUNT_COLUMN] = _integers(df[COUNT_COLUMN], p, COUNT_COLUMN, low=1, high=10**12,
-                                       what="a trial count ≥ 1")
-    _matching_columns(df, tidy, p)
-    graded = GRADE_COLUMN in df.columns
-    grade = np.zeros(len(df), dtype=np.int64)
+    tidy = {"task": task, "policy": policy, "trial": trial, "stage": stage,
+            "score": score.astype(np.int8), "intervention": intervention,
+            **{col: _text(columns[col]) if col in columns else np.full(n, "", dtype=object)
+               for col in OPTIONAL_COLUMNS}}
+    if COUNT_COLUMN in columns:
+        tidy[COUNT_COLUMN] = _integers(columns[COUNT_COLUMN], p, COUNT_COLUMN, low=1,
+                                       high=10**12, what="a trial count ≥ 1")
+    _matching_columns(columns, tidy, p)
+    graded = GRADE_COLUMN in columns
+    grade = np.zeros(n, dtype=np.int64)
     if graded:
-        if COUNT_COLUMN in df.columns:
+        if COUNT_COLUMN in columns:
             raise TrialDataError([Problem(None, GRADE_COLUMN, "a file has either a grade or a "
                                           "count column, not both")], source=source)
-        grade = _integers(df[GRADE_COLUMN], p, GRADE_COLUMN, low=1, high=MAX_GRADES,
+        grade = _integers(columns[GRADE_COLUMN], p, GRADE_COLUMN, low=1, high=MAX_GRADES,
                           what=f"a grade number 1–{MAX_GRADES}")
         tidy[GRADE_COLUMN] = grade
     _check_free_text(tidy, p)
@@ -333,8 +407,8 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     t_code = _recode(task_codes, task_names, task_order)
     p_code = _recode(policy_codes, policy_names, policy_order)
     order = np.lexsort((stage, grade, trial, p_code, t_code))
-    tidy = tidy.iloc[order].reset_index(drop=True)
-    t_code, p_code, trial_s, stage_s = t_code[order], p_code[order], trial[order], stage[order]
+    tidy = {c: v[order] for c, v in tidy.items()}
+    t_code, p_code, trial_s, stage_s = t_code[order], p_code[order], tidy["trial"], tidy["stage"]
     # A grade of a trial is checked like a trial: every stage once.
     unit = trial_s * (MAX_GRADES + 1) + grade[order] if graded else trial_s
     _check_complete(t_code, p_code, unit, stage_s, order, n_stages[order], p, tidy)
@@ -343,10 +417,16 @@ def _build(df: pd.DataFrame, benchmark: Benchmark, *, source: str, line_offset: 
     p.raise_if_any()
     grades = None
     if graded:
-        grades = tidy
-        tidy, keep = _resolve_frame(tidy)
+        grades = _frame_of(tidy)
+        resolved, keep = _resolve_frame(grades)
+        tidy = _frame_columns(resolved)
+        if "block" in tidy:  # nullable integers back to integers and None
+            tidy["block"] = np.array([None if _missing(v) else int(v) for v in tidy["block"]],
+                                     dtype=object)
         t_code, p_code = t_code[keep], p_code[keep]
     blocks = _blocks(benchmark, tidy, t_code, p_code, policy_order)
+    for v in tidy.values():
+        v.flags.writeable = False
     grading = _grading_counts(grades) if graded else None
     return TrialSet(benchmark, tidy, blocks, grades, grading)
 
@@ -372,24 +452,36 @@ def _grading_counts(graded: pd.DataFrame) -> dict[str, GradingCounts]:
     return {str(t): GradingCounts(double_graded=int(n)) for t, n in doubled.items()}
 
 
-def _matching_columns(df: pd.DataFrame, tidy: pd.DataFrame, p: _Problems) -> None:
+def _matching_columns(columns: dict[str, np.ndarray], tidy: dict[str, np.ndarray],
+                      p: _Problems) -> None:
     """The optional ``block`` (integer ≥ 1 or empty) and ``initial_condition`` columns."""
-    if "block" in df.columns:
-        col = df["block"].astype(object)
-        text = col.where(col.notna(), "").astype(str).str.strip()
-        empty = text.isin(["", "nan", "None", "<NA>"]).to_numpy()
-        values = _integers(text.where(~empty, "1"), p, "block", low=1, high=2**31 - 1,
-                           what="a block number 1–2147483647 (or empty)")
-        tidy["block"] = pd.array(np.where(empty, 0, values), dtype="Int64")
-        tidy.loc[empty, "block"] = pd.NA
-    if "initial_condition" in df.columns:
-        tidy["initial_condition"] = _text(df["initial_condition"].fillna("").astype(str))
+    if "block" in columns:
+        codes, distinct = pd.factorize(columns["block"], use_na_sentinel=False)
+        names = np.array(["" if _missing(v) else str(v).strip() for v in distinct], dtype=object)
+        text = names[codes]
+        empty = np.isin(text, ["", "nan", "None", "<NA>"])
+        values = _integers(np.where(empty, "1", text), p, "block", low=1, high=2**31 - 1,
+                           what="a block number 1–2147483647 (or empty)",
+                           shown=columns["block"])
+        block = values.astype(object)
+        block[empty] = None
+        tidy["block"] = block
+    if "initial_condition" in columns:
+        col = columns["initial_condition"]
+        codes, distinct = pd.factorize(col, use_na_sentinel=False)
+        names = np.array(["" if _missing(v) else str(v).strip() for v in distinct], dtype=object)
+        tidy["initial_condition"] = names[codes]
 
 
-def _check_free_text(tidy: pd.DataFrame, p: _Problems) -> None:
+def _missing(value: object) -> bool:
+    """None, NaN or pandas' NA: a cell with nothing in it."""
+    return value is None or value is pd.NA or (isinstance(value, float) and value != value)
+
+
+def _check_free_text(tidy: dict[str, np.ndarray], p: _Problems) -> None:
     """Grader names are single lines; notes may hold tabs and newlines; neither other controls."""
     checks = [("grader", _CONTROL, 200), ("notes", _CONTROL_IN_TEXT, 2000)]
-    if "initial_condition" in tidy.columns:
+    if "initial_condition" in tidy:
         checks.append(("initial_condition", _CONTROL_IN_TEXT, 2000))
     for col, pattern, limit in checks:
         codes, names = pd.factorize(tidy[col], use_na_sentinel=False)
@@ -398,7 +490,7 @@ def _check_free_text(tidy: pd.DataFrame, p: _Problems) -> None:
                    "characters (NUL, escape codes…)")
 
 
-def _factor(col: pd.Series) -> tuple[np.ndarray, np.ndarray]:
+def _factor(col: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Integer codes and the distinct stripped strings they index."""
     codes, uniques = pd.factorize(col, use_na_sentinel=False)
     return codes, np.array([str(u).strip() for u in uniques], dtype=object)
@@ -410,48 +502,72 @@ def _recode(codes: np.ndarray, names: np.ndarray, order: list[str]) -> np.ndarra
     return np.array([position[n] for n in names], dtype=np.int64)[codes]
 
 
-def _text(col: pd.Series) -> pd.Series:
+def _text(col: np.ndarray) -> np.ndarray:
     """Column as stripped strings (computed on distinct values only)."""
     codes, names = _factor(col)
-    return pd.Series(names[codes], index=col.index, dtype=object)
+    return names[codes]
 
 
-def _integers(col: pd.Series, p: _Problems, field: str, *, low: int, high: int, what: str) -> np.ndarray:
-    if pd.api.types.is_integer_dtype(col.dtype) and not pd.api.types.is_bool_dtype(col.dtype):
-        values = col.to_numpy(dtype=np.int64)
+def _shown(value: object) -> str:
+    """A cell as an error message quotes it (numpy scalars as plain Python values)."""
+    return repr(value.item() if isinstance(value, np.generic) else value)
+
+
+def _integers(col: np.ndarray, p: _Problems, field: str, *, low: int, high: int, what: str,
+              shown: np.ndarray | None = None) -> np.ndarray:
+    """Integers of a column in [low, high]; every other row is a problem (quoting ``shown``,
+    the cells as given, when ``col`` is a cleaned copy). Text is read as numbers are written:
+    ``7``, ``+7``, `` 7 ``, ``7.0`` and ``7e0`` are all 7; ``7.5`` or ``seven`` is not."""
+    if col.dtype.kind in "iu":
+        values = col.astype(np.int64, copy=False)
         bad = (values < low) | (values > high)
     elif (plain := _plain_integers(col)) is not None:
         values = plain
         bad = (values < low) | (values > high)
     else:
-        text = col.astype(str).str.strip()
+        text = pd.Series(col, dtype=object).astype(str).str.strip()
         num = pd.to_numeric(text, errors="coerce")
         values_f = num.to_numpy(dtype=np.float64, na_value=np.nan)
         with np.errstate(invalid="ignore"):
             bad = ~np.isfinite(values_f) | (values_f != np.round(values_f)) | (values_f < low) | (
                 values_f > high)
         values = np.where(bad, 0, np.nan_to_num(values_f)).astype(np.int64)
-    p.add_rows(bad, field, lambda i: f"{col.iloc[i]!r} is not {what}")
+    cells = col if shown is None else shown
+    p.add_rows(bad, field, lambda i: f"{_shown(cells[i])} is not {what}")
     return values
 
 
-def _plain_integers(col: pd.Series) -> np.ndarray | None:
-    """A text column of integers as int64 in one numpy pass, or None when any value is not
-    one (then the careful path reads it and names the bad rows)."""
+def _plain_integers(col: np.ndarray) -> np.ndarray | None:
+    """A text column whose every cell is ASCII digits (at most 18 of them) as int64, in a few
+    numpy passes; None otherwise (then the careful path reads it and names the bad rows)."""
+    if col.dtype != object:
+        return None
+    if len(col) == 0:
+        return np.empty(0, dtype=np.int64)
     try:
-        return col.astype(np.int64).to_numpy(np.int64)
-    except (ValueError, TypeError, OverflowError):
+        text = col.astype(str)
+    except (TypeError, ValueError):
+        return None
+    if text.dtype.itemsize > 18 * 4:
+        return None
+    chars = text.view(np.uint32).reshape(len(text), -1)
+    digit = (chars >= 48) & (chars <= 57)
+    if not (digit[:, 0].all() and (digit | (chars == 0)).all()):
+        return None
+    try:
+        return text.astype(np.int64)
+    except (ValueError, OverflowError):
         return None
 
 
-def _booleans(col: pd.Series, p: _Problems) -> np.ndarray:
-    if pd.api.types.is_bool_dtype(col.dtype):
-        return col.to_numpy(dtype=bool)
+def _booleans(col: np.ndarray, p: _Problems) -> np.ndarray:
+    if col.dtype == bool:
+        return col
     codes, names = _factor(col)  # each distinct spelling read once
     lowered = [name.lower() for name in names]
     is_true = np.array([name in _TRUE for name in lowered], dtype=bool)[codes]
     bad = ~(is_true | np.array([name in _FALSE for name in lowered], dtype=bool)[codes])
-    p.add_rows(bad, "intervention", lambda i: f"{col.iloc[i]!r} is not true/false")
+    p.add_rows(bad, "intervention", lambda i: f"{_shown(col[i])} is not true/false")
     return is_true
 
 
@@ -480,21 +596,20 @@ def _check_complete(t_code, p_code, trial, stage, order, n_stages, p: _Problems,
         for s, c, e in list(bad)[:_MAX_PROBLEMS]:
             have = sorted(int(x) for x in stage[s:s + c])
             missing = sorted(set(range(1, e + 1)) - set(have))
-            row = tidy.iloc[s]
-            msg = (f"trial {row['trial']} of policy '{row['policy']}' on task '{row['task']}' "
-                   f"is missing stage(s) {', '.join(map(str, missing))}")
+            msg = (f"trial {tidy['trial'][s]} of policy '{tidy['policy'][s]}' on task "
+                   f"'{tidy['task'][s]}' is missing stage(s) {', '.join(map(str, missing))}")
             _add_at(p, np.array([order[s]]), "stage", msg)
 
 
-def _check_counts(tidy: pd.DataFrame, t_code, p_code, trial, order, p: _Problems) -> None:
+def _check_counts(tidy: dict[str, np.ndarray], t_code, p_code, trial, order, p: _Problems) -> None:
     """Every stage row of one trial must carry the same count, block and initial condition."""
     if len(trial) == 0:
         return
     same = (t_code[1:] == t_code[:-1]) & (p_code[1:] == p_code[:-1]) & (trial[1:] == trial[:-1])
     for col in (COUNT_COLUMN, *MATCHING_COLUMNS):
-        if col not in tidy.columns:
+        if col not in tidy:
             continue
-        values = tidy[col].astype(object).where(tidy[col].notna(), "").to_numpy()
+        values = tidy[col]
         bad = np.zeros(len(values), dtype=bool)
         bad[1:] = same & (values[1:] != values[:-1])
         if bad.any():
@@ -508,13 +623,12 @@ def _add_at(p: _Problems, rows: np.ndarray, field: str, message: str) -> None:
     p.add_rows(mask, field, message)
 
 
-def _blocks(benchmark: Benchmark, tidy: pd.DataFrame, t_code, p_code, policy_order) -> dict[str, TaskScores]:
+def _blocks(benchmark: Benchmark, tidy: dict[str, np.ndarray], t_code, p_code,
+            policy_order) -> dict[str, TaskScores]:
     blocks: dict[str, TaskScores] = {}
     bounds = np.searchsorted(t_code, np.arange(len(benchmark.tasks) + 1))
-    score = tidy["score"].to_numpy()
-    interv = tidy["intervention"].to_numpy()
-    trial = tidy["trial"].to_numpy()
-    count = tidy[COUNT_COLUMN].to_numpy() if COUNT_COLUMN in tidy.columns else None
+    score, interv, trial = tidy["score"], tidy["intervention"], tidy["trial"]
+    count = tidy.get(COUNT_COLUMN)
     for i, task in enumerate(benchmark.tasks):
         lo, hi = int(bounds[i]), int(bounds[i + 1])
         if lo == hi:

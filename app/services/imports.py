@@ -92,12 +92,13 @@ def import_trials(
         return earlier
     rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache)
     trials = _validate(csv_text, rows, rubric, source)
-    frame = _graded_by(trials.to_frame(), actor)
+    columns = trials.columns
+    columns["grader"] = _graded_by(columns["grader"], actor)
     graded = trials.grades_frame()
     if graded is not None:
-        graded = _graded_by(graded, actor)
+        graded["grader"] = _graded_by(graded["grader"].to_numpy(dtype=object), actor)
     known = {p.name for p in rubric.policies}
-    new_policies = sorted(set(frame["policy"].unique()) - known)
+    new_policies = sorted(set(columns["policy"].tolist()) - known)
     if new_policies and not create_policies:
         raise InvalidData(
             f"unknown polic{'y' if len(new_policies) == 1 else 'ies'} "
@@ -111,23 +112,21 @@ def import_trials(
     # The task rows, kept referenced: the tallies, under the lock, find them in the session.
     live_tasks = session.execute(_LIVE_TASKS, {"benchmark_id": bench.id}).scalars().all()
     task_ids = {t.slug: t.id for t in live_tasks}
-    campaigns.refuse_blind_import(
-        session, task_ids=[task_ids[t] for t in frame["task"].unique() if t in task_ids],
-        actor=actor)
+    touched = [task_ids[t] for t in dict.fromkeys(columns["task"].tolist()) if t in task_ids]
+    campaigns.refuse_blind_import(session, task_ids=touched, actor=actor)
     # Everything the rows decide is worked out before the first write: on SQLite the write
     # lock is held from that write to the commit, on PostgreSQL the benchmark's row lock.
-    rows = _Rows.of(frame, actor)
-    groups = _groups(frame, graded)
-    counted = outcomes.frame_outcomes(frame, {pair: pair for pair in groups})
-    lock_benchmark(session, bench.id,
-                   task_ids=[task_ids[t] for t in frame["task"].unique() if t in task_ids])
+    rows = _Rows.of(columns, actor)
+    groups = _groups(columns, graded)
+    counted = outcomes.frame_outcomes(columns, {pair: pair for pair in groups})
+    lock_benchmark(session, bench.id, task_ids=touched)
     # Under the lock: a concurrent retry of the same rows has committed or not started.
     if (earlier := _replayed(session, bench, digest)) is not None:
         session.rollback()  # nothing to write: release the lock, keep the data version
         return earlier
     policy_ids = _ensure_policies(session, bench.id, new_policies)
     batch = ImportBatch(benchmark_id=bench.id, source=source[:200], sha256=digest,
-                        n_trials=len(trials), n_scores=len(frame),
+                        n_trials=len(trials), n_scores=len(columns["task"]),
                         created_by_id=actor.id if actor else None,
                         actor=actor.username if actor else "cli")
     session.add(batch)
@@ -241,17 +240,16 @@ def _target_benchmark(session: Session, csv_text: str | None, rows: list[dict] |
     return session.get(Benchmark, ids.pop())
 
 
-def _graded_by(frame: pd.DataFrame, actor: User | None) -> pd.DataFrame:
+def _graded_by(graders: np.ndarray, actor: User | None) -> np.ndarray:
     """A grader's rows are theirs: an empty grader becomes them, another name is refused."""
     if actor is None or campaigns.sees_everything(actor):
-        return frame
-    others = sorted(set(frame["grader"]) - {"", actor.username})
+        return graders
+    others = sorted(set(graders.tolist()) - {"", actor.username})
     if others:
         raise Forbidden(f"you import only trials you graded, as {actor.username}; these rows "
                         f"name {', '.join(repr(g) for g in others[:5])} (a researcher can "
                         "import trials graded by others)", code="not_your_trial")
-    frame["grader"] = actor.username
-    return frame
+    return np.full(len(graders), actor.username, dtype=object)
 
 
 def _task_names(csv_text: str | None, rows: list[dict] | None) -> set[str]:
@@ -321,11 +319,12 @@ class _Group:
     most_grades: int
 
 
-def _groups(frame: pd.DataFrame, graded: pd.DataFrame | None) -> dict[tuple[str, str], _Group]:
-    """Each (task, policy) of a frame sorted by task, policy, trial and stage."""
+def _groups(columns: dict[str, np.ndarray],
+            graded: pd.DataFrame | None) -> dict[tuple[str, str], _Group]:
+    """Each (task, policy) of rows sorted by task, policy, trial and stage."""
     most = _grades_per_trial(graded)
-    pairs = list(zip(frame["task"].tolist(), frame["policy"].tolist(), strict=True))
-    trial = frame["trial"].to_numpy(np.int64)
+    pairs = list(zip(columns["task"].tolist(), columns["policy"].tolist(), strict=True))
+    trial = columns["trial"]
     starts = [0] + [i for i in range(1, len(pairs)) if pairs[i] != pairs[i - 1]]
     return {pairs[a]: _Group(np.unique(trial[a:z]), most.get(pairs[a], 1))
             for a, z in zip(starts, starts[1:] + [len(pairs)], strict=True)}
@@ -395,27 +394,22 @@ class _Rows:
     actor_id: int | None
 
     @classmethod
-    def of(cls, frame: pd.DataFrame, actor: User | None) -> _Rows:
-        task = frame["task"].to_numpy(dtype=object)
-        policy = frame["policy"].to_numpy(dtype=object)
-        trial = frame["trial"].to_numpy(np.int64)
-        new = np.ones(len(frame), dtype=bool)  # rows sorted by task, policy, trial, stage
+    def of(cls, columns: dict[str, np.ndarray], actor: User | None) -> _Rows:
+        task, policy, trial = columns["task"], columns["policy"], columns["trial"]
+        new = np.ones(len(task), dtype=bool)  # rows sorted by task, policy, trial, stage
         new[1:] = (trial[1:] != trial[:-1]) | (policy[1:] != policy[:-1]) | (task[1:] != task[:-1])
         starts = np.flatnonzero(new)
-        sizes = np.diff(np.append(starts, len(frame)))
-        first = frame.iloc[starts]
-        blocks = (first["block"].astype(object).where(first["block"].notna(), None).tolist()
-                  if "block" in first.columns else [None] * len(first))
-        conditions = (first["initial_condition"].astype(str).tolist()
-                      if "initial_condition" in first.columns else [""] * len(first))
+        sizes = np.diff(np.append(starts, len(task)))
+        blocks = columns["block"][starts].tolist() if "block" in columns else [None] * len(starts)
+        conditions = (columns["initial_condition"][starts].tolist()
+                      if "initial_condition" in columns else [""] * len(starts))
         return cls(
             pairs=list(zip(task[starts].tolist(), policy[starts].tolist(), strict=True)),
-            index=trial[starts], graders=[g[:200] for g in first["grader"].astype(str).tolist()],
+            index=trial[starts], graders=[g[:200] for g in columns["grader"][starts].tolist()],
             conditions=conditions, blocks=[None if b is None else int(b) for b in blocks],
-            sizes=sizes, stages=frame["stage"].to_numpy(np.int64).tolist(),
-            scores=frame["score"].to_numpy(np.int64).tolist(),
-            interventions=frame["intervention"].to_numpy(bool).tolist(),
-            notes=frame["notes"].astype(str).tolist(), actor_id=actor.id if actor else None)
+            sizes=sizes, stages=columns["stage"].tolist(), scores=columns["score"].tolist(),
+            interventions=columns["intervention"].tolist(), notes=columns["notes"].tolist(),
+            actor_id=actor.id if actor else None)
 
 
 def _insert(session: Session, rows: _Rows, campaigns: dict[tuple, int],

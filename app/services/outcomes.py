@@ -11,10 +11,10 @@ trials and lists every mismatch (``vitaceval db check-counts``); ``rebuild`` rew
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
-import pandas as pd
 from sqlalchemy import delete, text
 from sqlmodel import Session, select
 
@@ -65,18 +65,19 @@ def trial_outcome(session: Session, trial_id: int) -> str:
     return outcome_key((s, i) for s, i in rows)
 
 
-def frame_outcomes(frame: pd.DataFrame, campaigns: dict[tuple, int]) -> dict[tuple[int, str], int]:
-    """Counts by (campaign, outcome) of a tidy frame sorted by task, policy, trial and stage.
+def frame_outcomes(rows: Mapping[str, Any], campaigns: dict[tuple, int]) -> dict[tuple[int, str], int]:
+    """Counts by (campaign, outcome) of tidy rows (a frame, or its columns as arrays) sorted by
+    task, policy, trial and stage.
 
     Every trial of a task has one row per stage, so a task's rows reshape to (trials, stages)
     and each trial's outcome text is one row of bytes.
     """
     out: Counter = Counter()
-    task = frame["task"].to_numpy(dtype=object)
-    policy = frame["policy"].to_numpy(dtype=object)
-    trial = frame["trial"].to_numpy(np.int64)
-    score = frame["score"].to_numpy(np.int64)
-    flag = frame["intervention"].to_numpy(bool)
+    task = np.asarray(rows["task"], dtype=object)
+    policy = np.asarray(rows["policy"], dtype=object)
+    trial = np.asarray(rows["trial"], dtype=np.int64)
+    score = np.asarray(rows["score"], dtype=np.int64)
+    flag = np.asarray(rows["intervention"], dtype=bool)
     cut = np.flatnonzero(task[1:] != task[:-1]) + 1
     for a, z in zip(np.concatenate([[0], cut]), np.concatenate([cut, [len(task)]]), strict=True):
         new = np.ones(z - a, dtype=bool)

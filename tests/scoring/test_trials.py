@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
 
-from scoring import TrialDataError, TrialSet, load_benchmark, read_trials_csv
+from scoring import TrialDataError, TrialSet, _trials, load_benchmark, read_trials_csv
 
 from .conftest import csv_text
 
@@ -164,3 +166,109 @@ def test_block_and_initial_condition_columns_round_trip():
 def test_a_trial_has_one_block_and_one_initial_condition(edit, message):
     with pytest.raises(TrialDataError, match=message):
         read_trials_csv(_MATCHED.replace(*edit), load_benchmark("vitacformer"))
+
+
+# --- small files: split without pandas, read as pandas reads them ----------------------------
+
+_CELL = st.one_of(  # any character pandas' parser treats specially, or only plain ones
+    st.text(alphabet=[" ", ",", '"', "'", "\r", "\t", "\n", "\ufeff", "a", "B", "1", "-", "=",
+                      "_", "é"], max_size=5),
+    st.text(alphabet=["a", "B", "1", "-", "=", "_", "é", "'", " "], max_size=5))
+
+
+@st.composite
+def _small_files(draw):
+    width = draw(st.integers(1, 4))
+    ragged = draw(st.booleans())
+    row = st.lists(_CELL, min_size=1 if ragged else width, max_size=4 if ragged else width)
+    header = draw(st.one_of(row, st.lists(st.text(alphabet="abcé_", min_size=1, max_size=3),
+                                          min_size=width, max_size=width, unique=True)))
+    lines = [header, *draw(st.lists(row, max_size=5))]
+    return "\n".join(",".join(cells) for cells in lines) + draw(st.sampled_from(["\n", "\r\n", ""]))
+
+
+@settings(max_examples=500, deadline=None)
+@given(_small_files())
+def test_a_small_file_split_without_pandas_reads_as_pandas_reads_it(text):
+    plain = _trials._plain_csv(text)
+    if plain is None:
+        return  # pandas reads it (quotes, carriage returns, ragged rows…)
+    event("split")
+    parsed = _trials._parsed_csv(text, is_path=False, name="x")
+    assert list(plain) == list(parsed)
+    assert {c: v.tolist() for c, v in plain.items()} == {c: v.tolist() for c, v in parsed.items()}
+
+
+def test_a_station_file_takes_the_split_path_and_a_quoted_one_does_not():
+    assert _trials._plain_csv(csv_text(GOOD)) is not None
+    assert _trials._plain_csv(csv_text(GOOD, header="task, policy,trial, stage,score,intervention"))
+    assert _trials._plain_csv(csv_text([*GOOD[:1], 'peg_insertion,ACT,1,2,2,false,"a, b"'],
+                                       header=f"{csv_text([])[:-1]},notes")) is None
+    assert _trials._plain_csv("\ufeff" + csv_text(GOOD)) is None  # pandas drops the BOM
+    assert _trials._plain_csv(csv_text([GOOD[0] + ","])) is None  # ragged
+
+
+_BOTH_PATHS = [
+    csv_text(GOOD),
+    csv_text([*GOOD[:3], "peg_insertion,ACT,2,2,1.5,false"]),
+    csv_text([*GOOD[:3], "peg_insertion,ACT, 2 ,2,+1,false"]),
+    csv_text([*GOOD[:3], "peg_insertion,ACT,2,2,abc,maybe", "peg_insert,ACT,2,2,2,false"]),
+    csv_text([*GOOD[:3], "peg_insertion,ACT,2,3,2,false", "peg_insertion,ACT,0,2,99999999999999999999,no"]),
+    csv_text(GOOD[:3]),
+    csv_text([*GOOD, "peg_insertion,ACT,2,2,1,false"]),
+    csv_text([f"{row},ana,'=1+1 didn't" for row in GOOD], header=f"{csv_text([])[:-1]},grader,notes"),
+    csv_text([f"{row},a\x01na," for row in GOOD], header=f"{csv_text([])[:-1]},grader,notes"),
+    csv_text([f"{row},{n}" for row, n in zip(GOOD, (2, 2, 5, 5), strict=True)],
+             header=f"{csv_text([])[:-1]},count"),
+    csv_text([f"{row},{n}" for row, n in zip(GOOD, (2, 3, 5, 5), strict=True)],
+             header=f"{csv_text([])[:-1]},count"),
+    csv_text([f"{row},{g}" for row in GOOD for g in (1, 2)], header=f"{csv_text([])[:-1]},grade"),
+    csv_text([]),
+]
+
+
+@pytest.mark.parametrize("text", _BOTH_PATHS)
+def test_a_file_gives_the_same_trials_or_problems_split_or_parsed(text, monkeypatch):
+    bench = load_benchmark("vitacformer")
+    if "grade" not in text.partition("\n")[0]:
+        assert _trials._plain_csv(text) is not None  # else this case tests one path twice
+    results = []
+    for limit in (_trials._PLAIN_MAX, -1):  # -1: every file goes to pandas
+        monkeypatch.setattr(_trials, "_PLAIN_MAX", limit)
+        try:
+            trials = read_trials_csv(text, bench, source="f.csv")
+            results.append(("ok", trials.to_frame(), trials.grades_frame(), trials.data_hash))
+        except TrialDataError as err:
+            results.append(("error", [(p.line, p.field, p.message) for p in err.problems],
+                            err.total))
+    split, parsed = results
+    assert split[0] == parsed[0]
+    if split[0] == "ok":
+        pd.testing.assert_frame_equal(split[1], parsed[1])
+        assert split[3] == parsed[3]
+        assert (split[2] is None) == (parsed[2] is None)
+    else:
+        assert split[1:] == parsed[1:]
+
+
+def test_rows_handed_over_as_numbers_must_be_whole_scores(seed_benchmark):
+    frame = pd.DataFrame({"task": ["peg_insertion"] * 2, "policy": ["ACT"] * 2, "trial": [1, 1],
+                          "stage": [1, 2], "score": [3.0, 2.5], "intervention": [False, False]})
+    with pytest.raises(TrialDataError) as err:
+        TrialSet.from_frame(frame, seed_benchmark, source="rows", line_offset=0)
+    assert [(p.line, p.field, p.message) for p in err.value.problems] == [
+        (1, "score", "2.5 is not an integer score 0–3")]
+    frame["score"] = [True, False]  # a JSON true is not a score of 1
+    with pytest.raises(TrialDataError, match="True is not an integer score"):
+        TrialSet.from_frame(frame, seed_benchmark, source="rows", line_offset=0)
+    frame["score"] = [3.0, 2.0]
+    assert TrialSet.from_frame(frame, seed_benchmark).block("peg_insertion").raw.tolist() == [[3, 2]]
+
+
+def test_columns_are_the_frame_and_cannot_be_changed_in_place(paper_trials):
+    columns = paper_trials.columns
+    frame = paper_trials.to_frame()
+    assert list(columns) == list(frame.columns)
+    assert all(columns[c].tolist() == frame[c].tolist() for c in ("task", "trial", "score"))
+    with pytest.raises(ValueError, match="read-only"):
+        columns["score"][0] = 0
