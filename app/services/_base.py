@@ -10,8 +10,9 @@ from collections.abc import Callable, Sequence
 from datetime import datetime
 from typing import Any, TypeVar
 
-from sqlalchemy import func, update
+from sqlalchemy import bindparam, func, update
 from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm.attributes import set_committed_value
 from sqlmodel import Session, SQLModel, select
 
 from app.errors import Conflict, PreconditionRequired, StaleVersion
@@ -80,16 +81,39 @@ def lock_benchmark(session: Session, benchmark_id: int, *,
     over several tasks; each task's version keys that task's leaderboard. ``task_ids`` are
     the tasks the write touches; None means all of them (a policy changed, say).
     """
-    session.execute(
-        update(Benchmark)
-        .where(Benchmark.id == benchmark_id)
-        .values(data_version=Benchmark.data_version + 1)
-    )
-    touched = update(Task).values(data_version=Task.data_version + 1)
+    version = session.execute(_BUMP_BENCHMARK, {"bench": benchmark_id}).scalar_one_or_none()
+    if version is not None:
+        _sync_versions(session, Benchmark, [(benchmark_id, version)])
     if task_ids is None:
-        session.execute(touched.where(Task.benchmark_id == benchmark_id))
+        rows = session.execute(_BUMP_BENCHMARK_TASKS, {"bench": benchmark_id}).all()
     elif task_ids:
-        session.execute(touched.where(Task.id.in_(list(task_ids))))
+        rows = session.execute(_BUMP_TASKS, {"ids": list(task_ids)}).all()
+    else:
+        return
+    _sync_versions(session, Task, rows)
+
+
+# Core statements, built once: the ORM's bulk update cost more than the write itself, and
+# RETURNING gives the new versions exactly (another writer may have bumped them first).
+_BENCHMARKS, _TASKS = Benchmark.__table__, Task.__table__
+_BUMP_BENCHMARK = (update(_BENCHMARKS).where(_BENCHMARKS.c.id == bindparam("bench"))
+                   .values(data_version=_BENCHMARKS.c.data_version + 1)
+                   .returning(_BENCHMARKS.c.data_version))
+_BUMP_TASKS = (update(_TASKS).where(_TASKS.c.id.in_(bindparam("ids", expanding=True)))
+               .values(data_version=_TASKS.c.data_version + 1)
+               .returning(_TASKS.c.id, _TASKS.c.data_version))
+_BUMP_BENCHMARK_TASKS = (update(_TASKS).where(_TASKS.c.benchmark_id == bindparam("bench"))
+                         .values(data_version=_TASKS.c.data_version + 1)
+                         .returning(_TASKS.c.id, _TASKS.c.data_version))
+
+
+def _sync_versions(session: Session, model: type, rows: Sequence) -> None:
+    """Rows of this session's identity map get the data versions the database now holds (as
+    loaded, not as a change to write back)."""
+    for row_id, version in rows:
+        obj = session.identity_map.get(session.identity_key(model, row_id))
+        if obj is not None:
+            set_committed_value(obj, "data_version", version)
 
 
 def check_version(obj: Any, expected: int | None, *, what: str) -> None:

@@ -6,6 +6,10 @@ from __future__ import annotations
 import uuid
 
 from sqlalchemy import event, text
+from sqlmodel import Session, select
+
+from app.models import Benchmark, Task
+from app.services._base import lock_benchmark
 
 API = "/api/v1"
 
@@ -67,6 +71,26 @@ def test_a_trial_post_reads_what_it_needs_in_few_statements(app, client, grader,
     assert trial["index"] == 2
     assert len(sent) <= 11, "\n".join(sent)
     assert sum(s.lstrip().upper().startswith("SELECT") for s in sent) <= 6, "\n".join(sent)
+
+def test_a_write_leaves_the_versions_in_its_session_as_the_database_has_them(app, campaign):
+    """``lock_benchmark`` bumps versions with a Core UPDATE … RETURNING; a row this session
+    already holds must show the new version, or a later flush would write an old one back."""
+    with Session(app.state.engine, expire_on_commit=False) as session:
+        bench = session.exec(select(Benchmark)).first()
+        tasks = session.exec(select(Task).where(Task.benchmark_id == bench.id)).all()
+        before = bench.data_version, {t.id: t.data_version for t in tasks}
+        lock_benchmark(session, bench.id, task_ids=[tasks[0].id])
+        assert bench.data_version == before[0] + 1
+        assert tasks[0].data_version == before[1][tasks[0].id] + 1
+        assert tasks[1].data_version == before[1][tasks[1].id]
+        lock_benchmark(session, bench.id, task_ids=None)
+        assert {t.id: t.data_version for t in tasks} == {
+            i: v + 1 + (i == tasks[0].id) for i, v in before[1].items()}
+        session.commit()
+    with Session(app.state.engine) as session:
+        assert session.get(Benchmark, bench.id).data_version == before[0] + 2
+        assert session.get(Task, tasks[0].id).data_version == before[1][tasks[0].id] + 2
+
 
 def test_stale_edit_is_409_not_a_silent_overwrite(client, grader, campaign):
     trial = post_trial(client, grader, campaign["id"], 2, 2)
