@@ -66,7 +66,7 @@ def create_trial(session: Session, *, data: TrialCreate, actor: User | None
                                rationale=s.rationale) for i, s in enumerate(data.scores, 1)]
     lock_benchmark(session, facts.ctx.task.benchmark_id, task_ids=[facts.ctx.task.id])
     # Under the lock: a concurrent retry with the same UUID has committed or not started.
-    facts = _write_facts(session, data.campaign_id, uuid)
+    facts = _facts_under_lock(session, facts, data.campaign_id, uuid)
     if facts.existing is not None:
         session.rollback()  # nothing to write: release the lock, keep the data version
         return get_trial(session, trial_id=facts.existing, viewer=actor), False
@@ -372,16 +372,25 @@ def _pairs_of(scores) -> list[tuple[int, bool]]:
 _BY_UUID = select(Trial.id).where(Trial.client_uuid == bindparam("uuid"))
 # What a new trial needs, in one statement: its campaign, task, policy and stage count, the
 # trial already stored under its client UUID (a retry), and the campaign's last index.
+_STAGE_COUNT = (select(func.count(Stage.id)).where(Stage.task_id == Task.id,
+                                                   Stage.deleted_at.is_(None))
+                .correlate(Task).scalar_subquery())
+_LAST_INDEX = (select(func.max(Trial.index)).where(Trial.campaign_id == Campaign.id)
+               .correlate(Campaign).scalar_subquery())
 _WRITE_FACTS = (
-    select(Campaign, Task, Policy,
-           select(func.count(Stage.id)).where(Stage.task_id == Task.id, Stage.deleted_at.is_(None))
-           .correlate(Task).scalar_subquery(),
-           _BY_UUID.scalar_subquery(),
-           select(func.max(Trial.index)).where(Trial.campaign_id == Campaign.id)
-           .correlate(Campaign).scalar_subquery())
+    select(Campaign, Task, Policy, _STAGE_COUNT, _BY_UUID.scalar_subquery(), _LAST_INDEX)
     .join(Task, Task.id == Campaign.task_id).join(Policy, Policy.id == Campaign.policy_id)
     .where(Campaign.id == bindparam("campaign_id"), Campaign.deleted_at.is_(None))
     .execution_options(populate_existing=True))
+
+# Under the lock, what may have changed since that read: the rows' versions (every edit of a
+# campaign, task or policy bumps its version), the stage count, a retry and the last index.
+# Six columns instead of the three rows again: each column a result carries costs the driver.
+_LOCKED_FACTS = (
+    select(Campaign.version, Task.version, Policy.version, _STAGE_COUNT,
+           _BY_UUID.scalar_subquery(), _LAST_INDEX)
+    .join(Task, Task.id == Campaign.task_id).join(Policy, Policy.id == Campaign.policy_id)
+    .where(Campaign.id == bindparam("campaign_id"), Campaign.deleted_at.is_(None)))
 
 
 @dataclass(frozen=True)
@@ -434,6 +443,18 @@ def _write_facts(session: Session, campaign_id: int, uuid: str | None) -> _Write
             return _WriteFacts(None, 0, existing, 0)
         raise NotFound(f"no campaign with id {campaign_id}")
     return _WriteFacts(_Context(row[0], row[1], row[2]), int(row[3]), row[4], int(row[5] or 0))
+
+
+def _facts_under_lock(session: Session, before: _WriteFacts, campaign_id: int,
+                      uuid: str | None) -> _WriteFacts:
+    """The write facts again, under the write lock: the rows read before it are kept when
+    their versions show that nothing changed them meanwhile, else everything is read again."""
+    row = session.execute(_LOCKED_FACTS, {"campaign_id": campaign_id, "uuid": uuid}).first()
+    ctx = before.ctx
+    if row is None or ctx is None or tuple(row[:3]) != (
+            ctx.campaign.version, ctx.task.version, ctx.policy.version):
+        return _write_facts(session, campaign_id, uuid)
+    return _WriteFacts(ctx, int(row[3]), row[4], int(row[5] or 0))
 
 
 def _ensure_open(session: Session, campaign: Campaign) -> None:

@@ -9,6 +9,7 @@ from sqlalchemy import event, text
 from sqlmodel import Session, select
 
 from app.models import Benchmark, Task
+from app.services import trials as trials_service
 from app.services._base import lock_benchmark
 
 API = "/api/v1"
@@ -90,6 +91,27 @@ def test_a_write_leaves_the_versions_in_its_session_as_the_database_has_them(app
     with Session(app.state.engine) as session:
         assert session.get(Benchmark, bench.id).data_version == before[0] + 2
         assert session.get(Task, tasks[0].id).data_version == before[1][tasks[0].id] + 2
+
+
+def test_a_campaign_frozen_while_a_trial_waits_for_the_lock_takes_no_trial(
+        app, client, grader, researcher, campaign, monkeypatch):
+    """A trial POST checks its campaign, then takes the write lock and checks again: a freeze
+    committed in between (the version changed) is seen under the lock."""
+    taken = trials_service.lock_benchmark
+
+    def freeze_first(session, *args, **kwargs):  # noqa: ANN001
+        frozen = client.patch(f"{API}/campaigns/{campaign['id']}", headers=researcher,
+                              json={"version": 1, "status": "frozen", "reason": "done"})
+        assert frozen.status_code == 200, frozen.text
+        taken(session, *args, **kwargs)
+
+    monkeypatch.setattr(trials_service, "lock_benchmark", freeze_first)
+    r = client.post(f"{API}/trials", headers=grader,
+                    json={"campaign_id": campaign["id"], "scores": scores(3, 3)})
+    assert r.status_code == 409 and r.json()["error"]["code"] == "campaign_frozen", r.text
+    monkeypatch.undo()
+    listed = client.get(f"{API}/trials", headers=grader, params={"campaign_id": campaign["id"]})
+    assert listed.json()["total"] == 0
 
 
 def test_stale_edit_is_409_not_a_silent_overwrite(client, grader, campaign):
