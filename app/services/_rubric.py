@@ -122,9 +122,14 @@ def rubric_key(session: Session, bench: Benchmark) -> tuple:
 
 def scoring_benchmark(
     session: Session, *, benchmark_id: int, cache: ResultCache | None = None,
+    loaded: Benchmark | None = None,
 ) -> tuple[scoring.Benchmark, int]:
-    """The benchmark as the scoring library sees it, and the data version it reflects."""
-    bench = session.get(Benchmark, benchmark_id, populate_existing=True)
+    """The benchmark as the scoring library sees it, and the data version it reflects.
+
+    ``loaded``: the benchmark's row, read by the caller in this transaction just before (not
+    read again; the data version returned is then the one it was read with)."""
+    bench = loaded if loaded is not None and loaded.id == benchmark_id else session.get(
+        Benchmark, benchmark_id, populate_existing=True)
     if bench is None or bench.deleted_at is not None:
         raise NotFound(f"no benchmark with id {benchmark_id}")
     key = ("rubric", *rubric_key(session, bench))

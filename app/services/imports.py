@@ -46,10 +46,19 @@ from app.services.benchmarks import default_benchmark
 from app.services.results import trial_frame
 
 # Statements every import runs, built once (building one costs more than running it).
-_NEWEST_OPEN = (select(Campaign.id, Campaign.grades_per_trial).where(
-    Campaign.task_id == bindparam("task_id"), Campaign.policy_id == bindparam("policy_id"),
+_IN_RANGE = (select(func.count()).select_from(Trial).where(
+    Trial.campaign_id == Campaign.id, Trial.index.between(bindparam("first"), bindparam("last")))
+    .correlate(Campaign).scalar_subquery())
+# A pair's newest open campaign, and how many of its trials lie in the rows' number range.
+_NEWEST_OPEN = (select(Campaign.id, Campaign.grades_per_trial, _IN_RANGE)
+                .join(Policy, Policy.id == Campaign.policy_id).where(
+    Campaign.task_id == bindparam("task_id"), Policy.name == bindparam("policy"),
+    Policy.benchmark_id == bindparam("benchmark_id"), Policy.deleted_at.is_(None),
     Campaign.status == "open", Campaign.deleted_at.is_(None))
     .order_by(Campaign.id.desc()).limit(1))
+_POLICY_ID = select(Policy.id).where(Policy.benchmark_id == bindparam("benchmark_id"),
+                                     Policy.name == bindparam("policy"),
+                                     Policy.deleted_at.is_(None))
 _INDEXES_BETWEEN = select(Trial.index).where(
     Trial.campaign_id == bindparam("campaign_id"),
     Trial.index.between(bindparam("first"), bindparam("last")))
@@ -90,7 +99,7 @@ def import_trials(
     bench = _target_benchmark(session, csv_text, rows, benchmark)
     if (earlier := _replayed(session, bench, digest)) is not None:
         return earlier
-    rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache)
+    rubric, _ = scoring_benchmark(session, benchmark_id=bench.id, cache=cache, loaded=bench)
     trials = _validate(csv_text, rows, rubric, source)
     columns = trials.columns
     columns["grader"] = _graded_by(columns["grader"], actor)
@@ -124,14 +133,14 @@ def import_trials(
     if (earlier := _replayed(session, bench, digest)) is not None:
         session.rollback()  # nothing to write: release the lock, keep the data version
         return earlier
-    policy_ids = _ensure_policies(session, bench.id, new_policies)
+    created = _ensure_policies(session, bench.id, new_policies)
     batch = ImportBatch(benchmark_id=bench.id, source=source[:200], sha256=digest,
                         n_trials=len(trials), n_scores=len(columns["task"]),
                         created_by_id=actor.id if actor else None,
                         actor=actor.username if actor else "cli")
     session.add(batch)
     session.flush()
-    targets = _target_campaigns(session, groups, task_ids, policy_ids, actor)
+    targets = _target_campaigns(session, groups, bench.id, task_ids, created, actor)
     n_trials, n_scores = _insert(session, rows, targets, batch)
     if graded is not None:
         _insert_grades(session, graded, targets, batch, actor)
@@ -297,17 +306,19 @@ def _validate(csv_text: str | None, rows: list[dict] | None, rubric: scoring.Ben
 
 
 def _ensure_policies(session: Session, benchmark_id: int, new: list[str]) -> dict[str, int]:
+    """Create the policies the rows name that the benchmark does not have; their ids."""
+    if not new:
+        return {}
     deleted = set(session.execute(select(Policy.name).where(
         Policy.benchmark_id == benchmark_id, Policy.name.in_(new),
-        Policy.deleted_at.is_not(None))).scalars()) if new else set()
+        Policy.deleted_at.is_not(None))).scalars())
     if deleted:
         raise Conflict(f"polic(ies) {', '.join(sorted(deleted))} were deleted; their names "
                        "cannot be reused", code="deleted_policy")
-    for name in new:
-        session.add(Policy(benchmark_id=benchmark_id, name=name))
+    rows = [Policy(benchmark_id=benchmark_id, name=name) for name in new]
+    session.add_all(rows)
     session.flush()
-    return dict(session.execute(select(Policy.name, Policy.id).where(
-        Policy.benchmark_id == benchmark_id, Policy.deleted_at.is_(None))).all())
+    return {row.name: row.id for row in rows}
 
 
 @dataclass
@@ -330,18 +341,23 @@ def _groups(columns: dict[str, np.ndarray],
             for a, z in zip(starts, starts[1:] + [len(pairs)], strict=True)}
 
 
-def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group],
-                      task_ids: dict[str, int], policy_ids: dict[str, int],
+def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group], benchmark_id: int,
+                      task_ids: dict[str, int], created: dict[str, int],
                       actor: User | None) -> dict[tuple, int]:
     """The campaign of every (task, policy): its newest open one, or a new one (asking for as
-    many grades per trial as the rows carry)."""
+    many grades per trial as the rows carry). ``created``: the policies this import made."""
     out: dict[tuple[str, str], int] = {}
     now = utcnow()
     problems = []
     for (task, policy), group in groups.items():
-        tid, pid = task_ids[task], policy_ids[policy]
-        newest = session.execute(_NEWEST_OPEN, {"task_id": tid, "policy_id": pid}).first()
+        tid, wanted = task_ids[task], group.trials
+        first, last = int(wanted[0]), int(wanted[-1])
+        newest = session.execute(_NEWEST_OPEN, {
+            "task_id": tid, "policy": policy, "benchmark_id": benchmark_id, "first": first,
+            "last": last}).first()
         if newest is None:
+            pid = created.get(policy) or session.execute(_POLICY_ID, {
+                "benchmark_id": benchmark_id, "policy": policy}).scalar_one()
             camp = Campaign(name=f"{policy} on {task} (import {now:%Y-%m-%d})", task_id=tid,
                             policy_id=pid, planned_trials=len(group.trials),
                             grades_per_trial=group.most_grades,
@@ -350,19 +366,18 @@ def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group],
             session.flush()
             cid = camp.id
         else:
-            cid, k = newest
+            cid, k, in_range = newest
             if group.most_grades > k:
                 raise InvalidData(
                     f"campaign {cid} ('{policy}' on '{task}') asks for {k} grade(s) per trial; "
                     f"these rows carry {group.most_grades}: a researcher can raise its "
                     "grades_per_trial first", code="too_many_grades")
-            wanted = group.trials
-            # A range, not an IN list: a group can hold more trials than SQL has parameters.
-            stored = np.fromiter(session.execute(_INDEXES_BETWEEN, {
-                "campaign_id": cid, "first": int(wanted[0]), "last": int(wanted[-1])}).scalars(),
-                dtype=np.int64)
-            problems += [{"task": task, "policy": policy, "trial": int(t), "campaign_id": cid}
-                         for t in np.intersect1d(wanted, stored)]
+            if in_range:  # some stored trial numbers lie in the range: which of these exactly?
+                # A range, not an IN list: a group can hold more trials than SQL has parameters.
+                stored = np.fromiter(session.execute(_INDEXES_BETWEEN, {
+                    "campaign_id": cid, "first": first, "last": last}).scalars(), dtype=np.int64)
+                problems += [{"task": task, "policy": policy, "trial": int(t), "campaign_id": cid}
+                             for t in np.intersect1d(wanted, stored)]
         out[(task, policy)] = cid
     if problems:
         p = problems[0]

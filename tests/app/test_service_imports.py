@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 
 import pandas as pd
-from sqlalchemy import text
+from sqlalchemy import event, text
 
 API = "/api/v1"
 CSV = {"Content-Type": "text/csv"}
@@ -109,6 +109,47 @@ def test_new_trials_append_to_the_open_campaign(client, grader, rubric, db):
                         content=one.format(n=n))
         assert r.status_code == 201
     assert count(db, "campaign") == 1 and count(db, "trial") == 2
+
+
+def test_trial_numbers_between_stored_ones_are_free_and_stored_ones_are_not(client, grader,
+                                                                             rubric, db):
+    def body(*numbers: int) -> str:
+        return "task,policy,trial,stage,score,intervention\n" + "".join(
+            f"peg_insertion,DP,{n},1,3,false\npeg_insertion,DP,{n},2,1,false\n" for n in numbers)
+
+    def post(*numbers: int):
+        return client.post(f"{API}/imports/trials", headers={**grader, **CSV},
+                           content=body(*numbers))
+
+    assert post(1, 3).status_code == 201
+    assert post(2, 4).status_code == 201  # 2 lies between 1 and 3, and is free
+    taken = post(5, 3)
+    assert taken.status_code == 409, taken.text
+    assert [p["trial"] for p in taken.json()["error"]["details"]["problems"]] == [3]
+    assert count(db, "trial") == 4 and count(db, "campaign") == 1
+
+
+def test_a_one_trial_import_sends_few_statements(app, client, grader, rubric):
+    """A station's import: who is asking, the benchmark and the retry check, the rubric key,
+    the tasks, blind campaigns, the version bump, the retry check under the lock, the batch,
+    the target campaign with its overlap count, the outcome count and the tally (the rows
+    themselves go to the driver in bulk, not counted here)."""
+    one = ("task,policy,trial,stage,score,intervention\npeg_insertion,DP,{n},1,3,false\n"
+           "peg_insertion,DP,{n},2,1,false\n")
+    assert client.post(f"{API}/imports/trials", headers={**grader, **CSV},
+                       content=one.format(n=1)).status_code == 201
+    sent: list[str] = []
+
+    def note(_conn, _cursor, statement, *_):  # noqa: ANN001
+        sent.append(statement)
+
+    event.listen(app.state.engine, "before_cursor_execute", note)
+    try:
+        r = client.post(f"{API}/imports/trials", headers={**grader, **CSV}, content=one.format(n=2))
+    finally:
+        event.remove(app.state.engine, "before_cursor_execute", note)
+    assert r.status_code == 201, r.text
+    assert len(sent) <= 14, "\n".join(sent)
 
 
 def test_export_with_no_trials_is_just_the_header(client, grader, rubric):
