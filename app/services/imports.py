@@ -62,7 +62,10 @@ _POLICY_ID = select(Policy.id).where(Policy.benchmark_id == bindparam("benchmark
 _INDEXES_BETWEEN = select(Trial.index).where(
     Trial.campaign_id == bindparam("campaign_id"),
     Trial.index.between(bindparam("first"), bindparam("last")))
-_EARLIER_IMPORT = (select(ImportBatch).where(
+# The newest import of the same rows, and how many of its trials are still stored.
+_EARLIER_IMPORT = (select(ImportBatch, select(func.count()).select_from(Trial).where(
+    Trial.import_id == ImportBatch.id, Trial.deleted_at.is_(None))
+    .correlate(ImportBatch).scalar_subquery()).where(
     ImportBatch.benchmark_id == bindparam("benchmark_id"),
     ImportBatch.sha256 == bindparam("sha256")).order_by(ImportBatch.id.desc()).limit(1))
 _LIVE_TASKS = select(Task).where(Task.benchmark_id == bindparam("benchmark_id"),
@@ -215,16 +218,14 @@ def trials_csv(
 
 def _replayed(session: Session, bench: Benchmark, digest: str) -> ImportReport | None:
     """The report of an earlier import of exactly these rows whose trials are all still stored."""
-    batch = session.execute(_EARLIER_IMPORT, {"benchmark_id": bench.id, "sha256": digest}
-                            ).scalar_one_or_none()
-    if batch is None or batch.n_trials == 0:
+    row = session.execute(_EARLIER_IMPORT, {"benchmark_id": bench.id, "sha256": digest}).first()
+    if row is None:
+        return None
+    batch, live = row
+    if batch.n_trials == 0 or live != batch.n_trials:
         return None
     campaigns = sorted(session.execute(select(Trial.campaign_id).where(
         Trial.import_id == batch.id, Trial.deleted_at.is_(None)).distinct()).scalars())
-    live = session.execute(select(func.count()).select_from(Trial).where(
-        Trial.import_id == batch.id, Trial.deleted_at.is_(None))).scalar_one()
-    if live != batch.n_trials:
-        return None
     return ImportReport(import_id=batch.id, benchmark=bench.name, trials=batch.n_trials,
                         stage_scores=batch.n_scores, campaigns=campaigns, replayed=True)
 
