@@ -23,7 +23,7 @@ from app.auth import SessionSigner
 from app.db import create_db_engine
 from app.errors import AppError, error_payload, to_app_error
 from app.identity import AuthenticateFirst
-from app.middleware import BodySizeLimit, SecurityHeaders, WriteQueue
+from app.middleware import BodySizeLimit, RefuseNul, SecurityHeaders, WriteQueue
 from app.pages import pages_router
 from app.resources import templates_dir
 from app.services._cache import ResultCache
@@ -62,10 +62,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     streamed = {"/api/v1/checkpoints/files": settings.max_checkpoint_bytes,
                 # the page's form: the file plus a little form overhead
                 "/checkpoints/upload": settings.max_checkpoint_bytes + 2**20}
-    # Outermost last: body limit, then who is asking, then the queue of writers.
+    # Outermost last: no NUL in the URL, the body limit, who is asking, the queue of writers.
     app.add_middleware(WriteQueue, slots=settings.concurrent_writes, exempt=tuple(streamed))
     app.add_middleware(AuthenticateFirst)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes, streamed=streamed)
+    app.add_middleware(RefuseNul)
     app.add_middleware(SecurityHeaders)
     app.include_router(api_router, prefix="/api/v1")
     app.include_router(pages_router)

@@ -1,12 +1,14 @@
-"""ASGI middleware: the queue of writing requests, and the request body size limit."""
+"""ASGI middleware: the queue of writing requests, the request body size limit, and URLs
+with NUL characters refused."""
 
 from __future__ import annotations
 
 import json
+from urllib.parse import unquote_to_bytes
 
 import anyio
 
-from app.errors import PayloadTooLarge, error_payload
+from app.errors import InvalidData, PayloadTooLarge, error_payload
 
 UNSAFE = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
@@ -40,6 +42,25 @@ class SecurityHeaders:
             await send(message)
 
         await self.app(scope, receive, with_headers)
+
+
+class RefuseNul:
+    """A URL holding a NUL character (``%00``) is answered 422 before routing, whatever the
+    parameter: no slug, name or filter holds one, and PostgreSQL cannot even compare text
+    with one (a query looking such a name up failed: a 500)."""
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] == "http" and ("\x00" in scope.get("path", "") or (
+                b"%00" in scope.get("query_string", b"")
+                and b"\x00" in unquote_to_bytes(scope["query_string"]))):
+            error = InvalidData("URLs must not contain control characters such as NUL (%00); "
+                                "remove it", code="invalid_url")
+            await send_json(send, 422, error_payload(error))
+            return
+        await self.app(scope, receive, send)
 
 
 class WriteQueue:

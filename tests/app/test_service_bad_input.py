@@ -206,3 +206,16 @@ def test_import_naming_odd_tasks_with_two_benchmarks(client, grader, admin, rubr
     rows = [{"task": "t\x00", "policy": "ACT", "trial": 1, "stage": 1, "score": 3}]
     r = client.post(f"{API}/imports/trials", headers=grader, json=rows)
     message(r, 422, "several benchmarks")
+
+
+@pytest.mark.parametrize("url", [
+    f"{API}/tables/ablation?tasks=peg_insertion,a%00b",
+    f"{API}/tables/success?policies=ACT%00",
+    f"{API}/tasks/peg%00insertion/leaderboard",
+])
+def test_a_url_with_a_nul_character_is_refused_not_a_server_error(client, grader, paper, url):
+    # PostgreSQL cannot compare text with a NUL: looking the name up used to fail with a 500.
+    err = message(client.get(url, headers=grader), 422, "NUL")
+    assert err["code"] == "invalid_url"
+    ok = client.get(url.replace("%00", ""), headers=grader)
+    assert ok.status_code < 500, ok.text
