@@ -42,6 +42,12 @@ def add(session: Session, changes: dict[tuple[int, str], int]) -> None:
 _ADD_COUNT = text(
     "INSERT INTO outcome_count (campaign_id, outcome, n) VALUES (:c, :o, :d) "
     "ON CONFLICT (campaign_id, outcome) DO UPDATE SET n = outcome_count.n + excluded.n")
+# The same upsert for many rows on PostgreSQL: three arrays in one statement, not a round
+# trip per row (an import of 100k trials holds about 35k distinct outcomes).
+_ADD_COUNTS_PG = text(
+    "INSERT INTO outcome_count (campaign_id, outcome, n) "
+    "SELECT * FROM unnest(CAST(:c AS integer[]), CAST(:o AS varchar[]), CAST(:d AS integer[])) "
+    "ON CONFLICT (campaign_id, outcome) DO UPDATE SET n = outcome_count.n + excluded.n")
 _DROP_EMPTY_COUNT = text(
     "DELETE FROM outcome_count WHERE campaign_id = :c AND outcome = :o AND n <= 0")
 
@@ -50,8 +56,12 @@ def _add_counts(session: Session, changes: dict[tuple[int, str], int]) -> None:
     """The outcome counts part of :func:`add` (the tallies untouched)."""
     if not changes:
         return
-    rows = [{"c": c, "o": o, "d": d} for (c, o), d in changes.items()]
-    session.execute(_ADD_COUNT, rows)
+    if len(changes) > 1 and session.get_bind().dialect.name == "postgresql":
+        keys = list(changes)
+        session.execute(_ADD_COUNTS_PG, {"c": [c for c, _ in keys], "o": [o for _, o in keys],
+                                         "d": list(changes.values())})
+    else:
+        session.execute(_ADD_COUNT, [{"c": c, "o": o, "d": d} for (c, o), d in changes.items()])
     taken = [{"c": c, "o": o} for (c, o), d in changes.items() if d < 0]
     if taken:  # only the outcomes that lost trials can reach 0: one key lookup each
         session.execute(_DROP_EMPTY_COUNT, taken)
