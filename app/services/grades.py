@@ -217,13 +217,13 @@ def campaigns_not_yet_graded_by(session: Session, *, viewer: User | None) -> set
 
 def grading_counts(session: Session, *, benchmark_id: int,
                    task_ids: Any = None) -> dict[str, scoring.GradingCounts]:
-    """Per task slug: live trials with two or more grades, and adjudicated ones.
+    """Per task slug: live trials with two or more grades, and adjudicated ones (a task with
+    neither is left out: it counts zero of both).
 
     Read from the grades and adjudications first, then only their trials, so the cost follows
     the double-graded trials whatever the planner thinks of the trial table: it is on every
     table's path.
     """
-    slugs = session.exec(select(Task.slug).where(Task.benchmark_id == benchmark_id)).all()
     doubled_ids = set(session.exec(select(TrialGrade.trial_id).where(TrialGrade.number == 2)))
     judged_ids = list(session.exec(select(Adjudication.trial_id)))
     task_of: dict[int, str] = {}
@@ -244,7 +244,7 @@ def grading_counts(session: Session, *, benchmark_id: int,
     for tid in judged_ids:
         if tid in task_of:
             a[task_of[tid]] = a.get(task_of[tid], 0) + 1
-    return {s: scoring.GradingCounts(d.get(s, 0), a.get(s, 0)) for s in slugs}
+    return {s: scoring.GradingCounts(d.get(s, 0), a.get(s, 0)) for s in sorted({*d, *a})}
 
 
 def agreement(session: Session, *, viewer: User | None, campaign_id: int | None = None,

@@ -98,7 +98,7 @@ def trial_frame(session: Session, *, benchmark_id: int, task_ids: Sequence[int] 
 
 
 _TALLIES_SQL = """
-SELECT c.id, c.task_id, c.policy_id, ct.fingerprint, ct.tally
+SELECT c.id, c.task_id, c.policy_id, ct.fingerprint, ct.tally, t.slug, p.name
 FROM campaign c
 JOIN task t ON t.id = c.task_id
 JOIN policy p ON p.id = c.policy_id
@@ -129,16 +129,14 @@ def load_tallies(
         where += f" AND c.id IN ({_ints(campaign_ids)})"
     rows = session.connection().exec_driver_sql(
         _TALLIES_SQL.format(benchmark_id=int(benchmark_id), where=where)).all()
-    by_campaign = tallies.read(session, [(cid, tid, fp, body) for cid, tid, _, fp, body in rows])
-    tasks = dict(session.execute(select(Task.id, Task.slug)).all())
-    policies = dict(session.execute(select(Policy.id, Policy.name)).all())
+    by_campaign = tallies.read(session, [(cid, tid, fp, body) for cid, tid, _, fp, body, _, _
+                                         in rows])
     cells: dict[str, dict[str, scoring.CellTally]] = {}
-    for cid, tid, pid, _, _ in rows:
+    for cid, _, _, _, _, slug, name in rows:
         tally = by_campaign[cid]
         if tally.n == 0:
             continue
-        cell = cells.setdefault(tasks[tid], {})
-        name = policies[pid]
+        cell = cells.setdefault(slug, {})
         cell[name] = cell[name] + tally if name in cell else tally
     if not cells:
         return None, version, _version(session, benchmark_id) == version
@@ -189,23 +187,7 @@ def leaderboard_body(
     """
     row = get_task_row(session, slug=task)
     campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
-    version = _task_version(session, row.id)
-    key = ("leaderboard", row.id, version, criterion, seed)
-
-    def compute() -> tuple[dict[str, Any], bool]:
-        trials, _, _ = load_tallies(session, benchmark_id=row.benchmark_id, task_ids=[row.id],
-                                    cache=cache)
-        v = _task_version(session, row.id)
-        if trials is None or task not in trials.blocks:
-            body = {"task": task, "criterion": criterion, "rows": [],
-                    "meta": {"tasks": [task], "n_trials": 0}}
-        else:
-            table = scoring.leaderboard(trials, task=task, criterion=criterion, seed=seed)
-            body = {"task": task, "criterion": table.meta.get("criterion"), "rows": table.rows,
-                    "meta": table.meta}
-        return body, v == version
-
-    return _cached(cache, key, compute)
+    return _board(session, row, _task_version(session, row.id), criterion, seed, cache)[0]
 
 
 def leaderboard(
@@ -214,15 +196,38 @@ def leaderboard(
 ) -> Rendered:
     """:func:`leaderboard_body` as JSON bytes (rendered once per data version)."""
     row = get_task_row(session, slug=task)
+    campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
     version = _task_version(session, row.id)
 
     def render() -> tuple[Rendered, bool]:
-        body = leaderboard_body(session, task=task, criterion=criterion, seed=seed,
-                                cache=cache, viewer=viewer)
-        return Rendered(_json(body), MEDIA_TYPES["json"]), _task_version(session, row.id) == version
+        body, stable = _board(session, row, version, criterion, seed, cache)
+        return Rendered(_json(body), MEDIA_TYPES["json"]), stable
 
-    campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
     return _cached(cache, ("leaderboard-json", row.id, version, criterion, seed), render)
+
+
+def _board(session: Session, row: Task, version: int, criterion: str | None, seed: int,
+           cache: ResultCache | None) -> tuple[dict[str, Any], bool]:
+    """The leaderboard body of task ``row`` at data ``version``, and whether it is that
+    version's (the data did not change while it was computed; a cached one always is)."""
+    stable = True
+
+    def compute() -> tuple[dict[str, Any], bool]:
+        nonlocal stable
+        trials, _, _ = load_tallies(session, benchmark_id=row.benchmark_id, task_ids=[row.id],
+                                    cache=cache)
+        if trials is None or row.slug not in trials.blocks:
+            body = {"task": row.slug, "criterion": criterion, "rows": [],
+                    "meta": {"tasks": [row.slug], "n_trials": 0}}
+        else:
+            table = scoring.leaderboard(trials, task=row.slug, criterion=criterion, seed=seed)
+            body = {"task": row.slug, "criterion": table.meta.get("criterion"),
+                    "rows": table.rows, "meta": table.meta}
+        stable = _task_version(session, row.id) == version
+        return body, stable
+
+    body = _cached(cache, ("leaderboard", row.id, version, criterion, seed), compute)
+    return body, stable
 
 
 def _table_parts(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from sqlalchemy import event
 
 import scoring
 
@@ -75,6 +76,30 @@ def test_a_new_trial_changes_the_leaderboard(client, grader, researcher, paper):
     matrix = client.get(f"{API}/tables/success-matrix", headers=grader).json()
     cell = next(c for c in matrix["rows"] if c["task"] == "cap_twist" and c["policy"] == "ACT")
     assert cell["success"]["success"] == {**cell["success"]["success"], "k": 5, "n": 11}
+
+
+def test_the_first_leaderboard_after_a_write_reads_few_statements(app, client, grader,
+                                                                 researcher, paper):
+    """Who is asking, the task, the blind rule, its version; the rubric key, one row per
+    campaign with its tally, the grading counts, and the versions again (was it stable?)."""
+    camp = client.get(f"{API}/campaigns?task=cap_twist&limit=100", headers=researcher).json()
+    act = next(c for c in camp["items"] if c["policy"] == "ACT")
+    url = f"{API}/tasks/cap_twist/leaderboard"
+    before = client.get(url, headers=grader).json()
+    assert client.post(f"{API}/trials", headers=grader, json={
+        "campaign_id": act["id"], "scores": [{"score": 3}, {"score": 3}]}).status_code == 201
+    sent: list[str] = []
+
+    def note(_conn, _cursor, statement, *_):  # noqa: ANN001
+        sent.append(statement)
+
+    event.listen(app.state.engine, "before_cursor_execute", note)
+    try:
+        after = client.get(url, headers=grader).json()
+    finally:
+        event.remove(app.state.engine, "before_cursor_execute", note)
+    assert after != before  # not served from the cache: the write bumped the version
+    assert len(sent) <= 13, "\n".join(sent)
 
 
 def test_repeated_reads_come_from_the_cache(app, client, viewer, paper):
