@@ -156,7 +156,9 @@ def user_by_id(session: Session, *, user_id: int) -> User | None:
     return user
 
 
-_TOKEN_OWNER = (select(User, ApiToken).join(ApiToken, ApiToken.user_id == User.id)
+# The owner and the two columns of the token that decide (not the whole token row).
+_TOKEN_OWNER = (select(User, ApiToken.revoked_at, ApiToken.expires_at)
+                .join(ApiToken, ApiToken.user_id == User.id)
                 .where(ApiToken.token_hash == bindparam("token_hash")))
 
 
@@ -165,9 +167,8 @@ def user_for_token(session: Session, *, token: str) -> User | None:
     row = session.execute(_TOKEN_OWNER, {"token_hash": hash_token(token)}).first()
     if row is None:
         return None
-    user, tok = row
-    now = utcnow()
-    if tok.revoked_at is not None or (tok.expires_at is not None and tok.expires_at <= now):
+    user, revoked_at, expires_at = row
+    if revoked_at is not None or (expires_at is not None and expires_at <= utcnow()):
         return None
     if not user.is_active or user.deleted_at is not None:
         return None
