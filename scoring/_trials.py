@@ -266,7 +266,16 @@ def _parsed_csv(src: str | Path | io.IOBase, *, is_path: bool, name: str) -> dic
     finally:
         if not isinstance(handle, str) and isinstance(src, str | Path) and hasattr(handle, "close"):
             handle.close()
-    df.columns = [str(c).strip().lower() for c in df.columns]
+    raw = [str(c) for c in df.columns]
+    df.columns = [c.strip().lower() for c in raw]
+    # pandas renames a repeated name ("score", "score.1"); lower-casing can make new repeats
+    repeated = sorted({c for c in df.columns if list(df.columns).count(c) > 1} | {
+        m.group(1).strip().lower() for c in raw if (m := re.fullmatch(r"(.+)\.\d+", c))
+        and m.group(1).strip().lower() in df.columns})
+    if repeated:
+        raise TrialDataError([Problem(1, c, "this column appears more than once (names are "
+                                      "read without case and surrounding spaces)")
+                              for c in repeated], source=name)
     return _frame_columns(df)
 
 

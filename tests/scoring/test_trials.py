@@ -272,3 +272,14 @@ def test_columns_are_the_frame_and_cannot_be_changed_in_place(paper_trials):
     assert all(columns[c].tolist() == frame[c].tolist() for c in ("task", "trial", "score"))
     with pytest.raises(ValueError, match="read-only"):
         columns["score"][0] = 0
+
+
+@pytest.mark.parametrize("header", [
+    "task,policy,trial,stage,score,intervention,score",  # pandas renames the second score.1
+    "task,policy,trial,stage,score,intervention, Score ",  # the same name once lower-cased
+])
+def test_a_column_given_twice_is_refused_not_a_crash(seed_benchmark, header):
+    rows = [f"{row},2" for row in GOOD]
+    assert problems(csv_text(rows, header), seed_benchmark) == [
+        (1, "score", "this column appears more than once (names are read without case and "
+                     "surrounding spaces)")]
