@@ -230,8 +230,7 @@ _BOTH_PATHS = [
 @pytest.mark.parametrize("text", _BOTH_PATHS)
 def test_a_file_gives_the_same_trials_or_problems_split_or_parsed(text, monkeypatch):
     bench = load_benchmark("vitacformer")
-    if "grade" not in text.partition("\n")[0]:
-        assert _trials._plain_csv(text) is not None  # else this case tests one path twice
+    assert _trials._plain_csv(text) is not None  # else this case tests one path twice
     results = []
     for limit in (_trials._PLAIN_MAX, -1):  # -1: every file goes to pandas
         monkeypatch.setattr(_trials, "_PLAIN_MAX", limit)
@@ -263,6 +262,17 @@ def test_rows_handed_over_as_numbers_must_be_whole_scores(seed_benchmark):
         TrialSet.from_frame(frame, seed_benchmark, source="rows", line_offset=0)
     frame["score"] = [3.0, 2.0]
     assert TrialSet.from_frame(frame, seed_benchmark).block("peg_insertion").raw.tolist() == [[3, 2]]
+
+
+def test_nullable_columns_with_missing_values_are_bad_rows_not_a_crash(seed_benchmark):
+    frame = pd.DataFrame({"task": ["peg_insertion"] * 2, "policy": ["ACT"] * 2,
+                          "trial": pd.array([1, None], dtype="Int64"), "stage": [1, 2],
+                          "score": [3, 2], "intervention": pd.array([False, None], dtype="boolean")})
+    with pytest.raises(TrialDataError) as err:
+        TrialSet.from_frame(frame, seed_benchmark, source="rows", line_offset=0)
+    assert [(p.line, p.field, p.message) for p in err.value.problems] == [
+        (1, "trial", "<NA> is not a trial number 1–2147483647"),
+        (1, "intervention", "<NA> is not true/false")]
 
 
 def test_columns_are_the_frame_and_cannot_be_changed_in_place(paper_trials):
