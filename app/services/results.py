@@ -185,9 +185,8 @@ def leaderboard_body(
     403 while ``viewer`` may not see the task's results (the blind rule, ``campaigns``).
     The dict is shared through the cache: copy before changing it.
     """
-    row = get_task_row(session, slug=task)
-    campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
-    return _board(session, row, _task_version(session, row.id), criterion, seed, cache)[0]
+    row, version = _visible_task(session, task, viewer)
+    return _board(session, row, version, criterion, seed, cache)[0]
 
 
 def leaderboard(
@@ -195,15 +194,20 @@ def leaderboard(
     cache: ResultCache | None = None, viewer: User | None,
 ) -> Rendered:
     """:func:`leaderboard_body` as JSON bytes (rendered once per data version)."""
-    row = get_task_row(session, slug=task)
-    campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
-    version = _task_version(session, row.id)
+    row, version = _visible_task(session, task, viewer)
 
     def render() -> tuple[Rendered, bool]:
         body, stable = _board(session, row, version, criterion, seed, cache)
         return Rendered(_json(body), MEDIA_TYPES["json"]), stable
 
     return _cached(cache, ("leaderboard-json", row.id, version, criterion, seed), render)
+
+
+def _visible_task(session: Session, task: str, viewer: User | None) -> tuple[Task, int]:
+    """A task's row and data version, 403 while its results are withheld from ``viewer``."""
+    row = get_task_row(session, slug=task)
+    campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
+    return row, _task_version(session, row.id)
 
 
 def _board(session: Session, row: Task, version: int, criterion: str | None, seed: int,
