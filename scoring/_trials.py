@@ -561,12 +561,14 @@ def _plain_integers(col: np.ndarray) -> np.ndarray | None:
         return None
     chars = text.view(np.uint32).reshape(len(text), -1)
     digit = (chars >= 48) & (chars <= 57)
-    if not (digit[:, 0].all() and (digit | (chars == 0)).all()):
+    if not (digit[:, 0].all() and (digit | (chars == 0)).all()
+            and not (digit[:, 1:] & ~digit[:, :-1]).any()):  # digits, then only padding
         return None
-    try:
-        return text.astype(np.int64)
-    except (ValueError, OverflowError):
-        return None
+    # Column by column, as one reads a number (numpy's own str-to-int is 10x slower).
+    values = np.zeros(len(text), dtype=np.int64)
+    for place, more in zip(chars.T, digit.T, strict=True):
+        values = np.where(more, values * 10 + (place.astype(np.int64) - 48), values)
+    return values
 
 
 def _booleans(col: np.ndarray, p: _Problems) -> np.ndarray:

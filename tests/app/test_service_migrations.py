@@ -6,18 +6,37 @@ import pytest
 import sqlalchemy as sa
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
+from alembic.script import ScriptDirectory
 from sqlmodel import SQLModel
 
 import app.models  # noqa: F401
 from app.db import create_db_engine
-from app.migrate import current_revision, downgrade, head_revision, upgrade
+from app.migrate import alembic_config, current_revision, downgrade, head_revision, upgrade
 from app.settings import Settings
+
+
+def _statement_keys() -> set[str]:
+    """The foreign keys PostgreSQL checks per statement (triggers) rather than declares."""
+    script = ScriptDirectory.from_config(alembic_config())
+    return {name for name, *_ in script.get_revision("0009").module.KEYS}
 
 
 def _diff(engine) -> list:
     with engine.connect() as conn:
         ctx = MigrationContext.configure(conn, opts={"compare_type": True})
-        return compare_metadata(ctx, SQLModel.metadata)
+        diff = compare_metadata(ctx, SQLModel.metadata)
+    if engine.dialect.name != "postgresql":
+        return diff
+    # Exactly those keys are missing as declared constraints, and each has its triggers.
+    missing = {d[1].name for d in diff if d[0] == "add_fk"}
+    assert missing == _statement_keys(), missing
+    with engine.connect() as conn:
+        triggers = set(conn.execute(sa.text(
+            "SELECT tgname FROM pg_trigger WHERE NOT tgisinternal")).scalars())
+    for name in missing:
+        assert {f"{name}_insert", f"{name}_update", f"{name}_delete_referenced",
+                f"{name}_update_referenced"} <= triggers, (name, triggers)
+    return [d for d in diff if d[0] != "add_fk"]
 
 
 def test_models_and_migrations_agree(settings):

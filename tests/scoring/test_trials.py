@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
 from hypothesis import event, given, settings
@@ -293,3 +294,15 @@ def test_a_column_given_twice_is_refused_not_a_crash(seed_benchmark, header):
     assert problems(csv_text(rows, header), seed_benchmark) == [
         (1, "score", "this column appears more than once (names are read without case and "
                      "surrounding spaces)")]
+
+
+@given(st.lists(st.integers(min_value=0, max_value=10**18 - 1), max_size=50))
+def test_plain_digit_columns_read_as_their_numbers(numbers):
+    col = np.array([str(n) for n in numbers], dtype=object)
+    assert _trials._plain_integers(col).tolist() == numbers
+
+
+@pytest.mark.parametrize("cell", ["1\x002", "", "-1", "1.0", " 1", "1e3", "1234567890123456789",
+                                  "\u0661"])
+def test_anything_but_plain_digits_takes_the_careful_path(cell):
+    assert _trials._plain_integers(np.array(["5", cell], dtype=object)) is None

@@ -1,0 +1,128 @@
+"""Trials and stage scores keep their references on both databases.
+
+On PostgreSQL four keys (a stage score's trial, a trial's campaign, import and author) are
+checked per statement by triggers (migration 0009), not declared: these tests hold them to
+what a declared key guarantees. On SQLite they are declared keys.
+"""
+
+from __future__ import annotations
+
+import pytest
+import sqlalchemy as sa
+
+MISSING = 2_000_000_000
+
+
+@pytest.fixture
+def stored(campaign, app) -> dict:
+    """One trial with two stage scores in a campaign made through the API. The trial is
+    written in SQL, so nothing but its scores refers to it."""
+    engine = app.state.engine
+    with engine.begin() as conn:
+        trial = conn.execute(sa.text(
+            'INSERT INTO trial (campaign_id, "index", grader, version, initial_condition, '
+            "station, video_url, notes, created_at, updated_at) VALUES (:c, 1, '', 1, '', '', "
+            "'', '', CURRENT_TIMESTAMP, CURRENT_TIMESTAMP) RETURNING id"),
+            {"c": campaign["id"]}).scalar_one()
+        conn.execute(sa.text("INSERT INTO stage_score (trial_id, stage, score, intervention, "
+                             "rationale) VALUES (:t, 1, 3, false, ''), (:t, 2, 1, false, '')"),
+                     {"t": trial})
+    return {"trial": trial, "campaign": campaign["id"], "engine": engine}
+
+
+def _count(engine, sql: str) -> int:
+    with engine.connect() as conn:
+        return conn.execute(sa.text(sql)).scalar_one()
+
+
+def _refused(engine, *statements: str, constraint: str) -> None:
+    with pytest.raises(sa.exc.IntegrityError) as caught, engine.begin() as conn:
+        for statement in statements:
+            conn.execute(sa.text(statement))
+    if engine.dialect.name == "postgresql":
+        assert caught.value.orig.diag.constraint_name == constraint
+    else:
+        assert "FOREIGN KEY constraint failed" in str(caught.value)
+
+
+def test_a_stage_score_must_name_a_stored_trial(stored):
+    engine, trial = stored["engine"], stored["trial"]
+    before = _count(engine, "SELECT count(*) FROM stage_score")
+    # many good rows and one bad one in one statement: nothing of it is kept
+    good = ", ".join(f"({trial}, {stage}, 2, false, '')" for stage in range(3, 40))
+    _refused(engine, "INSERT INTO stage_score (trial_id, stage, score, intervention, rationale) "
+             f"VALUES {good}, ({MISSING}, 1, 2, false, '')",
+             constraint="fk_stage_score_trial_id_trial")
+    _refused(engine, f"UPDATE stage_score SET trial_id = {MISSING} WHERE trial_id = {trial}",
+             constraint="fk_stage_score_trial_id_trial")
+    assert _count(engine, "SELECT count(*) FROM stage_score") == before
+    with engine.begin() as conn:  # the same rows naming the stored trial are fine
+        conn.execute(sa.text("INSERT INTO stage_score (trial_id, stage, score, intervention, "
+                             f"rationale) VALUES {good}"))
+    assert _count(engine, "SELECT count(*) FROM stage_score") == before + 37
+
+
+def test_a_trial_must_name_a_stored_campaign_import_and_author(stored):
+    engine, trial = stored["engine"], stored["trial"]
+    for column, constraint in (("campaign_id", "fk_trial_campaign_id_campaign"),
+                               ("import_id", "fk_trial_import_id_import_batch"),
+                               ("created_by_id", "fk_trial_created_by_id_user_account")):
+        _refused(engine, f"UPDATE trial SET {column} = {MISSING} WHERE id = {trial}",
+                 constraint=constraint)
+    _refused(engine, 'INSERT INTO trial (campaign_id, "index", grader, version, '
+             "initial_condition, station, video_url, notes, created_at, updated_at) VALUES "
+             f"({MISSING}, 1, '', 1, '', '', '', '', CURRENT_TIMESTAMP, CURRENT_TIMESTAMP)",
+             constraint="fk_trial_campaign_id_campaign")
+    with engine.connect() as conn:
+        assert conn.execute(sa.text(f"SELECT campaign_id FROM trial WHERE id = {trial}")
+                            ).scalar_one() == stored["campaign"]
+        assert conn.execute(sa.text("SELECT count(*) FROM trial")).scalar_one() == 1
+
+
+def test_a_referenced_row_cannot_be_deleted_or_renumbered(stored):
+    engine, trial = stored["engine"], stored["trial"]
+    _refused(engine, f"DELETE FROM trial WHERE id = {trial}",
+             constraint="fk_stage_score_trial_id_trial")
+    _refused(engine, f"UPDATE trial SET id = {MISSING} WHERE id = {trial}",
+             constraint="fk_stage_score_trial_id_trial")
+    _refused(engine, f"DELETE FROM stage_score WHERE trial_id = {trial}",
+             f"DELETE FROM campaign WHERE id = {stored['campaign']}",
+             constraint="fk_trial_campaign_id_campaign")
+    assert _count(engine, f"SELECT count(*) FROM stage_score WHERE trial_id = {trial}") == 2
+    # an update that keeps the id is no change of reference
+    with engine.begin() as conn:
+        conn.execute(sa.text(f"UPDATE trial SET notes = 'seen' WHERE id = {trial}"))
+    # with its scores gone first, the trial itself may go
+    with engine.begin() as conn:
+        conn.execute(sa.text(f"DELETE FROM stage_score WHERE trial_id = {trial}"))
+        conn.execute(sa.text(f"DELETE FROM trial WHERE id = {trial}"))
+    assert _count(engine, "SELECT count(*) FROM trial") == 0
+
+
+@pytest.mark.postgres
+def test_a_delete_waits_for_a_writer_naming_the_row_and_then_fails(stored):
+    """The writer locks the rows it names, as a declared key does: a concurrent delete
+    blocks until the writer commits, then sees its rows and is refused."""
+    engine, trial = stored["engine"], stored["trial"]
+    if engine.dialect.name != "postgresql":
+        pytest.skip("row locks: PostgreSQL")
+    writer, deleter = engine.connect(), engine.connect()
+    try:
+        writer.begin()
+        writer.execute(sa.text("INSERT INTO stage_score (trial_id, stage, score, intervention, "
+                               f"rationale) VALUES ({trial}, 9, 1, false, '')"))
+        deleter.begin()
+        deleter.execute(sa.text("DELETE FROM stage_score WHERE trial_id = :t"), {"t": trial})
+        deleter.execute(sa.text("SET LOCAL lock_timeout = '300ms'"))
+        with pytest.raises(sa.exc.OperationalError, match="lock timeout"):
+            deleter.execute(sa.text("DELETE FROM trial WHERE id = :t"), {"t": trial})
+        deleter.rollback()
+        writer.commit()
+        with pytest.raises(sa.exc.IntegrityError), deleter.begin():
+            deleter.execute(sa.text("DELETE FROM stage_score WHERE trial_id = :t AND stage < 9"),
+                            {"t": trial})
+            deleter.execute(sa.text("DELETE FROM trial WHERE id = :t"), {"t": trial})
+    finally:
+        writer.close()
+        deleter.close()
+    assert _count(engine, f"SELECT count(*) FROM stage_score WHERE trial_id = {trial}") == 3
