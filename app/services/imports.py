@@ -456,9 +456,10 @@ def _insert(session: Session, rows: _Rows, campaigns: dict[tuple, int],
         cursor.execute("SELECT COALESCE(MAX(id), 0) FROM trial")
         before = int(cursor.fetchone()[0])  # new ids are larger: read them back by range
         if pg:
-            with cursor.copy(f"COPY trial ({columns}) FROM STDIN") as copy:
-                for c, i, g, ic, b in trial_rows:
-                    copy.write_row((c, i, g, batch.id, actor_id, now, now, 1, ic, b, "", "", ""))
+            fixed = "\t".join(_copy_cells([batch.id, actor_id, now, now, 1]))
+            _copy(cursor, f"COPY trial ({columns}) FROM STDIN", [
+                camp.tolist(), index.tolist(), _copy_cells(rows.graders), [fixed],
+                _copy_cells(rows.conditions), _copy_cells(rows.blocks), ["\t\t"]])
         else:
             cursor.executemany(
                 f"INSERT INTO trial ({columns}) VALUES (?, ?, ?, {int(batch.id)}, ?, ?, ?, 1, "
@@ -470,19 +471,43 @@ def _insert(session: Session, rows: _Rows, campaigns: dict[tuple, int],
         order = np.lexsort((got[:, 1], got[:, 0]))
         stored_keys = got[order, 0] * (MAX_ID + 1) + got[order, 1]
         ids = got[order, 2][np.searchsorted(stored_keys, camp * (MAX_ID + 1) + index)]
-        scores = zip(np.repeat(ids, sizes).tolist(), rows.stages, rows.scores,
-                     rows.interventions, rows.notes, strict=True)
+        trial_ids = np.repeat(ids, sizes).tolist()
         if pg:
-            with cursor.copy("COPY stage_score (trial_id, stage, score, intervention, rationale) "
-                             "FROM STDIN") as copy:
-                for row in scores:
-                    copy.write_row(row)
+            _copy(cursor, "COPY stage_score (trial_id, stage, score, intervention, rationale) "
+                  "FROM STDIN", [trial_ids, rows.stages, rows.scores,
+                                 ["t" if i else "f" for i in rows.interventions],
+                                 _copy_cells(rows.notes)])
         else:
             cursor.executemany("INSERT INTO stage_score (trial_id, stage, score, intervention, "
-                               "rationale) VALUES (?, ?, ?, ?, ?)", scores)
+                               "rationale) VALUES (?, ?, ?, ?, ?)",
+                               zip(trial_ids, rows.stages, rows.scores, rows.interventions,
+                                   rows.notes, strict=True))
     finally:
         cursor.close()
     return len(ids), int(sizes.sum())
+
+
+_COPY_ESCAPES = str.maketrans({"\\": "\\\\", "\t": "\\t", "\n": "\\n", "\r": "\\r"})
+_COPY_CHUNK = 50_000
+
+
+def _copy_cells(values: list) -> list[str]:
+    """Cells in COPY's text format: None as ``\\N``, text with its backslashes, tabs and line
+    breaks escaped. Each distinct value is escaped once (a column holds few)."""
+    shown = {v: "\\N" if v is None else str(v).translate(_COPY_ESCAPES) for v in set(values)}
+    return [shown[v] for v in values]
+
+
+def _copy(cursor: Any, statement: str, columns: list[list]) -> None:
+    """COPY rows given as columns of text cells (a one-cell column repeats on every row),
+    written in chunks so that PostgreSQL stores one while the next is joined. Per row this
+    is a join of strings, where psycopg's ``write_row`` adapts every cell."""
+    n = max(len(c) for c in columns)
+    columns = [c * n if len(c) == 1 else c for c in columns]
+    with cursor.copy(statement) as copy:
+        for start in range(0, n, _COPY_CHUNK):
+            part = [map(str, c[start:start + _COPY_CHUNK]) for c in columns]
+            copy.write("\n".join(map("\t".join, zip(*part, strict=True))) + "\n")
 
 
 def _grades_per_trial(graded: pd.DataFrame | None) -> dict[tuple[str, str], int]:

@@ -156,3 +156,23 @@ def test_export_with_no_trials_is_just_the_header(client, grader, rubric):
     r = client.get(f"{API}/exports/trials", headers=grader)
     assert r.status_code == 200
     assert r.text == "task,policy,trial,stage,score,intervention,grader,notes\n"
+
+
+def test_text_with_backslashes_tabs_and_line_breaks_is_stored_as_sent(client, researcher,
+                                                                       rubric, db):
+    """PostgreSQL takes an import's rows as COPY text, where these characters are special."""
+    awkward = ["back\\slash", "tab\there", "two\nlines", "\\N", "a\\tb", "\\\\", "naïve, \"q\"",
+               "\\.", "end\\"]
+    names = [a for a in awkward if "\t" not in a and "\n" not in a]  # names are one line
+    rows = [{"task": "cap_twist", "policy": "ACT", "trial": t, "stage": s, "score": 2,
+             "intervention": False, "grader": names[t % len(names)], "notes": awkward[-t] + str(s),
+             "initial_condition": awkward[(t + 3) % len(awkward)], "block": t if t % 2 else None}
+            for t in range(1, len(awkward) + 1) for s in (1, 2)]
+    r = client.post(f"{API}/imports/trials", headers=researcher, json={"rows": rows})
+    assert r.status_code == 201, r.text
+    stored = db.exec(text('SELECT t."index", t.grader, t.initial_condition, t.block, s.stage, '
+                          "s.rationale FROM trial t JOIN stage_score s ON s.trial_id = t.id "
+                          'ORDER BY t."index", s.stage')).all()
+    assert [tuple(row) for row in stored] == [
+        (r["trial"], r["grader"], r["initial_condition"], r["block"], r["stage"], r["notes"])
+        for r in rows]
