@@ -259,7 +259,8 @@ def _parsed_csv(src: str | Path | io.IOBase, *, is_path: bool, name: str) -> dic
     else:
         handle = io.StringIO(src) if isinstance(src, str) else src
     try:
-        df = pd.read_csv(handle, dtype=str, keep_default_na=False, skipinitialspace=True)
+        # object, not str: pandas 3 would make Arrow strings, then numpy objects again
+        df = pd.read_csv(handle, dtype=object, keep_default_na=False, skipinitialspace=True)
     except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
         raise TrialDataError([Problem(None, "file", f"not a readable CSV: {exc}")],
                              source=name) from None

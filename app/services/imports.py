@@ -143,12 +143,12 @@ def import_trials(
                         actor=actor.username if actor else "cli")
     session.add(batch)
     session.flush()
-    targets = _target_campaigns(session, groups, bench.id, task_ids, created, actor)
+    targets, made = _target_campaigns(session, groups, bench.id, task_ids, created, actor)
     n_trials, n_scores = _insert(session, rows, targets, batch)
     if graded is not None:
         _insert_grades(session, graded, targets, batch, actor)
     outcomes.add(session, {(targets[pair], outcome): n
-                           for (pair, outcome), n in counted.items()})
+                           for (pair, outcome), n in counted.items()}, new_campaigns=made)
     if (n_trials, n_scores) != (batch.n_trials, batch.n_scores):  # never: a broken invariant
         raise RuntimeError(f"import stored {n_trials} trials and {n_scores} scores, not "
                            f"{batch.n_trials} and {batch.n_scores}")
@@ -344,10 +344,12 @@ def _groups(columns: dict[str, np.ndarray],
 
 def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group], benchmark_id: int,
                       task_ids: dict[str, int], created: dict[str, int],
-                      actor: User | None) -> dict[tuple, int]:
+                      actor: User | None) -> tuple[dict[tuple, int], set[int]]:
     """The campaign of every (task, policy): its newest open one, or a new one (asking for as
-    many grades per trial as the rows carry). ``created``: the policies this import made."""
+    many grades per trial as the rows carry), and the new ones' ids. ``created``: the policies
+    this import made."""
     out: dict[tuple[str, str], int] = {}
+    made: set[int] = set()
     now = utcnow()
     problems = []
     for (task, policy), group in groups.items():
@@ -366,6 +368,7 @@ def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group], b
             session.add(camp)
             session.flush()
             cid = camp.id
+            made.add(cid)
         else:
             cid, k, in_range = newest
             if group.most_grades > k:
@@ -388,7 +391,7 @@ def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group], b
             "imported. Renumber the trials or freeze that campaign to import into a new one",
             code="duplicate_trial_index", details={"problems": problems[:200]},
         )
-    return out
+    return out, made
 
 
 @dataclass
@@ -499,10 +502,11 @@ def _copy_cells(values: list) -> list[str]:
 
 
 def _copy(cursor: Any, statement: str, columns: list[list]) -> None:
-    """COPY rows given as columns of text cells (a one-cell column repeats on every row),
-    written in chunks so that PostgreSQL stores one while the next is joined. Per row this
-    is a join of strings, where psycopg's ``write_row`` adapts every cell."""
-    n = max(len(c) for c in columns)
+    """COPY rows given as columns of text cells (the first has a cell per row; a one-cell
+    column repeats on every row), written in chunks so that PostgreSQL stores one while the
+    next is joined. Per row this is a join of strings; psycopg's ``write_row`` adapts each
+    cell in turn, at about four times the cost."""
+    n = len(columns[0])
     columns = [c * n if len(c) == 1 else c for c in columns]
     with cursor.copy(statement) as copy:
         for start in range(0, n, _COPY_CHUNK):

@@ -11,7 +11,7 @@ trials and lists every mismatch (``vitaceval db check-counts``); ``rebuild`` rew
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -29,14 +29,16 @@ def outcome_key(scores: Iterable[tuple[int, bool]]) -> str:
     return "".join(str(int(s)) for s, _ in pairs) + "/" + "".join("1" if i else "0" for _, i in pairs)
 
 
-def add(session: Session, changes: dict[tuple[int, str], int]) -> None:
+def add(session: Session, changes: dict[tuple[int, str], int], *,
+        new_campaigns: Collection[int] = ()) -> None:
     """Add ``delta`` to the count of each (campaign, outcome), counts that reach 0 removed,
-    and the same change to the campaigns' tallies (``app.services.tallies``)."""
+    and the same change to the campaigns' tallies (``app.services.tallies``).
+    ``new_campaigns``: campaigns made in this transaction, whose counts are the changes."""
     changes = {k: d for k, d in changes.items() if d}
     if not changes:
         return
     _add_counts(session, changes)
-    tallies.apply(session, changes)
+    tallies.apply(session, changes, new_campaigns=new_campaigns)
 
 
 _ADD_COUNT = text(

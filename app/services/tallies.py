@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict, defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Iterable, Sequence
 
 from sqlalchemy import bindparam, delete, select, text
 from sqlmodel import Session
@@ -59,9 +59,11 @@ def scoring_task(session: Session, task_id: int) -> scoring.Task:
     return parsed
 
 
-def apply(session: Session, changes: dict[tuple[int, str], int]) -> None:
+def apply(session: Session, changes: dict[tuple[int, str], int], *,
+          new_campaigns: Collection[int] = ()) -> None:
     """Add the changed outcomes (``{(campaign, outcome): delta}``, already applied to the
-    outcome counts) to the stored tallies of their campaigns."""
+    outcome counts) to the stored tallies of their campaigns. A campaign in ``new_campaigns``
+    (made in this transaction) has no counts but these: its tally is theirs, not read back."""
     by_campaign: dict[int, list[tuple[str, int]]] = defaultdict(list)
     for (campaign_id, outcome), delta in changes.items():
         if delta:
@@ -75,10 +77,13 @@ def apply(session: Session, changes: dict[tuple[int, str], int]) -> None:
     for cid in ids:
         task = scoring_task(session, task_of[cid])
         have = stored.get(cid)
+        outs, deltas = zip(*by_campaign[cid], strict=True)
+        if have is None and cid in new_campaigns:
+            rows.append(_row(cid, scoring.outcome_tally(task, outs, deltas)))
+            continue
         if have is None or have.fingerprint != task.fingerprint:
             stale.append(cid)
             continue
-        outs, deltas = zip(*by_campaign[cid], strict=True)
         new = have + scoring.outcome_tally(task, outs, deltas)
         if not new.valid:  # the stored tally drifted from the counts: start again from them
             stale.append(cid)
