@@ -60,13 +60,20 @@ def _add_counts(session: Session, changes: dict[tuple[int, str], int]) -> None:
         return
     if len(changes) > 1 and session.get_bind().dialect.name == "postgresql":
         keys = list(changes)
-        session.execute(_ADD_COUNTS_PG, {"c": [c for c, _ in keys], "o": [o for _, o in keys],
-                                         "d": list(changes.values())})
+        session.execute(_ADD_COUNTS_PG, {"c": _pg_array(c for c, _ in keys),
+                                         "o": _pg_array(f'"{o}"' for _, o in keys),
+                                         "d": _pg_array(changes.values())})
     else:
         session.execute(_ADD_COUNT, [{"c": c, "o": o, "d": d} for (c, o), d in changes.items()])
     taken = [{"c": c, "o": o} for (c, o), d in changes.items() if d < 0]
     if taken:  # only the outcomes that lost trials can reach 0: one key lookup each
         session.execute(_DROP_EMPTY_COUNT, taken)
+
+
+def _pg_array(items: Iterable) -> str:
+    """A PostgreSQL array literal (``{1,2}``; outcomes quoted, and they hold only digits and
+    ``/``): psycopg adapts a list element by element, ten times slower for 35k of them."""
+    return "{" + ",".join(map(str, items)) + "}"
 
 
 def trial_outcome(session: Session, trial_id: int) -> str:

@@ -1,11 +1,12 @@
-"""the foreign keys of trials and stage scores checked once per statement on PostgreSQL;
-the index on trial.campaign_id dropped (the unique (campaign_id, index) index serves it)
+"""the foreign keys of trials, stage scores and outcome counts checked once per statement
+on PostgreSQL; the index on trial.campaign_id dropped (the unique (campaign_id, index) index
+serves it)
 
 PostgreSQL checks a declared foreign key row by row: for each row a query and a row lock
 on the referenced row, about 5 µs. An import of 100k trials writes 100k trial rows (three
-keys each) and 500k stage-score rows (one key each): 800k such checks, more time than the
-rows themselves. Here those four keys are checked per statement instead, set-based, with
-the same guarantees:
+keys each), 500k stage-score rows (one key each) and up to 100k outcome counts: up to 900k
+such checks, more time than the rows themselves. Here those five keys are checked per
+statement instead, set-based, with the same guarantees:
 
 - a row written (inserted or updated) must name an existing row: the statement's new rows
   are matched against the referenced table in one join, and the referenced rows are locked
@@ -36,6 +37,7 @@ KEYS = [
     ("fk_trial_campaign_id_campaign", "trial", "campaign_id", "campaign"),
     ("fk_trial_import_id_import_batch", "trial", "import_id", "import_batch"),
     ("fk_trial_created_by_id_user_account", "trial", "created_by_id", "user_account"),
+    ("fk_outcome_count_campaign_id_campaign", "outcome_count", "campaign_id", "campaign"),
 ]
 
 # The names below are the constants above, never user input.

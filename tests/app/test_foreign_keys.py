@@ -1,8 +1,9 @@
 """Trials and stage scores keep their references on both databases.
 
-On PostgreSQL four keys (a stage score's trial, a trial's campaign, import and author) are
-checked per statement by triggers (migration 0009), not declared: these tests hold them to
-what a declared key guarantees. On SQLite they are declared keys.
+On PostgreSQL five keys (a stage score's trial; a trial's campaign, import and author; an
+outcome count's campaign) are checked per statement by triggers (migration 0009), not
+declared: these tests hold them to what a declared key guarantees. On SQLite they are
+declared keys.
 """
 
 from __future__ import annotations
@@ -62,13 +63,16 @@ def test_a_stage_score_must_name_a_stored_trial(stored):
     assert _count(engine, "SELECT count(*) FROM stage_score") == before + 37
 
 
-def test_a_trial_must_name_a_stored_campaign_import_and_author(stored):
+def test_a_trial_and_an_outcome_count_must_name_stored_rows(stored):
     engine, trial = stored["engine"], stored["trial"]
     for column, constraint in (("campaign_id", "fk_trial_campaign_id_campaign"),
                                ("import_id", "fk_trial_import_id_import_batch"),
                                ("created_by_id", "fk_trial_created_by_id_user_account")):
         _refused(engine, f"UPDATE trial SET {column} = {MISSING} WHERE id = {trial}",
                  constraint=constraint)
+    _refused(engine, "INSERT INTO outcome_count (campaign_id, outcome, n) VALUES "
+             f"({stored['campaign']}, '33/00', 1), ({MISSING}, '33/00', 1)",
+             constraint="fk_outcome_count_campaign_id_campaign")
     _refused(engine, 'INSERT INTO trial (campaign_id, "index", grader, version, '
              "initial_condition, station, video_url, notes, created_at, updated_at) VALUES "
              f"({MISSING}, 1, '', 1, '', '', '', '', CURRENT_TIMESTAMP, CURRENT_TIMESTAMP)",
