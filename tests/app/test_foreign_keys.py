@@ -103,13 +103,13 @@ def test_a_referenced_row_cannot_be_deleted_or_renumbered(stored):
     assert _count(engine, "SELECT count(*) FROM trial") == 0
 
 
-@pytest.mark.postgres
+@pytest.mark.parametrize("database_url", [pytest.param("postgres", marks=pytest.mark.postgres)],
+                         indirect=True)  # row locks: SQLite has one writer at a time
 def test_a_delete_waits_for_a_writer_naming_the_row_and_then_fails(stored):
     """The writer locks the rows it names, as a declared key does: a concurrent delete
     blocks until the writer commits, then sees its rows and is refused."""
     engine, trial = stored["engine"], stored["trial"]
-    if engine.dialect.name != "postgresql":
-        pytest.skip("row locks: PostgreSQL")
+    assert engine.dialect.name == "postgresql"
     writer, deleter = engine.connect(), engine.connect()
     try:
         writer.begin()
