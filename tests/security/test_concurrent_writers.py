@@ -76,5 +76,5 @@ async def _import_while_polling(url: str, headers: dict, body: str):
             t0 = time.perf_counter()
             assert (await client.get("/api/v1/health")).status_code == 200
             latencies.append(time.perf_counter() - t0)
-            await asyncio.sleep(0.02)
+            await asyncio.sleep(0.005)
         return latencies, task.result()
