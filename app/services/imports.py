@@ -449,25 +449,26 @@ def _insert(session: Session, rows: _Rows, campaigns: dict[tuple, int],
     actor_id = rows.actor_id
     camp = np.array([campaigns[pair] for pair in rows.pairs], dtype=np.int64)
     index = rows.index
-    columns = ('campaign_id, "index", grader, import_id, created_by_id, created_at, updated_at, '
-               "version, initial_condition, block, station, video_url, notes")
-    trial_rows = list(zip(camp.tolist(), index.tolist(), rows.graders, rows.conditions,
-                          rows.blocks, strict=True))
+    # each trial's own cells first, then those every trial of the import shares
+    columns = ('campaign_id, "index", grader, initial_condition, block, import_id, '
+               "created_by_id, created_at, updated_at, version, station, video_url, notes")
     sizes = rows.sizes
     cursor = conn.connection.driver_connection.cursor()
     try:
         cursor.execute("SELECT COALESCE(MAX(id), 0) FROM trial")
         before = int(cursor.fetchone()[0])  # new ids are larger: read them back by range
         if pg:
-            fixed = "\t".join(_copy_cells([batch.id, actor_id, now, now, 1]))
             _copy(cursor, f"COPY trial ({columns}) FROM STDIN", [
-                camp.tolist(), index.tolist(), _copy_cells(rows.graders), [fixed],
-                _copy_cells(rows.conditions), _copy_cells(rows.blocks), ["\t\t"]])
+                camp.tolist(), index.tolist(), _copy_cells(rows.graders),
+                _copy_cells(rows.conditions), _copy_cells(rows.blocks),
+                ["\t".join(_copy_cells([batch.id, actor_id, now, now, 1, "", "", ""]))]])
         else:
-            cursor.executemany(
-                f"INSERT INTO trial ({columns}) VALUES (?, ?, ?, {int(batch.id)}, ?, ?, ?, 1, "
-                "?, ?, '', '', '')",
-                [(c, i, g, actor_id, now, now, ic, b) for c, i, g, ic, b in trial_rows])
+            cursor.executemany(  # the shared integers and empty texts written in the SQL
+                f"INSERT INTO trial ({columns}) VALUES (?, ?, ?, ?, ?, {int(batch.id)}, ?, ?, ?, "
+                "1, '', '', '')",
+                [(c, i, g, ic, b, actor_id, now, now) for c, i, g, ic, b in zip(
+                    camp.tolist(), index.tolist(), rows.graders, rows.conditions, rows.blocks,
+                    strict=True)])
         cursor.execute('SELECT campaign_id, "index", id FROM trial WHERE id > '
                        f"{before} AND import_id = {int(batch.id)}")
         got = np.array(cursor.fetchall(), dtype=np.int64).reshape(-1, 3)
@@ -503,9 +504,9 @@ def _copy_cells(values: list) -> list[str]:
 
 def _copy(cursor: Any, statement: str, columns: list[list]) -> None:
     """COPY rows given as columns of text cells (the first has a cell per row; a one-cell
-    column repeats on every row), written in chunks so that PostgreSQL stores one while the
-    next is joined. Per row this is a join of strings; psycopg's ``write_row`` adapts each
-    cell in turn, at about four times the cost."""
+    column, which may hold several tab-joined cells, repeats on every row), written in chunks
+    so that PostgreSQL stores one while the next is joined. Per row this is a join of strings;
+    psycopg's ``write_row`` adapts each cell in turn, at about four times the cost."""
     n = len(columns[0])
     columns = [c * n if len(c) == 1 else c for c in columns]
     with cursor.copy(statement) as copy:

@@ -67,7 +67,12 @@ END $$
 _REFERENCED = """
 CREATE FUNCTION {name}_referenced() RETURNS trigger LANGUAGE plpgsql AS $$
 BEGIN
-    IF TG_OP = 'UPDATE' THEN
+    IF TG_OP = 'UPDATE' THEN  -- an update that keeps every id (all of them) changes nothing
+        PERFORM 1 FROM old_rows o WHERE NOT EXISTS (SELECT 1 FROM new_rows n WHERE n.id = o.id)
+         LIMIT 1;
+        IF NOT FOUND THEN
+            RETURN NULL;
+        END IF;
         PERFORM 1 FROM old_rows o
          WHERE NOT EXISTS (SELECT 1 FROM new_rows n WHERE n.id = o.id)
            AND EXISTS (SELECT 1 FROM {table} c WHERE c.{column} = o.id)
