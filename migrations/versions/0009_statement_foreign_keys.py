@@ -12,7 +12,8 @@ statement instead, set-based, with the same guarantees:
   are matched against the referenced table in one join, and the referenced rows are locked
   ``FOR KEY SHARE`` as a declared key locks them, so a concurrent delete waits for this
   transaction and then sees its rows;
-- a referenced row cannot be deleted, nor its id changed, while rows name it.
+- a referenced row cannot be deleted, nor its id changed, while rows name it, and a
+  referenced table cannot be truncated while any row names one of its rows.
 
 A violation raises ``foreign_key_violation`` (SQLSTATE 23503) with the constraint's usual
 name, as the declared key did. SQLite keeps its declared keys: its checks are cheap.
@@ -91,6 +92,19 @@ BEGIN
     RETURN NULL;
 END $$
 """
+_TRUNCATED = """
+CREATE FUNCTION {name}_truncated() RETURNS trigger LANGUAGE plpgsql AS $$
+BEGIN
+    PERFORM 1 FROM {table} WHERE {column} IS NOT NULL LIMIT 1;
+    IF FOUND THEN
+        RAISE feature_not_supported USING
+            MESSAGE = 'cannot truncate a table referenced in a foreign key constraint',
+            DETAIL = 'Table "{table}" references "{parent}" ({name}).',
+            CONSTRAINT = '{name}', TABLE = '{parent}';
+    END IF;
+    RETURN NULL;
+END $$
+"""
 # One trigger per event: PostgreSQL allows transition tables on single-event triggers only.
 _TRIGGERS = [
     "CREATE TRIGGER {name}_insert AFTER INSERT ON {table} REFERENCING NEW TABLE AS new_rows "
@@ -102,7 +116,11 @@ _TRIGGERS = [
     "CREATE TRIGGER {name}_update_referenced AFTER UPDATE ON {parent} "
     "REFERENCING OLD TABLE AS old_rows NEW TABLE AS new_rows "
     "FOR EACH STATEMENT EXECUTE FUNCTION {name}_referenced()",
+    "CREATE TRIGGER {name}_truncate_referenced BEFORE TRUNCATE ON {parent} "
+    "FOR EACH STATEMENT EXECUTE FUNCTION {name}_truncated()",
 ]
+_DROPPED = [("insert", "table"), ("update", "table"), ("delete_referenced", "parent"),
+            ("update_referenced", "parent"), ("truncate_referenced", "parent")]
 
 
 def _raw(sql: str) -> None:
@@ -119,6 +137,7 @@ def upgrade() -> None:
         op.drop_constraint(name, table, type_="foreignkey")
         _raw(_WRITTEN.format(**names))
         _raw(_REFERENCED.format(**names))
+        _raw(_TRUNCATED.format(**names))
         for trigger in _TRIGGERS:
             _raw(trigger.format(**names))
 
@@ -126,10 +145,10 @@ def upgrade() -> None:
 def downgrade() -> None:
     if op.get_bind().dialect.name == "postgresql":
         for name, table, column, parent in KEYS:
-            for suffix, on in (("insert", table), ("update", table),
-                               ("delete_referenced", parent), ("update_referenced", parent)):
-                op.execute(f"DROP TRIGGER {name}_{suffix} ON {on}")
-            op.execute(f"DROP FUNCTION {name}_written()")
-            op.execute(f"DROP FUNCTION {name}_referenced()")
+            on = {"table": table, "parent": parent}
+            for suffix, where in _DROPPED:
+                op.execute(f"DROP TRIGGER {name}_{suffix} ON {on[where]}")
+            for function in ("written", "referenced", "truncated"):
+                op.execute(f"DROP FUNCTION {name}_{function}()")
             op.create_foreign_key(name, table, parent, [column], ["id"])
     op.create_index("ix_trial_campaign_id", "trial", ["campaign_id"])

@@ -130,3 +130,20 @@ def test_a_delete_waits_for_a_writer_naming_the_row_and_then_fails(stored):
         writer.close()
         deleter.close()
     assert _count(engine, f"SELECT count(*) FROM stage_score WHERE trial_id = {trial}") == 3
+
+
+@pytest.mark.parametrize("database_url", [pytest.param("postgres", marks=pytest.mark.postgres)],
+                         indirect=True)  # SQLite has no TRUNCATE
+def test_a_referenced_table_cannot_be_truncated(stored, client, researcher):
+    engine = stored["engine"]
+    r = client.post("/api/v1/imports/trials", headers={**researcher, "Content-Type": "text/csv"},
+                    content="task,policy,trial,stage,score,intervention\n"
+                            "peg_insertion,ACT,1,1,3,false\npeg_insertion,ACT,1,2,1,false\n")
+    assert r.status_code == 201, r.text
+    with pytest.raises(sa.exc.NotSupportedError, match="cannot truncate"), engine.begin() as conn:
+        conn.execute(sa.text("TRUNCATE import_batch"))
+    assert _count(engine, "SELECT count(*) FROM import_batch") == 1
+    with engine.begin() as conn:  # with the trials naming it gone, it may go
+        conn.execute(sa.text("UPDATE trial SET import_id = NULL"))
+        conn.execute(sa.text("TRUNCATE import_batch"))
+    assert _count(engine, "SELECT count(*) FROM import_batch") == 0

@@ -35,7 +35,8 @@ def _diff(engine) -> list:
             "SELECT tgname FROM pg_trigger WHERE NOT tgisinternal")).scalars())
     for name in missing:
         assert {f"{name}_insert", f"{name}_update", f"{name}_delete_referenced",
-                f"{name}_update_referenced"} <= triggers, (name, triggers)
+                f"{name}_update_referenced", f"{name}_truncate_referenced"} <= triggers, (
+            name, triggers)
     return [d for d in diff if d[0] != "add_fk"]
 
 
