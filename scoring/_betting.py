@@ -12,9 +12,13 @@ If m is the true mean each K is a nonnegative martingale with expectation 1, and
 average K±(m) over a fixed grid of λ. Markov's inequality then gives
 P(K⁺(m) ≥ 2/α or K⁻(m) ≥ 2/α) ≤ α, so the interval {m : K⁺(m) < 2/α and K⁻(m) < 2/α} covers
 the mean with probability at least 1 − α for every distribution on [0, 1] and every n ≥ 1,
-with no large-sample approximation. K⁺ falls and K⁻ rises with m, so each bound is found by
-bisection; at m = mean both are at most 1, so the interval always holds the mean and is never
-of zero width unless the data are all 0 or all 1 at the boundary.
+with no large-sample approximation. K⁺ falls and K⁻ rises with m, and both are continuous, so
+each bound is the root of log K − log(2/α) in a bracket: at m = mean both wealths are at most 1
+(Jensen), so the interval always holds the mean and is never of zero width unless the data are
+all 0 or all 1 at the boundary. The roots are found by Chandrupatla's bracketing method
+(``scipy.optimize.elementwise.find_root``, each cell on its own), which keeps a bracket and
+returns its outer end: the printed bound lies outside the exact one by less than 2⁻⁴⁴, never
+inside it, in about ten evaluations where bisection needs forty.
 
 Constant bets make the wealth a product over trials, so it depends on the sample only through
 its outcome histogram (distinct values with counts): log K_λ(m) = Σ_j c_j·log(1 + λ(v_j − m)).
@@ -26,9 +30,10 @@ that is best for the widest variance, ¼, at this n) up to 64.
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize.elementwise import find_root
 
 CAP = 0.9  # largest fraction of the wealth a bet may risk
-_STEPS = 40  # bisection halvings: bounds exact to 2⁻⁴⁰ ≈ 1e-12
+_XATOL = 2.0**-44  # width of the final bracket: bounds within 6e-14 of the exact ones
 
 
 def bet_grid(n: int, alpha: float) -> np.ndarray:
@@ -59,7 +64,7 @@ def betting_interval(values: np.ndarray, counts: np.ndarray, alpha: float) -> tu
         lam[i, : len(g)] = g
         valid[i, : len(g)] = True
     v, c = values[rows], counts[rows]
-    mean = (v * c).sum(axis=1) / n[rows]
+    mean = _in_order(v.T * c.T) / n[rows]
     threshold = np.log(2 / alpha) + np.log(valid.sum(axis=1))
     low[rows] = _lower_bound(v, c, mean, lam, valid, threshold)
     high[rows] = 1 - _lower_bound(1 - v, c, 1 - mean, lam, valid, threshold)
@@ -67,32 +72,50 @@ def betting_interval(values: np.ndarray, counts: np.ndarray, alpha: float) -> tu
 
 
 def _lower_bound(v, c, mean, lam, valid, threshold) -> np.ndarray:
-    """inf {m : log Σ_λ K⁺_λ(m) < threshold}; K⁺ falls with m and is ≤ L at the mean."""
-    return _bisect(lambda m: _log_wealth(v, c, m, lam, valid) < threshold, np.zeros(len(v)), mean)
+    """inf {m ∈ [0, mean] : log Σ_λ K⁺_λ(m) < threshold}, from below (K⁺ falls with m).
+
+    Where m = 0 is already accepted the bound is 0; elsewhere the root of
+    log Σ K⁺ − threshold lies in [0, mean] (positive at 0, negative at the mean) and the lower
+    end of the final bracket is returned (or the root itself where the excess is exactly 0),
+    so the bound never cuts into the confidence set.
+    """
+    def excess(m: np.ndarray, row: np.ndarray) -> np.ndarray:
+        shape = np.broadcast_shapes(m.shape, row.shape)
+        m, row = np.broadcast_to(m, shape).ravel(), np.broadcast_to(row, shape).ravel()
+        out = _log_wealth(v[row], c[row], m, lam[row], valid[row]) - threshold[row]
+        return out.reshape(shape)
+
+    rows = np.arange(len(v))
+    low = np.zeros(len(v))
+    todo = excess(np.zeros(len(v)), rows) >= 0
+    if todo.any():
+        res = find_root(excess, (np.zeros(int(todo.sum())), mean[todo]), args=(rows[todo],),
+                        tolerances={"xatol": _XATOL, "xrtol": 0.0, "fatol": 0.0, "frtol": 0.0})
+        # The search ends on a bracket 2⁻⁴⁴ wide or on a point where the excess is exactly 0.
+        low[todo] = np.where(res.f_x == 0, res.x, res.bracket[0])
+    return low
 
 
 def _log_wealth(v: np.ndarray, c: np.ndarray, m: np.ndarray, lam: np.ndarray,
                 valid: np.ndarray) -> np.ndarray:
     """log Σ_λ K⁺_λ(m) for each row over its valid bets (the 1/L of the average is in the
-    threshold)."""
-    m = m[:, None, None]
-    bet = np.minimum(lam[:, :, None], CAP / np.maximum(m, 1e-300))
-    log_k = (c[:, None, :] * np.log1p(bet * (v[:, None, :] - m))).sum(axis=2)
-    log_k = np.where(valid, log_k, -np.inf)
-    top = log_k.max(axis=1)
-    return top + np.log(np.exp(log_k - top[:, None]).sum(axis=1))
+    threshold).
+
+    Both sums are running sums (:func:`_in_order`), so the padding at the end of a row (zero
+    counts, masked bets) adds exact zeros: a row's value does not depend on how wide the other
+    rows made the arrays, and a cell's bounds are its own whatever it is computed with.
+    """
+    bet = np.minimum(lam.T, CAP / np.maximum(m, 1e-300))  # (bets, rows)
+    log_k = _in_order(c.T[:, None, :] * np.log1p(bet * (v.T[:, None, :] - m)))
+    log_k = np.where(valid.T, log_k, -np.inf)
+    top = log_k.max(axis=0)
+    return top + np.log(_in_order(np.exp(log_k - top)))
 
 
-def _bisect(accepts, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """The smallest m in [lo, hi] that ``accepts`` (monotone: accepted from some point to hi)."""
-    lo, hi = lo.copy(), hi.copy()
-    ok_at_lo = accepts(lo)
-    for _ in range(_STEPS):
-        mid = (lo + hi) / 2
-        ok = accepts(mid)
-        hi = np.where(ok, mid, hi)
-        lo = np.where(ok, lo, mid)
-    return np.where(ok_at_lo, lo, hi)
+def _in_order(terms: np.ndarray) -> np.ndarray:
+    """Σ over the first axis, added strictly in order (``sum`` may add pairwise or in blocks,
+    depending on the layout, which would let zeros of padding change the last bit)."""
+    return np.cumsum(terms, axis=0)[-1]
 
 
 def betting_diff_interval(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray],

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
 from ._histogram import Histogram
-from ._rubric import MAX_SCORE
+from ._rubric import MAX_SCORE, Task
 from ._stats import BETTING, CLOPPER_PEARSON, CONFIDENCE, clopper_pearson_interval, mean_interval
-from ._tally import LEVELS, TaskTallies
+from ._tally import LEVELS, CellTally, TaskTallies
 from ._trials import TrialSet
 
 MAX_POINTS = 1000  # per-trial HNS points a cell's JSON lists; above it, the histogram only
@@ -129,18 +129,13 @@ def summarize(
     the HNS intervals (the name is kept for callers; ``n_resamples`` and ``seed`` are accepted
     and unused: the betting interval is exact).
     """
-    cells: list[CellSummary] = []
+    blocks = []
     for slug in tasks if tasks is not None else trials.tasks:
         if slug not in trials.blocks:
             trials.benchmark.task(slug)
             continue
-        cells.extend(summarize_tallies(trials.tallies(slug), policies=policies,
-                                       intervals=intervals, confidence=confidence))
-    if intervals and bootstrap and cells:
-        low, high = mean_interval([c.hns_histogram for c in cells], confidence)
-        cells = [replace(c, hns_ci_low=float(lo), hns_ci_high=float(hi))
-                 for c, lo, hi in zip(cells, low, high, strict=True)]
-    return cells
+        blocks.append(trials.tallies(slug))
+    return _summaries(blocks, policies, intervals, intervals and bootstrap, confidence)
 
 
 def interval_methods(*, confidence: float = CONFIDENCE, **_unused) -> dict[str, str]:
@@ -150,59 +145,99 @@ def interval_methods(*, confidence: float = CONFIDENCE, **_unused) -> dict[str, 
 
 def summarize_tallies(tallies: TaskTallies, *, policies: Sequence[str] | None = None,
                       intervals: bool = True, confidence: float = CONFIDENCE) -> list[CellSummary]:
-    """One cell per policy of one task from its tallies (HNS intervals left NaN).
+    """One cell per policy of one task from its tallies (HNS intervals left NaN; see
+    :func:`_task_numbers` for the formulas)."""
+    return _summaries([tallies], policies, intervals, False, confidence)
+
+
+@dataclass(frozen=True)
+class _TaskNumbers:
+    """The numbers of one task's chosen cells, as arrays with a row per cell."""
+
+    task: Task
+    chosen: list[tuple[str, CellTally]]
+    means: np.ndarray  # (cells, stages)
+    stds: np.ndarray  # (cells, stages)
+    hns: np.ndarray  # (cells,)
+    hns_std: np.ndarray  # (cells,)
+    k: np.ndarray  # (criteria, cells)
+
+
+def _task_numbers(task: Task, chosen: list[tuple[str, CellTally]]) -> _TaskNumbers:
+    """Stage means, SDs, mean HNS with its SD and success counts of one task's cells.
 
     Stage mean = Σ_v v·c_sv / n and SD = √(Σ_v c_sv (v − mean)² / (n − 1)) from the stage's
     score counts; mean HNS = Σ_s w_s·Σ_v v·c_sv / (3·Σ_s w_s·n), the same integer sums (HNS is
     linear in the scores, so this is the mean of the per-trial HNS with one rounding), and its
-    SD over the HNS histogram; success k per criterion
-    with a Clopper–Pearson interval. SDs of one trial are NaN.
+    SD √(Σ_j c_j (h_j − mean)² / (n − 1)) over the HNS histogram. SDs of one trial are NaN.
     """
-    wanted = None if policies is None else set(policies)
-    chosen = [(p, t) for p, t in zip(tallies.policies, tallies.cells, strict=True)
-              if wanted is None or p in wanted]
-    if not chosen:
-        return []
-    task = tallies.task
-    names = task.criterion_names
     n = np.array([t.n for _, t in chosen], dtype=np.float64)
     levels = np.arange(LEVELS, dtype=np.float64)
     counts = np.stack([t.stage_counts for _, t in chosen]).astype(np.float64)  # (cells, stages, 4)
     sums = counts @ levels  # (cells, stages): whole numbers, exact in float64
     means = sums / n[:, None]
     weights = np.asarray(task.weights, dtype=np.float64)
-    hns_means = (sums @ weights) / (MAX_SCORE * weights.sum() * n)
+    hns = (sums @ weights) / (MAX_SCORE * weights.sum() * n)
+    sizes = [len(t.hns_values) for _, t in chosen]
+    row = np.repeat(np.arange(len(chosen)), sizes)
+    values = np.concatenate([t.hns_values for _, t in chosen])
+    trials = np.concatenate([t.hns_counts for _, t in chosen]).astype(np.float64)
+    squares = np.bincount(row, weights=trials * (values - hns[row]) ** 2, minlength=len(chosen))
     with np.errstate(invalid="ignore", divide="ignore"):
         stds = np.sqrt((counts * (levels - means[..., None]) ** 2).sum(axis=2) / (n[:, None] - 1))
+        hns_std = np.sqrt(squares / (n - 1))
     stds[n < 2] = np.nan
-    k_all = np.stack([t.success for _, t in chosen]).T if names else np.zeros((0, len(chosen)))
-    if intervals and names:
-        lo_all, hi_all = clopper_pearson_interval(k_all, np.broadcast_to(n, k_all.shape), confidence)
+    hns_std[n < 2] = np.nan
+    k = (np.stack([t.success for _, t in chosen]).T if task.criteria
+         else np.zeros((0, len(chosen)), np.int64))
+    return _TaskNumbers(task, chosen, means, stds, hns, hns_std, k)
+
+
+def _summaries(blocks: list[TaskTallies], policies: Sequence[str] | None, rate_intervals: bool,
+               hns_intervals: bool, confidence: float) -> list[CellSummary]:
+    """The cells of several tasks; each kind of interval is computed in one call for all."""
+    wanted = None if policies is None else set(policies)
+    tasks = []
+    for tt in blocks:
+        chosen = [(p, t) for p, t in zip(tt.policies, tt.cells, strict=True)
+                  if wanted is None or p in wanted]
+        if chosen:
+            tasks.append(_task_numbers(tt.task, chosen))
+    if not tasks:
+        return []
+    k = np.concatenate([nums.k.ravel() for nums in tasks])
+    n = np.concatenate([np.tile([t.n for _, t in nums.chosen], len(nums.k)) for nums in tasks])
+    if rate_intervals and len(k):
+        rate_low, rate_high = clopper_pearson_interval(k, n, confidence)
     else:
-        lo_all = hi_all = np.full(k_all.shape, np.nan)
-    nan = float("nan")
-    out = []
-    for i, (policy, t) in enumerate(chosen):
-        hist = (t.hns_values, t.hns_counts.astype(np.float64))
-        h_mean, h_std = float(hns_means[i]), _hist_sd(hist, t.n, float(hns_means[i]))
-        out.append(CellSummary(
-            task=task.slug, policy=policy, n=t.n, stage_means=tuple(means[i].tolist()),
-            stage_stds=tuple(stds[i].tolist()), hns=h_mean, hns_std=h_std,
-            hns_ci_low=nan, hns_ci_high=nan,
-            success={c: Rate(int(k_all[j, i]), t.n, float(lo_all[j, i]), float(hi_all[j, i]))
-                     for j, c in enumerate(names)},
-            interventions=t.interventions, intervention_stages=t.intervention_stages,
-            hns_histogram=hist,
-        ))
+        rate_low = rate_high = np.full(len(k), np.nan)
+    hists = [(t.hns_values, t.hns_counts.astype(np.float64)) for nums in tasks for _, t in nums.chosen]
+    if hns_intervals:
+        hns_low, hns_high = mean_interval(hists, confidence)
+    else:
+        hns_low = hns_high = np.full(len(hists), np.nan)
+    out: list[CellSummary] = []
+    rates = _rates(k, n, rate_low, rate_high)
+    for nums in tasks:
+        names, size = nums.task.criterion_names, len(nums.chosen)
+        task_rates, rates = rates[: len(names) * size], rates[len(names) * size:]
+        means, stds = nums.means.tolist(), nums.stds.tolist()
+        hns, hns_std = nums.hns.tolist(), nums.hns_std.tolist()
+        for i, (policy, t) in enumerate(nums.chosen):
+            j = len(out)
+            out.append(CellSummary(
+                task=nums.task.slug, policy=policy, n=t.n, stage_means=tuple(means[i]),
+                stage_stds=tuple(stds[i]), hns=hns[i], hns_std=hns_std[i],
+                hns_ci_low=float(hns_low[j]), hns_ci_high=float(hns_high[j]),
+                success={c: task_rates[m * size + i] for m, c in enumerate(names)},
+                interventions=t.interventions, intervention_stages=t.intervention_stages,
+                hns_histogram=hists[j]))
     return out
 
 
-def _hist_sd(hist: Histogram, n: int, mean: float) -> float:
-    """Sample SD (n − 1; NaN for one trial) of a histogram of n trials around ``mean``."""
-    v, c = hist
-    if n < 2:
-        return float("nan")
-    return float(np.sqrt(((v - mean) ** 2) @ c / (n - 1)))
+def _rates(k: np.ndarray, n: np.ndarray, low: np.ndarray, high: np.ndarray) -> list[Rate]:
+    return [Rate(*row) for row in zip(k.tolist(), n.tolist(), low.tolist(), high.tolist(),
+                                      strict=True)]
 
 
 def _num(x: float) -> float | None:

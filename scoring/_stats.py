@@ -58,13 +58,23 @@ def clopper_pearson_interval(k, n, confidence: float = CONFIDENCE) -> tuple[np.n
 
 
 def _rate_interval(k, n, confidence, method):
+    """The interval of each (k, n), computed once per distinct pair (a table's cells repeat a
+    few designs: every cell of 10 trials has one of 11 intervals)."""
     k = np.asarray(k, dtype=np.float64)
     n = np.asarray(n, dtype=np.float64)
+    shape = np.broadcast_shapes(k.shape, n.shape)
+    pairs = np.stack(np.broadcast_arrays(k, n)).reshape(2, -1)
+    if pairs.shape[1] == 0:
+        return np.zeros(shape), np.ones(shape)
+    distinct, inverse = np.unique(pairs, axis=1, return_inverse=True)
+    k, n = distinct
     safe_n = np.where(n > 0, n, 1)
     low, high = proportion_confint(k, safe_n, alpha=1 - confidence, method=method)
     low = np.where(n > 0, np.nan_to_num(low, nan=0.0), 0.0)
     high = np.where(n > 0, np.nan_to_num(high, nan=1.0), 1.0)
-    return np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+    inverse = inverse.ravel()
+    return (np.clip(low, 0.0, 1.0)[inverse].reshape(shape),
+            np.clip(high, 0.0, 1.0)[inverse].reshape(shape))
 
 
 def rate_diff_interval(k1, n1, k2, n2, confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:

@@ -141,18 +141,26 @@ def test_betting_interval_from_counts_equals_the_trials():
 
 
 def test_a_cells_interval_is_its_own_whatever_else_the_table_holds():
-    # Bounds are remembered per histogram, so a table recomputed after one write bisects only
-    # the changed cell: what it prints must equal a fresh computation, alone or in any company.
+    # Bounds are remembered per histogram, so a table recomputed after one write computes only
+    # the changed cell: what it prints must equal a fresh computation, alone or in any company,
+    # to the last bit (the other cells pad the arrays to their widths and bet grids).
     rng = np.random.default_rng(11)
-    hists = [histogram(rng.integers(0, 13, n) / 12) for n in (3, 10, 40)]
-    fresh_lo, fresh_hi = betting_interval(*padded(hists), 0.05)
-    lo, hi = mean_interval(hists)
+    sizes = rng.choice([1, 2, 3, 5, 9, 10, 40, 100], 60)
+    hists = [histogram(rng.integers(0, 64, n) / 63) for n in sizes] + [histogram(rng.random(300))]
+    lo, hi = betting_interval(*padded(hists), 0.05)
+    for i, h in enumerate(hists):
+        alone_lo, alone_hi = betting_interval(*padded([h]), 0.05)
+        assert (alone_lo[0], alone_hi[0]) == (lo[i], hi[i]), sizes[i] if i < len(sizes) else 300
+    level = 1 - 0.95  # what mean_interval passes at 95%
+    fresh_lo, fresh_hi = betting_interval(*padded(hists[:3]), level)
+    lo, hi = mean_interval(hists[:3])
     assert lo.tolist() == fresh_lo.tolist() and hi.tolist() == fresh_hi.tolist()
     mixed_lo, mixed_hi = mean_interval([hists[2], histogram(np.ones(5)), hists[0]])
     assert (mixed_lo[0], mixed_hi[0]) == (lo[2], hi[2])
     assert (mixed_lo[2], mixed_hi[2]) == (lo[0], hi[0])
     alone = mean_interval([hists[1]], confidence=0.9)
-    assert alone[0][0] > lo[1] and alone[1][0] < hi[1]  # the level is part of what is remembered
+    assert alone[0][0] >= lo[1] and alone[1][0] <= hi[1]  # the level is part of what is remembered
+    assert (alone[0][0], alone[1][0]) != (lo[1], hi[1])
 
 
 def test_bca_from_histograms_agrees_with_scipy():
