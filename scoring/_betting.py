@@ -46,7 +46,7 @@ def bet_grid(n: int, alpha: float) -> np.ndarray:
 def betting_interval(values: np.ndarray, counts: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
     """[low, high] for each histogram row: ``values``/``counts`` of shape (cells, distinct).
 
-    Padding entries carry count 0. Rows with no trials get NaN. All rows are bisected together;
+    Padding entries carry count 0. Rows with no trials get NaN. All rows are searched together;
     each has its own bet grid (it depends on the row's n), padded and masked to one width.
     """
     values = np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0)
@@ -66,8 +66,11 @@ def betting_interval(values: np.ndarray, counts: np.ndarray, alpha: float) -> tu
     v, c = values[rows], counts[rows]
     mean = _in_order(v.T * c.T) / n[rows]
     threshold = np.log(2 / alpha) + np.log(valid.sum(axis=1))
-    low[rows] = _lower_bound(v, c, mean, lam, valid, threshold)
-    high[rows] = 1 - _lower_bound(1 - v, c, 1 - mean, lam, valid, threshold)
+    # The upper bound is 1 − the lower bound of the mirrored scores 1 − x: both in one search.
+    both = _lower_bound(np.concatenate([v, 1 - v]), np.concatenate([c, c]),
+                        np.concatenate([mean, 1 - mean]), np.concatenate([lam, lam]),
+                        np.concatenate([valid, valid]), np.concatenate([threshold, threshold]))
+    low[rows], high[rows] = both[: len(rows)], 1 - both[len(rows):]
     return low, high
 
 
@@ -125,6 +128,16 @@ def betting_diff_interval(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray,
     Each one-sample interval is taken at confidence 1 − α/2, so both cover at once with
     probability at least 1 − α (Bonferroni) and the difference interval inherits it.
     """
-    lo_a, hi_a = betting_interval(*a, alpha / 2)
-    lo_b, hi_b = betting_interval(*b, alpha / 2)
-    return lo_a - hi_b, hi_a - lo_b
+    (va, ca), (vb, cb) = a, b
+    width = max(np.shape(va)[1], np.shape(vb)[1])
+    values = np.concatenate([_widen(va, width), _widen(vb, width)])
+    counts = np.concatenate([_widen(ca, width), _widen(cb, width)])
+    low, high = betting_interval(values, counts, alpha / 2)  # a row's bounds are its own
+    size = len(va)
+    return low[:size] - high[size:], high[:size] - low[size:]
+
+
+def _widen(x, width: int) -> np.ndarray:
+    """Rows padded with zeros (zero counts) to ``width`` columns."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.pad(x, ((0, 0), (0, width - x.shape[1])))

@@ -32,7 +32,7 @@ from statsmodels.stats.proportion import (
 )
 
 from . import _exact
-from ._betting import betting_diff_interval, betting_interval
+from ._betting import betting_interval
 from ._histogram import Histogram, bca_diff_interval, bca_interval, histogram, padded
 
 CONFIDENCE = 0.95
@@ -99,11 +99,16 @@ def mean_interval(hists: Sequence[Histogram], confidence: float = CONFIDENCE) ->
 
 def mean_diff_interval(pairs: Sequence[tuple[Histogram, Histogram]],
                        confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:
-    """Betting interval of mean(a) − mean(b) for each pair of histograms (independent arms)."""
-    keys = [(confidence, _hist_key(a), _hist_key(b)) for a, b in pairs]
-    return _MEMO.intervals(keys, lambda missing: betting_diff_interval(
-        padded([pairs[i][0] for i in missing]), padded([pairs[i][1] for i in missing]),
-        1 - confidence))
+    """Betting interval of mean(a) − mean(b) for each pair of histograms (independent arms).
+
+    [L_a − U_b, U_a − L_b] from each arm's interval at 1 − α/2 (Bonferroni, as
+    :func:`scoring._betting.betting_diff_interval`); an arm's interval is computed once however
+    many pairs share it (a reference against each of its ablations).
+    """
+    if not pairs:
+        return np.array([]), np.array([])
+    low, high = mean_interval([h for pair in pairs for h in pair], 1 - (1 - confidence) / 2)
+    return low[0::2] - high[1::2], high[0::2] - low[1::2]
 
 
 def _hist_key(hist: Histogram) -> bytes:
@@ -117,7 +122,7 @@ class _IntervalMemo:
     """Betting bounds already computed, by histogram (bounded, least recently used out).
 
     A cell's bounds depend only on its histogram and the level (padding to a common width adds
-    zero counts), so a table recomputed after one write bisects only the cells it changed.
+    zero counts), so a table recomputed after one write computes only the cells it changed.
     """
 
     def __init__(self, size: int = 8192) -> None:
@@ -131,13 +136,18 @@ class _IntervalMemo:
             for k, f in zip(keys, found, strict=True):
                 if f is not None:
                     self._done.move_to_end(k)
-        missing = [i for i, f in enumerate(found) if f is None]
-        if missing:
+        first: dict[tuple, int] = {}  # a key asked for twice is computed once
+        for i, f in enumerate(found):
+            if f is None:
+                first.setdefault(keys[i], i)
+        if first:
+            missing = list(first.values())
             low, high = compute(missing)
+            computed = {keys[i]: bounds for i, bounds in zip(
+                missing, zip(low.tolist(), high.tolist(), strict=True), strict=True)}
+            found = [computed[k] if f is None else f for k, f in zip(keys, found, strict=True)]
             with self._lock:
-                for i, lo, hi in zip(missing, low.tolist(), high.tolist(), strict=True):
-                    found[i] = (lo, hi)
-                    self._done[keys[i]] = (lo, hi)
+                self._done.update(computed)
                 while len(self._done) > self._size:
                     self._done.popitem(last=False)
         if not keys:
@@ -200,8 +210,13 @@ def compare_rates(k1, n1, k2, n2, *, alternative: str = "two-sided") -> np.ndarr
     if alternative not in ("two-sided", "less", "greater"):
         raise ValueError("alternative must be 'two-sided', 'less' or 'greater'")
     small = ok & ((n1 + 1) * (n2 + 1) <= _exact.BOSCHLOO_MAX_TABLES)
-    for i in np.flatnonzero(small):
-        p[i] = _design_pvalues(int(n1[i]), int(n2[i]), alternative)[k1[i], k2[i]]
+    if small.any():  # one lookup per design (n1, n2): a table's cells share a few
+        designs = np.stack([n1[small], n2[small]], axis=1)
+        distinct, which = np.unique(designs, axis=0, return_inverse=True)
+        rows = np.flatnonzero(small)
+        for j, (d1, d2) in enumerate(distinct.tolist()):
+            sel = rows[which.ravel() == j]
+            p[sel] = _design_pvalues(d1, d2, alternative)[k1[sel], k2[sel]]
     large = ok & ~small  # Fisher, table by table: cost independent of n
     if large.any():
         p[large] = _exact.fisher_pvalues(k1[large], n1[large], k2[large], n2[large], alternative)

@@ -97,23 +97,28 @@ def success_matrix(
     cells, comparison = mark_best(cells, criterion, rule)
     policy_order = _ordered_policies(bm, cells)
     by = {(c.task, c.policy): c for c in cells}
-    data: dict[str, list] = {"policy": policy_order, "role": [_role(bm, p) for p in policy_order]}
-    for t in chosen:
-        col = [by.get((t, p)) for p in policy_order]
-        data[f"{t}:k"] = [c.success[criterion].k if c else np.nan for c in col]
-        data[f"{t}:n"] = [c.n if c else np.nan for c in col]
-        for key in ("rate", "ci_low", "ci_high"):
-            data[f"{t}:{key}"] = [getattr(c.success[criterion], key) if c else np.nan for c in col]
-        for key in rule.flags():
-            data[f"{t}:{key}"] = [c.extra[key] if c else np.nan for c in col]
-    frame = pd.DataFrame(data)
+
+    def build_frame() -> pd.DataFrame:
+        data: dict[str, list] = {"policy": policy_order,
+                                 "role": [_role(bm, p) for p in policy_order]}
+        for t in chosen:
+            col = [by.get((t, p)) for p in policy_order]
+            data[f"{t}:k"] = [c.success[criterion].k if c else np.nan for c in col]
+            data[f"{t}:n"] = [c.n if c else np.nan for c in col]
+            for key in ("rate", "ci_low", "ci_high"):
+                data[f"{t}:{key}"] = [getattr(c.success[criterion], key) if c else np.nan
+                                      for c in col]
+            for key in rule.flags():
+                data[f"{t}:{key}"] = [c.extra[key] if c else np.nan for c in col]
+        return pd.DataFrame(data)
+
     rate = _success_column(criterion, header="{task}")
     columns = [(bm.task(t).name, replace(rate, header=bm.task(t).name)) for t in chosen]
     display = [(p, [by.get((t, p)) for t in chosen]) for p in policy_order]
     meta = _meta("success-matrix", trials, cells, chosen, criterion=criterion, intervals=intervals,
                  confidence=confidence, n_resamples=n_resamples, seed=seed, bootstrap=False)
     meta.update(comparison)
-    return Table("success-matrix", f"Success rate ({criterion})", cells, lambda: frame, display,
+    return Table("success-matrix", f"Success rate ({criterion})", cells, build_frame, display,
                  [("", c) for _, c in columns], meta)
 
 
@@ -178,14 +183,16 @@ def ablation(
     cells = [by[(t, reference)] if i == 0 else out.get((t, v), None)
              for t in chosen for i, v in enumerate([reference, *variants])]
     cells = [c for c in cells if c is not None]
-    frame = pd.DataFrame([{
-        "task": c.task, "policy": c.policy,
-        "role": "reference" if c.policy == reference else "ablation", "n": c.n,
-        "success_rate": c.success[criterion].rate, "hns": c.hns,
-        **{k: c.extra.get(k, np.nan) for k in (
-            "delta_success", "delta_success_ci_low", "delta_success_ci_high", "p_value", "p_adj",
-            "delta_hns", "delta_hns_ci_low", "delta_hns_ci_high")},
-    } for c in cells])
+    def build_frame() -> pd.DataFrame:
+        return pd.DataFrame([{
+            "task": c.task, "policy": c.policy,
+            "role": "reference" if c.policy == reference else "ablation", "n": c.n,
+            "success_rate": c.success[criterion].rate, "hns": c.hns,
+            **{k: c.extra.get(k, np.nan) for k in (
+                "delta_success", "delta_success_ci_low", "delta_success_ci_high", "p_value",
+                "p_adj", "delta_hns", "delta_hns_ci_low", "delta_hns_ci_high")},
+        } for c in cells])
+
     columns = [
         ("", replace(_success_column(criterion, header="Success"), best=None)),
         ("", Column("Δ success", lambda c: c.extra.get("delta_success", np.nan), "delta",
@@ -205,7 +212,7 @@ def ablation(
                 delta_hns_ci=BETTING_DIFF if intervals else None,
                 comparison=f"two-sided {comparison_method(designs)} of each ablation against "
                            f"{reference}, Holm-adjusted over the whole table, α = {ALPHA}")
-    return Table("ablation", f"Ablations of {reference}", cells, lambda: frame, display, columns,
+    return Table("ablation", f"Ablations of {reference}", cells, build_frame, display, columns,
                  meta)
 
 
@@ -375,7 +382,11 @@ def _cells_hash(trials, cells: list[CellSummary]) -> str:
     trials, their outcome counts and stored tallies hash alike: the hash names exactly the
     counts the numbers come from)."""
     h = hashlib.sha256()
+    by_task: dict[str, dict] = {}
     for task, policy in sorted({(c.task, c.policy) for c in cells}):
+        if task not in by_task:
+            tallies = trials.tallies(task)
+            by_task[task] = dict(zip(tallies.policies, tallies.cells, strict=True))
         h.update(f"{task}\x1f{policy}\x1e".encode())
-        h.update(trials.tallies(task).cell(policy).digest())
+        h.update(by_task[task][policy].digest())
     return h.hexdigest()

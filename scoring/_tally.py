@@ -121,13 +121,17 @@ class CellTally:
                    np.array(d["c"], dtype=np.int64), int(d["i"]), int(d["is"]))
 
     def digest(self) -> bytes:
-        """sha256 of the tally's content (for a table's data hash)."""
-        h = hashlib.sha256(f"{self.fingerprint}|{self.n}|{self.interventions}|"
-                           f"{self.intervention_stages}|".encode())
-        for arr, dtype in ((self.stage_counts, "<i8"), (self.hns_values, "<f8"),
-                           (self.hns_counts, "<i8"), (self.success, "<i8")):
-            h.update(np.ascontiguousarray(arr, dtype=dtype).tobytes())
-        return h.digest()
+        """sha256 of the tally's content (for a table's data hash; computed once per tally)."""
+        found = self.__dict__.get("_digest")
+        if found is None:
+            head = (f"{self.fingerprint}|{self.n}|{self.interventions}|"
+                    f"{self.intervention_stages}|").encode()
+            found = hashlib.sha256(b"".join([head, *(
+                np.ascontiguousarray(arr, dtype=dtype).tobytes()
+                for arr, dtype in ((self.stage_counts, "<i8"), (self.hns_values, "<f8"),
+                                   (self.hns_counts, "<i8"), (self.success, "<i8")))])).digest()
+            self.__dict__["_digest"] = found  # frozen: the cache is not a field
+        return found
 
 
 def tally_rows(task: Task, raw: np.ndarray, intervention: np.ndarray, count: np.ndarray | None,
@@ -155,37 +159,44 @@ def tally_block(block, n_codes: int | None = None) -> list[CellTally]:
     so a trial and an outcome row standing for it give the same value.
     """
     task = block.task
+    k = task.n_stages
     p = len(block.policies) if n_codes is None else n_codes
     codes = np.asarray(block.policy_codes, np.int64)
-    w = block.count.astype(np.int64) if block.count is not None else np.ones(len(codes), np.int64)
-    n = np.bincount(codes, weights=w, minlength=p)
+    w = None if block.count is None else np.asarray(block.count, np.int64)
+
+    def per_policy(keys: np.ndarray, weights: np.ndarray | None, size: int) -> np.ndarray:
+        """Σ weight per key as int64 (bincount adds in float64: exact below 2⁵³ trials)."""
+        return np.rint(np.bincount(keys, weights=weights, minlength=size)).astype(np.int64)
+
+    def weighted(x: np.ndarray | None) -> np.ndarray | None:
+        return w if x is None else (x if w is None else x * w)
+
+    n = per_policy(codes, weighted(None), p)
     eff = np.asarray(block.effective, np.int64)
-    stage = np.stack([np.bincount(codes * LEVELS + eff[:, s], weights=w, minlength=p * LEVELS)
-                      .reshape(p, LEVELS) for s in range(task.n_stages)], axis=1)
-    success = (np.stack([np.bincount(codes, weights=block.success(c.name) * w, minlength=p)
-                         for c in task.criteria], axis=1)
-               if task.criteria else np.zeros((p, 0)))
-    iv = np.asarray(block.intervention, bool)
-    any_iv = np.bincount(codes, weights=iv.any(axis=1) * w, minlength=p)
-    iv_stages = np.bincount(codes, weights=iv.sum(axis=1) * w, minlength=p)
+    stage_keys = (codes[:, None] * k + np.arange(k)) * LEVELS + eff
+    stage = per_policy(stage_keys.ravel(), None if w is None else np.repeat(w, k),
+                       p * k * LEVELS).reshape(p, k, LEVELS)
+    success = np.stack([per_policy(codes, weighted(block.success(c.name)), p)
+                        for c in task.criteria] or [np.zeros(p, np.int64)], axis=1)
+    success = success[:, : len(task.criteria)]
+    iv_stages = np.count_nonzero(block.intervention, axis=1)
+    any_iv = per_policy(codes, weighted(iv_stages > 0), p)
+    iv_total = per_policy(codes, weighted(iv_stages), p)
     hns = np.asarray(block.hns, np.float64)
     order = np.lexsort((hns, codes))
-    c_s, v_s, w_s = codes[order], hns[order], w[order]
+    c_s, v_s = codes[order], hns[order]
     new = np.ones(len(v_s), dtype=bool)
     new[1:] = (c_s[1:] != c_s[:-1]) | (v_s[1:] != v_s[:-1])
     starts = np.flatnonzero(new)
+    w_s = np.ones(len(order), np.int64) if w is None else w[order]
     sums = np.add.reduceat(w_s, starts) if len(starts) else np.zeros(0, np.int64)
-    cut = np.searchsorted(c_s[starts], np.arange(p + 1))
-    out = []
-    for i in range(p):
-        a, z = cut[i], cut[i + 1]
-        values, counts = v_s[starts][a:z], sums[a:z]
-        keep = counts != 0
-        out.append(CellTally(
-            task.fingerprint, int(round(n[i])), np.rint(stage[i]).astype(np.int64),
-            values[keep].copy(), counts[keep].astype(np.int64), np.rint(success[i]).astype(np.int64),
-            int(round(any_iv[i])), int(round(iv_stages[i]))))
-    return out
+    keep = sums != 0
+    values, counts, value_codes = v_s[starts][keep], sums[keep], c_s[starts][keep]
+    cut = np.searchsorted(value_codes, np.arange(p + 1)).tolist()
+    n_list, any_list, iv_list = n.tolist(), any_iv.tolist(), iv_total.tolist()
+    return [CellTally(task.fingerprint, n_list[i], stage[i], values[cut[i]:cut[i + 1]],
+                      counts[cut[i]:cut[i + 1]], success[i], any_list[i], iv_list[i])
+            for i in range(p)]
 
 
 def outcome_tally(task: Task, outcomes: Iterable[str], counts: Iterable[int]) -> CellTally:
