@@ -58,13 +58,13 @@ def betting_interval(values: np.ndarray, counts: np.ndarray, alpha: float) -> tu
     if not len(rows):
         return low, high
     grids = [bet_grid(int(size), alpha) for size in n[rows]]
-    lam = np.zeros((len(rows), max(len(g) for g in grids)))
+    lam = np.zeros((len(rows), max(2, *(len(g) for g in grids))))  # ≥ 2 columns: see _log_wealth
     valid = np.zeros(lam.shape, dtype=bool)
     for i, g in enumerate(grids):
         lam[i, : len(g)] = g
         valid[i, : len(g)] = True
     v, c = values[rows], counts[rows]
-    mean = _in_order(v.T * c.T) / n[rows]
+    mean = np.cumsum(v.T * c.T, axis=0)[-1] / n[rows]  # in order (see _in_order)
     threshold = np.log(2 / alpha) + np.log(valid.sum(axis=1))
     # The upper bound is 1 − the lower bound of the mirrored scores 1 − x: both in one search.
     both = _lower_bound(np.concatenate([v, 1 - v]), np.concatenate([c, c]),
@@ -104,21 +104,26 @@ def _log_wealth(v: np.ndarray, c: np.ndarray, m: np.ndarray, lam: np.ndarray,
     """log Σ_λ K⁺_λ(m) for each row over its valid bets (the 1/L of the average is in the
     threshold).
 
-    Both sums are running sums (:func:`_in_order`), so the padding at the end of a row (zero
-    counts, masked bets) adds exact zeros: a row's value does not depend on how wide the other
-    rows made the arrays, and a cell's bounds are its own whatever it is computed with.
+    Both sums add in order, so the padding at the end of a row (zero counts, masked bets) adds
+    exact zeros: a row's value does not depend on how wide the other rows made the arrays, and
+    a cell's bounds are its own whatever it is computed with. numpy adds pairwise only along
+    the fastest-varying axis; the sum over values runs along the slowest of (values, bets,
+    rows), and there are always at least two bet columns, so it is never the fastest.
     """
     bet = np.minimum(lam.T, CAP / np.maximum(m, 1e-300))  # (bets, rows)
-    log_k = _in_order(c.T[:, None, :] * np.log1p(bet * (v.T[:, None, :] - m)))
+    log_k = (c.T[:, None, :] * np.log1p(bet * (v.T[:, None, :] - m))).sum(axis=0)
     log_k = np.where(valid.T, log_k, -np.inf)
     top = log_k.max(axis=0)
     return top + np.log(_in_order(np.exp(log_k - top)))
 
 
 def _in_order(terms: np.ndarray) -> np.ndarray:
-    """Σ over the first axis, added strictly in order (``sum`` may add pairwise or in blocks,
-    depending on the layout, which would let zeros of padding change the last bit)."""
-    return np.cumsum(terms, axis=0)[-1]
+    """Σ over the first axis, added strictly in order, whatever the array's layout (a plain
+    ``sum`` may add pairwise, which would let the zeros of padding change the last bit)."""
+    total = terms[0].copy()
+    for row in terms[1:]:
+        total += row
+    return total
 
 
 def betting_diff_interval(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray],

@@ -126,10 +126,11 @@ class CellTally:
         if found is None:
             head = (f"{self.fingerprint}|{self.n}|{self.interventions}|"
                     f"{self.intervention_stages}|").encode()
-            found = hashlib.sha256(b"".join([head, *(
-                np.ascontiguousarray(arr, dtype=dtype).tobytes()
-                for arr, dtype in ((self.stage_counts, "<i8"), (self.hns_values, "<f8"),
-                                   (self.hns_counts, "<i8"), (self.success, "<i8")))])).digest()
+            found = hashlib.sha256(b"".join((
+                head, self.stage_counts.astype("<i8", copy=False).tobytes(),
+                self.hns_values.astype("<f8", copy=False).tobytes(),
+                self.hns_counts.astype("<i8", copy=False).tobytes(),
+                self.success.astype("<i8", copy=False).tobytes()))).digest()
             self.__dict__["_digest"] = found  # frozen: the cache is not a field
         return found
 
