@@ -26,7 +26,7 @@ from scoring import (
     sample_size,
     wilson_interval,
 )
-from scoring._betting import betting_interval
+from scoring._betting import CAP, bet_grid, betting_diff_interval, betting_interval
 from scoring._exact import one_sided_pvalues, two_sided_pvalues
 from scoring._histogram import histogram, padded
 
@@ -161,6 +161,61 @@ def test_a_cells_interval_is_its_own_whatever_else_the_table_holds():
     alone = mean_interval([hists[1]], confidence=0.9)
     assert alone[0][0] >= lo[1] and alone[1][0] <= hi[1]  # the level is part of what is remembered
     assert (alone[0][0], alone[1][0]) != (lo[1], hi[1])
+
+
+def _average_wealth(values, counts, m, alpha, side):
+    """The mixed wealth of the module docstring, written out: K⁺ (side 1) or K⁻ (side −1)."""
+    grid = bet_grid(int(counts.sum()), alpha)
+    cap = CAP / m if side == 1 else CAP / (1 - m)
+    return np.mean([np.prod((1 + side * min(lam, cap) * (values - m)) ** counts) for lam in grid])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_betting_bounds_hold_the_whole_confidence_set_and_no_more(seed):
+    # Each bound is the boundary of {m : K⁺(m) < 2/α and K⁻(m) < 2/α} taken from outside: the
+    # wealth at the bound has reached 2/α (or the bound is 0 or 1), and 1e-10 inside it has not.
+    rng = np.random.default_rng(seed)
+    hists = [histogram(rng.integers(0, 22, n) / 21) for n in rng.choice([1, 3, 10, 40, 100], 12)]
+    lo, hi = betting_interval(*padded(hists), 0.05)
+    for (v, c), low, high in zip(hists, lo, hi, strict=True):
+        assert low == 0 or _average_wealth(v, c, low, 0.05, 1) >= 40 * (1 - 1e-9)
+        assert high == 1 or _average_wealth(v, c, high, 0.05, -1) >= 40 * (1 - 1e-9)
+        assert _average_wealth(v, c, low + 1e-10, 0.05, 1) < 40
+        assert _average_wealth(v, c, high - 1e-10, 0.05, -1) < 40
+
+
+def test_a_difference_shares_each_arms_interval():
+    rng = np.random.default_rng(2)
+    reference = histogram(rng.integers(0, 13, 10) / 12)
+    arms = [histogram(rng.integers(0, 13, n) / 12) for n in (1, 10, 30)]
+    lo, hi = mean_diff_interval([(a, reference) for a in arms])
+    for i, a in enumerate(arms):
+        want = betting_diff_interval(padded([a]), padded([reference]), 1 - 0.95)
+        assert (lo[i], hi[i]) == pytest.approx((want[0][0], want[1][0]), abs=1e-15)
+    assert mean_diff_interval([]) == (pytest.approx([]), pytest.approx([]))
+
+
+def test_rate_intervals_of_repeated_designs_equal_one_at_a_time():
+    k = np.array([[0, 3, 10, 0], [3, 0, 7, 1]])
+    n = np.array([[10, 10, 10, 0], [10, 12, 2**20, 1]])
+    for interval in (clopper_pearson_interval, wilson_interval):
+        lo, hi = interval(k, n)
+        assert lo.shape == hi.shape == k.shape
+        for idx in np.ndindex(k.shape):
+            one = interval(k[idx], n[idx])
+            assert (lo[idx], hi[idx]) == pytest.approx((float(one[0]), float(one[1])), abs=1e-15)
+        assert (lo[0, 3], hi[0, 3]) == (0.0, 1.0)  # no trials: nothing known
+    lo, hi = wilson_interval([2.5, 2.5], [5, 5])  # weighted counts take the general path
+    assert lo[0] == lo[1] and 0 < lo[0] < 0.5 < hi[0] < 1
+
+
+def test_p_values_of_mixed_designs_equal_one_at_a_time():
+    k1, n1 = [9, 3, 60, 0, 5, 9], [10, 10, 200, 3, 10, 10]
+    k2, n2 = [4, 8, 40, 3, 5, 2], [10, 12, 200, 3, 10, 12]
+    for alternative in ("two-sided", "less", "greater"):
+        many = compare_rates(k1, n1, k2, n2, alternative=alternative)
+        one = [exact_test_pvalue(*args, alternative=alternative) for args in zip(k1, n1, k2, n2)]
+        assert many.tolist() == one
 
 
 def test_bca_from_histograms_agrees_with_scipy():
