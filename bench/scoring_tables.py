@@ -98,13 +98,14 @@ def main() -> None:
         return ts
 
     scoring._exact._boschloo_less.cache_clear()
-    scoring._stats._MEMO.clear()
     scoring._exact._fisher_statistic.cache_clear()
+    fresh(trials)
     t0 = time.perf_counter()
     all_tables()
     cold = time.perf_counter() - t0
     t_tables, _ = timed(lambda: (fresh(trials), all_tables())[1], max(3, a.repeat))
-    print(f"all four tables with intervals: {cold * 1000:8.1f} ms cold (empty p-value cache), "
+    print(f"all four tables with intervals: {cold * 1000:8.1f} ms cold (first tables of the process: "
+          "tallies, betting bounds and exact-test tables computed), "
           f"{t_tables * 1000:8.1f} ms warm (tallies recomputed from the 1M rows each time)")
     t_cached, _ = timed(lambda: (scoring._stats._MEMO.clear(), all_tables())[1], max(3, a.repeat))
     print(f"  the same with the TrialSet's tallies kept: {t_cached * 1000:8.1f} ms")

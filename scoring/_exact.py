@@ -80,13 +80,24 @@ def _boschloo_less(n1: int, n2: int) -> np.ndarray:
     last = np.searchsorted(s_sorted, s_sorted * _TIE, side="right") - 1
     k1 = np.repeat(np.arange(n1 + 1), n2 + 1)[order]
     k2 = np.tile(np.arange(n2 + 1), n1 + 1)[order]
-    log_c = (_log_comb(n1)[k1] + _log_comb(n2)[k2])[None, :]
+    # P_π(t) = C(n1,k1)·C(n2,k2) · π^s (1 − π)^(N − s) with s = k1 + k2: π enters only through s,
+    # so exp is taken of a (π, s) table and of each table's coefficient, not of every (π, t).
+    # Both factors are scaled by the largest log-coefficient of tables with the same s, so
+    # neither overflows at any n; products below 1e-300 count as 0 (subnormals slow the sums).
+    log_c = _log_comb(n1)[k1] + _log_comb(n2)[k2]
+    total, n = k1 + k2, n1 + n2
+    top = np.full(n + 1, -np.inf)
+    np.maximum.at(top, total, log_c)
+    coef = np.exp(log_c - top[total])
+    s_all = np.arange(n + 1)
     best = np.zeros(len(s))
-    for chunk in np.array_split(_GRID, max(1, len(s) * len(_GRID) // 4_000_000)):
+    # π in chunks of about 250k (π, table) pairs: arrays that stay in cache
+    for chunk in np.array_split(_GRID, max(1, len(s) * len(_GRID) // 250_000)):
         pi = chunk[:, None]
-        logp = log_c + (k1 + k2)[None, :] * np.log(pi) + (n1 + n2 - k1 - k2)[None, :] * np.log1p(-pi)
-        logp[logp < -700] = -np.inf  # no subnormal floats: they slow the sums a hundredfold
-        cum = np.cumsum(np.exp(logp), axis=1)
+        log_w = s_all * np.log(pi) + (n - s_all) * np.log1p(-pi) + top
+        prob = coef * np.exp(np.where(log_w < -700, -np.inf, log_w))[:, total]
+        prob[prob < 1e-300] = 0.0
+        cum = np.cumsum(prob, axis=1)
         best = np.maximum(best, cum[:, last].max(axis=0))
     out = np.empty(len(s))
     out[order] = np.minimum(best, 1.0)

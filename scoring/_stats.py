@@ -66,7 +66,7 @@ def _rate_interval(k, n, confidence, method):
     pairs = np.stack(np.broadcast_arrays(k, n)).reshape(2, -1)
     if pairs.shape[1] == 0:
         return np.zeros(shape), np.ones(shape)
-    if np.array_equal(pairs, np.rint(pairs)) and 0 <= pairs.min() and pairs.max() < 2**31:
+    if np.array_equal(pairs, np.rint(pairs)) and pairs.min() >= 0 and pairs.max() < 2**31:
         whole = pairs.astype(np.int64)  # one int64 key per pair: a 1-D unique, 10× faster
         codes, inverse = np.unique(whole[0] << 32 | whole[1], return_inverse=True)
         k, n = (codes >> 32).astype(np.float64), (codes & (2**32 - 1)).astype(np.float64)

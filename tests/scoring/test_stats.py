@@ -214,7 +214,7 @@ def test_p_values_of_mixed_designs_equal_one_at_a_time():
     k2, n2 = [4, 8, 40, 3, 5, 2], [10, 12, 200, 3, 10, 12]
     for alternative in ("two-sided", "less", "greater"):
         many = compare_rates(k1, n1, k2, n2, alternative=alternative)
-        one = [exact_test_pvalue(*args, alternative=alternative) for args in zip(k1, n1, k2, n2)]
+        one = [exact_test_pvalue(*args, alternative=alternative) for args in zip(k1, n1, k2, n2, strict=True)]
         assert many.tolist() == one
 
 
