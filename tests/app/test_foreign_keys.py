@@ -1,8 +1,8 @@
 """Trials and stage scores keep their references on both databases.
 
 On PostgreSQL five keys (a stage score's trial; a trial's campaign, import and author; an
-outcome count's campaign) are checked per statement by triggers (migration 0009), not
-declared: these tests hold them to what a declared key guarantees. On SQLite they are
+outcome count's campaign) are checked per statement by triggers (migrations 0009, 0010),
+not declared: these tests hold them to what a declared key guarantees. On SQLite they are
 declared keys.
 """
 
@@ -44,6 +44,16 @@ def _refused(engine, *statements: str, constraint: str) -> None:
         assert caught.value.orig.diag.constraint_name == constraint
     else:
         assert "FOREIGN KEY constraint failed" in str(caught.value)
+
+
+def _delete_waits(deleter, trial: int) -> None:
+    """Deleting the trial (its scores first) waits on another writer's lock, then gives up."""
+    deleter.begin()
+    deleter.execute(sa.text("DELETE FROM stage_score WHERE trial_id = :t"), {"t": trial})
+    deleter.execute(sa.text("SET LOCAL lock_timeout = '300ms'"))
+    with pytest.raises(sa.exc.OperationalError, match="lock timeout"):
+        deleter.execute(sa.text("DELETE FROM trial WHERE id = :t"), {"t": trial})
+    deleter.rollback()
 
 
 def test_a_stage_score_must_name_a_stored_trial(stored):
@@ -115,12 +125,7 @@ def test_a_delete_waits_for_a_writer_naming_the_row_and_then_fails(stored):
         writer.begin()
         writer.execute(sa.text("INSERT INTO stage_score (trial_id, stage, score, intervention, "
                                f"rationale) VALUES ({trial}, 9, 1, false, '')"))
-        deleter.begin()
-        deleter.execute(sa.text("DELETE FROM stage_score WHERE trial_id = :t"), {"t": trial})
-        deleter.execute(sa.text("SET LOCAL lock_timeout = '300ms'"))
-        with pytest.raises(sa.exc.OperationalError, match="lock timeout"):
-            deleter.execute(sa.text("DELETE FROM trial WHERE id = :t"), {"t": trial})
-        deleter.rollback()
+        _delete_waits(deleter, trial)
         writer.commit()
         with pytest.raises(sa.exc.IntegrityError), deleter.begin():
             deleter.execute(sa.text("DELETE FROM stage_score WHERE trial_id = :t AND stage < 9"),
@@ -147,3 +152,48 @@ def test_a_referenced_table_cannot_be_truncated(stored, client, researcher):
         conn.execute(sa.text("UPDATE trial SET import_id = NULL"))
         conn.execute(sa.text("TRUNCATE import_batch"))
     assert _count(engine, "SELECT count(*) FROM import_batch") == 0
+
+
+_NEW_TRIAL = ('INSERT INTO trial (campaign_id, "index", grader, version, initial_condition, '
+              "station, video_url, notes, created_at, updated_at) VALUES (:c, 2, '', 1, '', '', "
+              "'', '', CURRENT_TIMESTAMP, CURRENT_TIMESTAMP) RETURNING id")
+
+
+def test_rows_naming_a_trial_written_in_the_same_transaction(stored):
+    """A bulk import's scores name trials its own transaction wrote (PostgreSQL checks those
+    without locking them): a missing key among them is still refused, and good rows are kept."""
+    engine = stored["engine"]
+    before = _count(engine, "SELECT count(*) FROM stage_score")
+    with pytest.raises(sa.exc.IntegrityError), engine.begin() as conn:
+        new = conn.execute(sa.text(_NEW_TRIAL), {"c": stored["campaign"]}).scalar_one()
+        conn.execute(sa.text("INSERT INTO stage_score (trial_id, stage, score, intervention, "
+                             f"rationale) VALUES ({new}, 1, 2, false, ''), "
+                             f"({MISSING}, 1, 2, false, '')"))
+    assert _count(engine, "SELECT count(*) FROM trial") == 1
+    with engine.begin() as conn:
+        new = conn.execute(sa.text(_NEW_TRIAL), {"c": stored["campaign"]}).scalar_one()
+        conn.execute(sa.text("INSERT INTO stage_score (trial_id, stage, score, intervention, "
+                             f"rationale) VALUES ({new}, 1, 2, false, ''), "
+                             f"({stored['trial']}, 7, 2, false, '')"))
+    assert _count(engine, "SELECT count(*) FROM stage_score") == before + 2
+
+
+@pytest.mark.parametrize("database_url", [pytest.param("postgres", marks=pytest.mark.postgres)],
+                         indirect=True)  # row locks: SQLite has one writer at a time
+def test_a_stored_trial_named_beside_a_new_one_is_locked(stored):
+    """One statement naming a trial written in its own transaction and one written before:
+    the earlier one is locked as a declared key locks it (a concurrent delete waits)."""
+    engine, trial = stored["engine"], stored["trial"]
+    writer, deleter = engine.connect(), engine.connect()
+    try:
+        writer.begin()
+        new = writer.execute(sa.text(_NEW_TRIAL), {"c": stored["campaign"]}).scalar_one()
+        writer.execute(sa.text("INSERT INTO stage_score (trial_id, stage, score, intervention, "
+                               f"rationale) VALUES ({new}, 1, 1, false, ''), "
+                               f"({trial}, 9, 1, false, '')"))
+        _delete_waits(deleter, trial)
+        writer.commit()
+    finally:
+        writer.close()
+        deleter.close()
+    assert _count(engine, f"SELECT count(*) FROM stage_score WHERE trial_id = {trial}") == 3
