@@ -57,6 +57,8 @@ class Trial(TrialBase, table=True):
     client_uuid: str | None = Field(default=None, max_length=36, unique=True)
     import_id: int | None = Field(default=None, foreign_key="import_batch.id", index=True)
     version: int = 1
+    # NULL for an imported trial (its import batch names who imported it): a NULL key is
+    # not checked, 100k checks fewer for a 100k-trial import on PostgreSQL
     created_by_id: int | None = Field(default=None, foreign_key="user_account.id")
     created_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)
     updated_at: datetime = Field(default_factory=utcnow, sa_type=UTCDateTime)

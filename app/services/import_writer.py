@@ -26,7 +26,9 @@ from app.models._types import MAX_ID, utcnow
 class TrialRows:
     """What an import writes, taken from the sorted frame before the lock: per trial its
     (task, policy), number, grader, initial condition and block; per stage score its trial's
-    position, stage, score, intervention and note."""
+    position, stage, score, intervention and note. Who imported is the import batch's
+    ``created_by_id``, not each trial's: an imported trial's author column stays NULL (a
+    NULL key is not checked; ``trials.trial_history`` reads the batch's)."""
 
     pairs: list[tuple[str, str]]
     index: np.ndarray
@@ -38,10 +40,9 @@ class TrialRows:
     scores: list[int]
     interventions: list[bool]
     notes: list[str]
-    actor_id: int | None
 
     @classmethod
-    def of(cls, columns: dict[str, np.ndarray], actor: User | None) -> TrialRows:
+    def of(cls, columns: dict[str, np.ndarray]) -> TrialRows:
         task, policy, trial = columns["task"], columns["policy"], columns["trial"]
         new = np.ones(len(task), dtype=bool)  # rows sorted by task, policy, trial, stage
         new[1:] = (trial[1:] != trial[:-1]) | (policy[1:] != policy[:-1]) | (task[1:] != task[:-1])
@@ -55,8 +56,7 @@ class TrialRows:
             index=trial[starts], graders=[g[:200] for g in columns["grader"][starts].tolist()],
             conditions=conditions, blocks=[None if b is None else int(b) for b in blocks],
             sizes=sizes, stages=columns["stage"].tolist(), scores=columns["score"].tolist(),
-            interventions=columns["intervention"].tolist(), notes=columns["notes"].tolist(),
-            actor_id=actor.id if actor else None)
+            interventions=columns["intervention"].tolist(), notes=columns["notes"].tolist())
 
 
 def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int],
@@ -83,7 +83,7 @@ def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int]
 
 # each trial's own cells first, then those every trial of the import shares
 _TRIAL_COLUMNS = ('campaign_id, "index", grader, initial_condition, block, import_id, '
-                  "created_by_id, created_at, updated_at, version, station, video_url, notes")
+                  "created_at, updated_at, version, station, video_url, notes")
 # Staging tables (no index, no key, no WAL; dropped at the end of the transaction) hold the
 # rows as sent. One statement then moves them: the trials, and the scores joined to the ids
 # the trials' insert returns, so no id travels back to the client and no stored trial is read.
@@ -93,7 +93,7 @@ _STAGE_SCORES = ('CREATE TEMP TABLE import_score (campaign_id integer, "index" i
                  "stage integer, score integer, intervention boolean, rationale text) "
                  "ON COMMIT DROP")
 _MOVE = (f"WITH new AS (INSERT INTO trial ({_TRIAL_COLUMNS}) SELECT campaign_id, \"index\", "
-         "grader, initial_condition, block, %(batch)s, CAST(%(actor)s AS integer), %(now)s, "
+         "grader, initial_condition, block, %(batch)s, %(now)s, "
          "%(now)s, 1, '', '', '' FROM import_trial RETURNING id, campaign_id, \"index\"), "
          "scores AS (INSERT INTO stage_score (trial_id, stage, score, intervention, rationale) "
          "SELECT new.id, s.stage, s.score, s.intervention, s.rationale FROM import_score s "
@@ -116,7 +116,7 @@ def _insert_staged(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int
         rows.stages, rows.scores, ["t" if i else "f" for i in rows.interventions],
         _copy_cells(rows.notes)])
     cursor.execute(_MOVE_MEMORY)
-    cursor.execute(_MOVE, {"batch": batch_id, "actor": rows.actor_id, "now": now})
+    cursor.execute(_MOVE, {"batch": batch_id, "now": now})
     n_trials, n_scores = cursor.fetchone()
     return int(n_trials), int(n_scores)
 
@@ -129,9 +129,9 @@ def _insert_rows(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
     before = int(cursor.fetchone()[0])  # new ids are larger: read them back by range
     index = rows.index
     cursor.executemany(  # the shared integers and empty texts written in the SQL
-        f"INSERT INTO trial ({_TRIAL_COLUMNS}) VALUES (?, ?, ?, ?, ?, {int(batch_id)}, ?, ?, ?, "
+        f"INSERT INTO trial ({_TRIAL_COLUMNS}) VALUES (?, ?, ?, ?, ?, {int(batch_id)}, ?, ?, "
         "1, '', '', '')",
-        [(c, i, g, ic, b, rows.actor_id, now, now) for c, i, g, ic, b in zip(
+        [(c, i, g, ic, b, now, now) for c, i, g, ic, b in zip(
             camp.tolist(), index.tolist(), rows.graders, rows.conditions, rows.blocks,
             strict=True)])
     cursor.execute('SELECT campaign_id, "index", id FROM trial WHERE id > '

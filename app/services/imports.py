@@ -133,7 +133,7 @@ def import_trials(
     campaigns.refuse_blind_import(session, task_ids=touched, actor=actor)
     # Everything the rows decide is worked out before the first write: on SQLite the write
     # lock is held from that write to the commit, on PostgreSQL the benchmark's row lock.
-    rows = import_writer.TrialRows.of(columns, actor)
+    rows = import_writer.TrialRows.of(columns)
     groups = _groups(columns, graded)
     counted = outcomes.frame_outcomes(columns, {pair: pair for pair in groups})
     lock_benchmark(session, bench.id, task_ids=touched)

@@ -335,11 +335,13 @@ def trial_history(session: Session, *, trial_id: int,
         raise NotFound(f"no trial with id {trial_id}")
     counts, mine = grade_facts(session, [trial.id], viewer)
     hidden = scores_hidden(session.get(Campaign, trial.campaign_id), trial, viewer, counts, mine)
-    creator = session.get(User, trial.created_by_id) if trial.created_by_id else None
     origin = {}
-    if trial.import_id:
+    author = trial.created_by_id
+    if trial.import_id:  # an imported trial's author is its import's (import_writer)
         batch = session.get(ImportBatch, trial.import_id)
         origin = {"import_id": batch.id, "source": batch.source}
+        author = batch.created_by_id
+    creator = session.get(User, author) if author else None
     if creator is not None and trial.grader != creator.username:
         origin["grader"] = trial.grader  # recorded by a researcher for someone else
     first = HistoryPublic(

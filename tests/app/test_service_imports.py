@@ -176,3 +176,23 @@ def test_text_with_backslashes_tabs_and_line_breaks_is_stored_as_sent(client, re
     assert [tuple(row) for row in stored] == [
         (r["trial"], r["grader"], r["initial_condition"], r["block"], r["stage"], r["notes"])
         for r in rows]
+
+
+def test_an_imported_trial_names_who_imported_it(client, make_user, rubric, db):
+    """The importer is the import batch's author, read by each trial's history; the trial rows
+    carry no author of their own (a NULL key the database need not check per trial)."""
+    head = "task,policy,trial,stage,score,intervention,grader,notes\n"
+    someone = make_user("researcher", username="rita")
+    r = client.post(f"{API}/imports/trials", headers={**someone, **CSV},
+                    content=head + "cap_twist,ACT,1,1,3,false,sam,\ncap_twist,ACT,1,2,2,false,sam,\n")
+    assert r.status_code == 201, r.text
+    from app.services import imports
+    imports.import_trials(db, csv_text=head + "cap_twist,ACT,2,1,1,false,sam,\n"
+                          "cap_twist,ACT,2,2,0,false,sam,\n", source="cli.csv", actor=None)
+    ids = dict(db.exec(text('SELECT "index", id FROM trial')).all())
+    first = [client.get(f"{API}/trials/{ids[n]}/history", headers=someone).json()[0]
+             for n in (1, 2)]
+    assert [(e["action"], e["actor"], e["changes"].get("grader")) for e in first] == [
+        ("create", "rita", "sam"), ("create", "cli", None)]
+    assert first[1]["changes"]["source"] == "cli.csv"
+    assert count(db, "trial WHERE created_by_id IS NOT NULL") == 0
