@@ -2,6 +2,11 @@
 
 A missing Chromium, pdflatex, PostgreSQL or Ray would otherwise turn part of the suite into
 silent skips, and "the whole suite passed" would not be true.
+
+Passwords made or checked in the test processes are real argon2id hashes at the lowest cost
+(the app's cost, 64 MiB and 3 passes, is meant to be slow: it took a second of the suite's time
+per sign-in on a busy CI box). Servers the tests start as processes keep the app's cost, and
+``tests/app/test_service_auth.py`` checks that cost with ``APP_PASSWORD_HASHER``.
 """
 
 from __future__ import annotations
@@ -9,8 +14,14 @@ from __future__ import annotations
 import os
 
 import pytest
+from argon2 import PasswordHasher
+
+from app.core import security
 
 NO_SKIPS = os.environ.get("VITACEVAL_NO_SKIPS") == "1"
+
+APP_PASSWORD_HASHER = security._hasher
+security._hasher = PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1)
 
 
 @pytest.hookimpl(hookwrapper=True)

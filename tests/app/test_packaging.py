@@ -14,12 +14,15 @@ import subprocess
 import sys
 import sysconfig
 import time
+import tomllib
 import zipfile
 from email.parser import Parser
+from importlib import metadata
 from pathlib import Path
 
 import httpx
 import pytest
+from packaging.requirements import Requirement
 
 ROOT = Path(__file__).resolve().parents[2]
 # PyAV is not among them: the web process remuxes rollout videos with it.
@@ -32,11 +35,27 @@ MODULES = OFFLINE + ("pil", "cv2", "opencv_python_headless")  # import and wheel
 pytestmark = pytest.mark.xdist_group("wheel")
 
 
+def _build_requirements_installed() -> bool:
+    """Whether every ``[build-system] requires`` of pyproject.toml is installed here."""
+    wanted = tomllib.loads((ROOT / "pyproject.toml").read_text())["build-system"]["requires"]
+    for line in wanted:
+        req = Requirement(line)
+        try:
+            if not req.specifier.contains(metadata.version(req.name), prereleases=True):
+                return False
+        except metadata.PackageNotFoundError:
+            return False
+    return True
+
+
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("dist")
-    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out),
-                            str(ROOT)], capture_output=True, text=True, timeout=300)
+    # Where this environment meets pyproject's build requirements, it builds the wheel (the same
+    # files as an isolated build, without installing a build environment first: 4x faster).
+    here = ["--no-build-isolation"] if _build_requirements_installed() else []
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", *here, "-q",
+                            "-w", str(out), str(ROOT)], capture_output=True, text=True, timeout=300)
     assert built.returncode == 0, f"pip wheel failed:\n{built.stdout}\n{built.stderr}"
     (found,) = out.glob("vitaceval-*.whl")
     return found

@@ -11,6 +11,7 @@ from sqlalchemy import text
 from app.core import security
 from app.models import ApiToken, User
 from app.services import users
+from tests.conftest import APP_PASSWORD_HASHER
 
 
 def scores(*values: int) -> list[dict]:
@@ -97,6 +98,14 @@ def test_passwords_are_argon2_hashes(db):
     assert users.authenticate_password(db, username="pat", password="correct horse") is not None
     assert users.authenticate_password(db, username="pat", password="wrong horse") is None
     assert users.authenticate_password(db, username="nobody", password="x") is None
+
+
+def test_the_app_hashes_passwords_at_argon2s_recommended_cost(monkeypatch):
+    # The suite hashes at the lowest cost (tests/conftest.py); the app's own hasher is this one.
+    monkeypatch.setattr(security, "_hasher", APP_PASSWORD_HASHER)
+    made = security.hash_password("correct horse")
+    assert made.startswith("$argon2id$v=19$m=65536,t=3,p=4$")
+    assert security.verify_password(made, "correct horse")
 
 
 def _csrf(html: str) -> str:

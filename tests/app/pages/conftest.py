@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -108,11 +109,20 @@ def _prepare(data_dir: Path) -> tuple[int, int, str]:
     return ids[0], ids[1], token
 
 
+@pytest.fixture(scope="session")
+def _prepared(tmp_path_factory) -> tuple[Path, tuple[int, int, str]]:
+    """A data dir ``_prepare`` filled, made once per worker; each module's server gets a copy."""
+    template = tmp_path_factory.mktemp("live-template")
+    return template, _prepare(template)
+
+
 @pytest.fixture(scope="module")
-def live_server(tmp_path_factory) -> Iterator[LiveServer]:
-    """``uvicorn app.web.main:create_app`` in its own process, on a free localhost port."""
+def live_server(tmp_path_factory, _prepared) -> Iterator[LiveServer]:
+    """``uvicorn app.web.main:create_app`` in its own process, on a free localhost port, on a
+    fresh copy of the prepared data dir (one server and database per test module)."""
+    template, (campaign_id, blind_id, token) = _prepared
     data_dir = tmp_path_factory.mktemp("live-data")
-    campaign_id, blind_id, token = _prepare(data_dir)
+    shutil.copytree(template, data_dir, dirs_exist_ok=True)
     port = _free_port()
     storage_root = tmp_path_factory.mktemp("live-storage")
     env = {**os.environ, "VITACEVAL_DATA_DIR": str(data_dir), "PYTHONPATH": str(ROOT),
@@ -149,9 +159,10 @@ def _wait_until_up(url: str, proc: subprocess.Popen) -> None:
     raise RuntimeError("the server did not come up within 60 s")
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def browser() -> Iterator:
-    """Headless Debian Chromium through Playwright (skipped where there is none)."""
+    """Headless Debian Chromium through Playwright (skipped where there is none): one per
+    worker; every test gets fresh contexts (``page_for``), so no cookie or storage is shared."""
     sync_api = pytest.importorskip("playwright.sync_api")
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no Chromium at {CHROMIUM} (.ci/run installs it with apt-get)")
