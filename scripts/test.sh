@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up and run the whole test suite on this machine: system packages the suite needs
 # (Chromium, pdflatex, a running PostgreSQL), the CPU build of torch, the project pinned
-# by constraints.txt, then ruff and every test. A test that would be skipped fails instead.
+# by constraints.txt, then ruff and every test, printing the 25 slowest (where CI's time goes).
+# A test that would be skipped fails instead.
 #   VITACEVAL_UNPINNED=1  install the newest versions instead of constraints.txt
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -40,4 +41,4 @@ pins=(-c constraints.txt)
 python -m pip install -q torch==2.13.0
 python -m pip install -q "${pins[@]}" -e '.[dev,offline,ray]'
 ruff check .
-VITACEVAL_NO_SKIPS=1 python -m pytest -q -n 2 --dist loadgroup "$@"
+VITACEVAL_NO_SKIPS=1 python -m pytest -q -n 2 --dist loadgroup --durations=25 "$@"

@@ -1,6 +1,12 @@
 #!/usr/bin/env bash
-# Report-only: install the newest releases (ignoring constraints.txt) in a fresh venv and run the
-# quick part of the suite there (SQLite only: not slow, browser or postgres); prints what breaks, always exits 0. Refresh the pins with scripts/lock.sh.
+# Report-only: install the newest releases (ignoring constraints.txt) in a fresh venv and run a
+# representative quick selection there; prints what breaks, always exits 0. Refresh the pins with
+# scripts/lock.sh (then the whole suite runs on them).
+# The selection (SQLite only; not slow, browser or postgres tests): the scoring library (numpy,
+# scipy, pandas, statsmodels, scikit-learn, choix, hypothesis), the service's API, accounts,
+# migrations and server-rendered pages (FastAPI, Starlette, Pydantic, SQLModel/SQLAlchemy, Alembic,
+# Jinja2, argon2), and offline datasets and checkpoints (torch, safetensors, pyarrow, h5py, PyAV).
+# About two minutes with the install on CI's two cores; pass other pytest arguments to run more.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir="$(mktemp -d)"
@@ -16,7 +22,12 @@ fi
 grep -v '^#' constraints.txt | sed -E 's/\+cpu$//' | sort > "$dir/pinned.txt"
 echo "== newest versions: packages that differ from constraints.txt:"
 comm -13 "$dir/pinned.txt" "$dir/newest.txt" | sed 's/^/   /'
-if "$py" -m pytest -q -n 2 -p no:cacheprovider -m "not slow and not browser and not postgres" > "$dir/tests.log" 2>&1; then
+quick=(tests/scoring tests/app/test_service_crud.py tests/app/test_service_auth.py
+       tests/app/test_service_migrations.py tests/app/pages/test_pages_server.py
+       tests/offline/test_offline_datasets.py tests/offline/test_offline_checkpoints.py)
+[ $# -gt 0 ] && quick=("$@")
+if "$py" -m pytest -q -n 2 -p no:cacheprovider -m "not slow and not browser and not postgres" \
+    "${quick[@]}" > "$dir/tests.log" 2>&1; then
   echo "== newest versions: the quick suite passes ($(tail -1 "$dir/tests.log"))"
 else
   echo "== newest versions: the quick suite FAILS with them (pins stay; see above what changed):"

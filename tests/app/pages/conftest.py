@@ -146,7 +146,7 @@ def live_server(tmp_path_factory, _prepared) -> Iterator[LiveServer]:
 
 
 def _wait_until_up(url: str, proc: subprocess.Popen) -> None:
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 180  # a busy CI box: importing the app alone took 30 s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise RuntimeError(f"the server exited with {proc.returncode}")
@@ -156,7 +156,7 @@ def _wait_until_up(url: str, proc: subprocess.Popen) -> None:
         except httpx.HTTPError:
             pass
         time.sleep(0.2)
-    raise RuntimeError("the server did not come up within 60 s")
+    raise RuntimeError("the server did not come up within 180 s")
 
 
 @pytest.fixture(scope="session")
