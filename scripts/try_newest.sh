@@ -3,10 +3,10 @@
 # representative quick selection there; prints what breaks, always exits 0. Refresh the pins with
 # scripts/lock.sh (then the whole suite runs on them).
 # The selection (SQLite only; not slow, browser or postgres tests): the scoring library (numpy,
-# scipy, pandas, statsmodels, scikit-learn, choix, hypothesis), the service's API, accounts,
-# migrations and server-rendered pages (FastAPI, Starlette, Pydantic, SQLModel/SQLAlchemy, Alembic,
-# Jinja2, argon2), and offline datasets and checkpoints (torch, safetensors, pyarrow, h5py, PyAV).
-# About two minutes with the install on CI's two cores; pass other pytest arguments to run more.
+# scipy, pandas, statsmodels, scikit-learn, choix, hypothesis) and its command line (Typer), the
+# service's API, accounts with the sign-in page, and migrations (FastAPI, Starlette, Pydantic,
+# SQLModel/SQLAlchemy, Alembic, Jinja2, argon2), and offline datasets and checkpoints (torch,
+# safetensors, pyarrow, h5py). Pass pytest arguments (paths) to run another selection.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir="$(mktemp -d)"
@@ -23,7 +23,7 @@ grep -v '^#' constraints.txt | sed -E 's/\+cpu$//' | sort > "$dir/pinned.txt"
 echo "== newest versions: packages that differ from constraints.txt:"
 comm -13 "$dir/pinned.txt" "$dir/newest.txt" | sed 's/^/   /'
 quick=(tests/scoring tests/app/test_service_crud.py tests/app/test_service_auth.py
-       tests/app/test_service_migrations.py tests/app/pages/test_pages_server.py
+       tests/app/test_service_migrations.py
        tests/offline/test_offline_datasets.py tests/offline/test_offline_checkpoints.py)
 [ $# -gt 0 ] && quick=("$@")
 if "$py" -m pytest -q -n 2 -p no:cacheprovider -m "not slow and not browser and not postgres" \
