@@ -4,8 +4,8 @@ A missing Chromium, pdflatex, PostgreSQL or Ray would otherwise turn part of the
 silent skips, and "the whole suite passed" would not be true.
 
 Passwords made or checked in the test processes are real argon2id hashes at the lowest cost
-(the app's cost, 64 MiB and 3 passes, is meant to be slow: it took a second of the suite's time
-per sign-in on a busy CI box). Servers the tests start as processes keep the app's cost, and
+(the app's cost, 64 MiB and 3 passes, is meant to be slow: 1.4 s a hash on a busy two-core box,
+and a sign-in costs two). Servers the tests start as processes keep the app's cost, and
 ``tests/app/test_service_auth.py`` checks that cost with ``APP_PASSWORD_HASHER``.
 """
 
