@@ -30,17 +30,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
-from scipy.special import gammaln
+from scipy.special import gammaln, stdtr, stdtrit
 
 from ._histogram import Histogram
 
-EXACT_MAX_SPLITS = 50_000
+EXACT_MAX_SPLITS = 2_000  # no more than the Monte Carlo would draw
 RESAMPLES = 1999
 _TIE = 1e-9
-_STEPS = 14  # bisection of both bounds together, to 2⁻¹⁴ of their first brackets
+PRECISION = 1e-4  # width of the last bracket of each bound
+_POINTS = 16  # evenly spaced points per narrowing round
+_FIRST = (0.05, 0.15, 0.3, 0.5, 1.0, 2.0)  # round 1: the floor's end + se·f
 MODEL = "location shift model (arm a = arm b + δ)"
+FLOOR = ("p-value never below Welch's t against Student's t with min(n_a, n_b) − 1 degrees of "
+         "freedom (Hsu 1938)")
 TEST = "studentized permutation test of Δ mean HNS (Welch t; Janssen 1997, Chung & Romano 2013)"
 
 
@@ -56,14 +61,14 @@ class HnsComparison:
     splits: int  # enumerated splits (exact) or random ones drawn (Monte Carlo)
     mc_error: float | None  # 99% bound on |p − exact p| (Monte Carlo only)
     method: str
+    p_permutation: float | None = None  # the permutation test's own p (p_value: with the floor)
 
 
 def method_name(*, exact: bool, splits: int, seed: int) -> str:
     """How a comparison's p-value and interval were computed, in words."""
-    test = TEST
     how = (f"exact over all {splits:,} distinct splits" if exact else
            f"Monte Carlo over {splits:,} random splits (seed {seed})")
-    return f"{test}, {how}; interval by inverting it under a {MODEL}"
+    return f"{TEST}, {how}; {FLOOR}; interval by inverting it under a {MODEL}"
 
 
 def compare_hns(a: Histogram, b: Histogram, *, confidence: float = 0.95, seed: int = 0,
@@ -75,14 +80,19 @@ def compare_hns(a: Histogram, b: Histogram, *, confidence: float = 0.95, seed: i
     if na == 0 or nb == 0:
         nan = float("nan")
         return HnsComparison(nan, nan, nan, nan, True, 0, None, "no trials in an arm")
-    null = _Null(va, ca, vb, cb, seed=seed, resamples=resamples, exact_max=exact_max)
-    diff = float(va @ ca / na - vb @ cb / nb)
-    p0 = float(null.pvalue(np.zeros(1))[0])
-    alpha = 1 - confidence
-    low, high = null.interval(diff, p0, alpha)
-    error = None if null.exact else 2.576 * math.sqrt(max(p0 * (1 - p0), 0.0) / null.size)
-    return HnsComparison(diff, p0, low, high, null.exact, null.size, error,
-                         method_name(exact=null.exact, splits=null.size, seed=seed))
+    with _quiet():
+        null = _Null(va, ca, vb, cb, seed=seed, resamples=resamples, exact_max=exact_max)
+        alpha = 1 - confidence
+        p0, p_perm = null.p_at_zero()
+        low, high = null.interval(p0, alpha)
+    error = None if null.exact else 2.576 * math.sqrt(max(p_perm * (1 - p_perm), 0.0) / null.size)
+    return HnsComparison(null.diff, p0, low, high, null.exact, null.size, error,
+                         method_name(exact=null.exact, splits=null.size, seed=seed), p_perm)
+
+
+def _quiet():
+    """t of a split with no spread divides by zero (then set to ±∞ or 0): no warnings."""
+    return np.errstate(divide="ignore", invalid="ignore")
 
 
 def _clean(h: Histogram) -> tuple[np.ndarray, np.ndarray]:
@@ -92,40 +102,52 @@ def _clean(h: Histogram) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _Null:
-    """The coloured splits of one comparison (enumerated or drawn), as t's coefficients in δ."""
+    """The coloured splits of one comparison (enumerated or drawn), as t's coefficients in δ.
+
+    Per split, t(δ) = (A − B·δ) / √(C0 + C1·δ + C2·δ²) for arm a's values shifted by −δ; the
+    observed split's t is (diff − δ) / se (its arms keep their spreads under a shift).
+    """
 
     def __init__(self, va, ca, vb, cb, *, seed: int, resamples: int, exact_max: int) -> None:
-        self.na, self.nb = int(ca.sum()), int(cb.sum())
+        na, nb = self.na, self.nb = int(ca.sum()), int(cb.sum())
         values = np.concatenate([va, vb])
         from_a = np.concatenate([np.ones(len(va)), np.zeros(len(vb))])
         m = np.concatenate([ca, cb])
-        splits = _enumerate(m, self.na, exact_max, values, from_a)
+        splits = _enumerate(m, na, exact_max, values, from_a)
         self.exact = splits is not None
         if splits is None:
-            rng = np.random.default_rng([seed, self.na, self.nb])
-            x = rng.multivariate_hypergeometric(m, self.na, size=resamples, method="count")
-            sums = _sums(x.astype(np.float64), values, from_a)
+            # trials laid out colour by colour: a draw's count of colour j is the difference of
+            # its running counts at the colour's two ends
+            running = _draws(na, nb, seed, resamples)
+            ends = np.cumsum(m)
+            x = (running[:, ends] - running[:, ends - m]).astype(np.float64)
+            sums = _sums(x, values, from_a)
             self.weight = None
         else:
             *sums, log_w = splits
-            self.weight = np.exp(log_w - _log_comb(self.na + self.nb, self.na))
+            self.weight = np.exp(log_w - _log_comb(na + nb, na))
         self.size = len(sums[0])
-        self.studentize = self.na > 1 and self.nb > 1
+        self.studentize = na > 1 and nb > 1
         self.coef = self._coefficients(sums, values, from_a, m)
-        observed = np.concatenate([ca, np.zeros(len(cb), dtype=np.int64)])[None, :]
-        self.observed = self._coefficients(_sums(observed.astype(np.float64), values, from_a),
-                                           values, from_a, m)
+        self.tiny = 1e-12 * (1 + float(np.abs(self.coef[0]).max()) + float(np.abs(self.coef[1]).max()))
+        self.diff = float(va @ ca / na - vb @ cb / nb)
+        if self.studentize:
+            var_a = float(ca @ (va - va @ ca / na) ** 2) / (na - 1)
+            var_b = float(cb @ (vb - vb @ cb / nb) ** 2) / (nb - 1)
+            self.se = math.sqrt(var_a / na + var_b / nb)
+            self.df = min(na, nb) - 1
+        else:
+            self.se, self.df = 1.0, None
+        self.se_tiny = 1e-12 * (2 + abs(self.diff))
 
     def _coefficients(self, sums, values, from_a, m) -> tuple[np.ndarray, ...]:
-        """Per split: t(δ) = (A − B·δ) / √(C0 + C1·δ + C2·δ²) for arm a's values shifted by −δ.
-
-        From the split's sums (trials from arm a, Σ value, Σ value², Σ value of arm-a trials):
-        arm a's sum is s − δk, its sum of squares q − 2δ·v + δ²·k; arm b has the rest.
-        """
+        """(A, B, C0, C1, C2) per split, from its sums (trials from arm a, Σ value, Σ value²,
+        Σ value of arm-a trials): arm a's sum is s − δk, its sum of squares q − 2δ·v + δ²·k;
+        arm b has the rest."""
         na, nb = self.na, self.nb
         k, s, q, v = sums
         total = m.astype(np.float64)
-        t_s, t_q, t_v = total @ values, total @ values**2, total @ (values * from_a)
+        t_s, t_q, t_v = (float(np.sum(total * f)) for f in (values, values**2, values * from_a))
         a = s / na - (t_s - s) / nb
         b = k / na - (na - k) / nb
         if not self.studentize:
@@ -137,58 +159,184 @@ class _Null:
         c2 = (k - k**2 / na) / (na - 1) / na + (kb - kb**2 / nb) / (nb - 1) / nb
         return a, b, c0, c1, c2
 
+    def observed_t(self, delta: np.ndarray) -> np.ndarray:
+        """The observed split's t at each δ (±∞ where neither arm has any spread)."""
+        gap = self.diff - delta
+        if self.se > self.se_tiny:
+            return gap / self.se
+        return np.where(np.abs(gap) <= self.se_tiny, 0.0, np.copysign(np.inf, gap))
+
     @staticmethod
-    def _t(coef, delta: np.ndarray) -> np.ndarray:
-        """Welch t (or the plain difference, where an arm has one trial) at each δ."""
+    def _t(coef, tiny, delta: np.ndarray) -> np.ndarray:
+        """Welch t (or the plain difference, where an arm has one trial) at each δ (rows)."""
         a, b, c0, c1, c2 = coef
         diff = a - b * delta
         se = np.sqrt(np.maximum(c0 + (c1 + c2 * delta) * delta, 0.0))
-        tiny = 1e-12 * (1 + np.abs(a) + np.abs(b))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = diff / se
+        t = diff / se  # (callers silence the 0/0 warnings: _quiet)
         flat = se <= tiny  # no spread in either arm: the sign of the difference, or 0
         if flat.any():
             t = np.where(flat, np.where(np.abs(diff) <= tiny, 0.0, np.copysign(np.inf, diff)), t)
         return t
 
-    def pvalue(self, delta: np.ndarray) -> np.ndarray:
-        """Two-sided p-value of H0: mean(a) − mean(b) = δ, for each δ."""
-        d = np.asarray(delta, dtype=np.float64)[:, None]
-        observed = self._t(self.observed, d)  # (δ, 1)
-        null = self._t(self.coef, d)  # (δ, splits)
+    def _tails(self, keep, delta: np.ndarray, fixed=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+        """(P(t* ≥ t), P(t* ≤ t)) at each δ, over the splits ``keep`` (None: all) plus the mass
+        ``fixed`` of splits already known to lie at or beyond t (weights; counts for Monte
+        Carlo), ties within 10⁻⁹."""
+        coef = self.coef if keep is None else tuple(c[keep] for c in self.coef)
+        tiny = self.tiny
+        observed = self.observed_t(delta)[:, None]
+        null = self._t(coef, tiny, delta[:, None])  # (δ, splits)
         gap = _TIE * np.where(np.isfinite(observed), np.maximum(1.0, np.abs(observed)), 0.0)
         ge = null >= observed - gap
         le = null <= observed + gap
         if self.weight is None:
-            p_ge = (1 + np.count_nonzero(ge, axis=1)) / (self.size + 1)
-            p_le = (1 + np.count_nonzero(le, axis=1)) / (self.size + 1)
-        else:
-            p_ge, p_le = ge @ self.weight, le @ self.weight
-        return np.minimum(1.0, 2 * np.minimum(p_ge, p_le))
+            return ((1 + fixed[0] + np.count_nonzero(ge, axis=1)) / (self.size + 1),
+                    (1 + fixed[1] + np.count_nonzero(le, axis=1)) / (self.size + 1))
+        weight = self.weight if keep is None else self.weight[keep]
+        return (fixed[0] + np.einsum("ds,s->d", ge, weight),
+                fixed[1] + np.einsum("ds,s->d", le, weight))
 
-    def interval(self, diff: float, p0: float, alpha: float) -> tuple[float, float]:
+    def floor(self, delta: np.ndarray) -> np.ndarray:
+        """Welch's t against Student's t with min(n_a, n_b) − 1 df, two-sided (Hsu's bound)."""
+        if self.df is None:
+            return np.zeros(len(delta))
+        return 2 * stdtr(self.df, -np.abs(self.observed_t(delta)))
+
+    def pvalue(self, delta, keep=None, fixed=(0.0, 0.0)) -> np.ndarray:
+        """The printed two-sided p-value of H0: mean(a) − mean(b) = δ, for each δ."""
+        delta = np.asarray(delta, dtype=np.float64)
+        p_ge, p_le = self._tails(keep, delta, fixed)
+        return np.maximum(np.minimum(1.0, 2 * np.minimum(p_ge, p_le)), self.floor(delta))
+
+    def p_at_zero(self) -> tuple[float, float]:
+        """(the printed p-value, the permutation test's own) at δ = 0."""
+        zero = np.zeros(1)
+        p_ge, p_le = self._tails(None, zero)
+        perm = float(min(1.0, 2 * min(p_ge[0], p_le[0])))
+        return max(perm, float(self.floor(zero)[0])), perm
+
+    def interval(self, p0: float, alpha: float) -> tuple[float, float]:
         """The bounds of {δ : p(δ) > α} around diff, on the side of 0 the printed p decides.
 
         Each side starts from a bracket [accepted, rejected]: where 0 lies on that side and the
         printed test rejects it, [diff, 0]; else [0 or diff, ±1.5] (beyond ±1 arm a lies wholly
         above or below arm b, the most extreme split; if even that is accepted the bound is the
-        end of the range, ±1). Both bounds are bisected together.
+        end of the range, ±1). Hsu's floor accepts every δ within diff ± c·se (c its critical
+        value), so the search starts at that end; a first round tries points beyond it (the
+        first 10⁻⁴ beyond, then up to 2·se), then rounds of :data:`_POINTS` evenly spaced points
+        narrow the bracket to the outermost accepted point and the next one, to
+        :data:`PRECISION`; the bound is that bracket's rejected end. Before those rounds every
+        split whose t cannot cross the observed t inside the bracket (a bound on the slope of
+        t* − t over it) is counted once and left out: they compute the same p-values on the few
+        splits near the decision.
         """
-        far = np.array([-1.0, 1.0])
-        zero_here = (p0 <= alpha) & (diff * far < 0)  # 0 on this side of diff, and rejected
-        accepted = np.where(zero_here | (diff * far >= 0), diff, 0.0)
-        rejected = np.where(zero_here, 0.0, 1.5 * far)
-        whole = ~zero_here & (self.pvalue(rejected) > alpha)
-        for _ in range(_STEPS):
-            mid = (accepted + rejected) / 2
-            ok = self.pvalue(mid) > alpha
-            accepted = np.where(ok, mid, accepted)
-            rejected = np.where(ok, rejected, mid)
-        # The rejected end lies outside the accepted set, except a rejected 0 reached only in
-        # the limit, where the accepted end keeps the printed decision.
-        bound = np.where(zero_here & (rejected == 0.0), accepted, rejected)
-        bound = np.where(whole, far, np.clip(bound, -1.0, 1.0))
-        return float(bound[0]), float(bound[1])
+        crit = float(stdtrit(self.df, 1 - alpha / 2)) if self.df is not None else None
+        starts = {}
+        for side in (-1.0, 1.0):
+            zero_here = p0 <= alpha and self.diff * side < 0  # 0 on this side, and rejected
+            accepted = self.diff if zero_here or self.diff * side >= 0 else 0.0
+            rejected = 0.0 if zero_here else 1.5 * side
+            if crit is not None and self.se > self.se_tiny:  # the floor accepts diff ± crit·se
+                floor_end = self.diff + side * crit * self.se * (1 - 1e-12)
+                if (floor_end - accepted) * side > 0:
+                    accepted = min(floor_end, rejected) if side > 0 else max(floor_end, rejected)
+                scale = self.se
+            else:
+                scale = abs(rejected - accepted) / 8
+            starts[side] = (accepted, rejected, zero_here, scale)
+        # Round 1, stage 1 (both sides at once): just beyond each start. Where the test rejects
+        # there, the bracket is already narrow enough; else stage 2 tries points up to 2·se out.
+        first = np.array([min(accepted + side * PRECISION, rejected) if side > 0 else
+                          max(accepted + side * PRECISION, rejected)
+                          for side, (accepted, rejected, _, _) in starts.items()])
+        ok_first = self.pvalue(first) > alpha
+        bounds = []
+        for i, (side, (accepted, rejected, zero_here, scale)) in enumerate(starts.items()):
+            if not ok_first[i] and first[i] != rejected:
+                bounds.append(float(min(1.0, max(-1.0, first[i]))))
+                continue
+            points = accepted + side * np.array([PRECISION, *(scale * f for f in _FIRST)])
+            points = np.append(points[(rejected - points) * side > 0], rejected)
+            ok = self.pvalue(points) > alpha
+            if not zero_here and ok[-1]:  # even the most extreme split is accepted
+                bounds.append(side)
+                continue
+            bounds.append(self._narrow(points, ok, accepted, zero_here, alpha))
+        return bounds[0], bounds[1]
+
+    def _narrow(self, points, ok, accepted, zero_here, alpha) -> float:
+        ok = ok.copy()
+        ok[-1] = False
+        last = np.flatnonzero(ok)
+        if len(last):
+            accepted = float(points[last[-1]])
+        rejected = float(points[last[-1] + 1 if len(last) else 0])
+        if abs(rejected - accepted) > PRECISION:
+            keep, fixed = self._near(accepted, rejected)
+        steps = np.arange(1, _POINTS + 1) / (_POINTS + 1)
+        while abs(rejected - accepted) > PRECISION:
+            points = accepted + (rejected - accepted) * steps
+            ok = self.pvalue(points, keep, fixed) > alpha
+            last = np.flatnonzero(ok)
+            if len(last):
+                accepted = float(points[last[-1]])
+            rejected = float(points[last[-1] + 1] if len(last) and last[-1] + 1 < _POINTS
+                             else (rejected if len(last) else points[0]))
+        # The rejected end lies outside the accepted points, except a rejected 0 reached only
+        # in the limit, where the accepted end keeps the printed decision.
+        bound = accepted if zero_here and rejected == 0.0 else rejected
+        return float(min(1.0, max(-1.0, bound)))
+
+    def _near(self, lo: float, hi: float):
+        """The splits whose t* − t may change sign on [lo, hi] (an index, or None: all), and
+        the mass of the others on either side of t.
+
+        On the bracket, t*(δ) = (A − Bδ)/√Q(δ) with Q convex: |dt*/dδ| ≤ (|B|·max Q +
+        max|A − Bδ|·max|Q'|/2) / (min Q)^{3/2}, and the observed t has slope −1/se; a split
+        whose gap |t* − t| at the midpoint exceeds that slope bound times half the width (plus
+        the tie tolerance) keeps its side over the whole bracket. Splits of no spread somewhere
+        on the bracket are always kept.
+        """
+        if self.se <= self.se_tiny:
+            return None, (0.0, 0.0)
+        a, b, c0, c1, c2 = self.coef
+        mid, half = (lo + hi) / 2, abs(hi - lo) / 2
+        ends = np.array([lo, hi])[:, None]
+        q_ends = c0 + (c1 + c2 * ends) * ends
+        vertex = np.clip(-c1 / (2 * c2), min(lo, hi), max(lo, hi))
+        vertex = np.where(c2 > 0, vertex, lo)
+        q_min = np.minimum(q_ends.min(axis=0), c0 + (c1 + c2 * vertex) * vertex)
+        slope = (np.abs(b) * q_ends.max(axis=0) + np.abs(a - b * ends).max(axis=0)
+                 * np.abs(c1 + 2 * c2 * ends).max(axis=0) / 2) / q_min**1.5 + 1 / self.se
+        o_mid = float(self.observed_t(np.array([mid]))[0])
+        gap = self._t(self.coef, self.tiny, np.array([mid]))[0] - o_mid
+        tie = 4 * _TIE * (1.0 + abs(o_mid) + half / self.se)
+        sure = (q_min > 1e-24) & (np.abs(gap) > slope * half + tie)  # NaN/∞ slopes: not sure
+        above, below = sure & (gap > 0), sure & (gap < 0)
+        keep = np.flatnonzero(~sure)
+        if self.weight is None:
+            return keep, (float(np.count_nonzero(above)), float(np.count_nonzero(below)))
+        return keep, (float(self.weight[above].sum()), float(self.weight[below].sum()))
+
+
+@lru_cache(maxsize=32)
+def _draws(na: int, nb: int, seed: int, resamples: int) -> np.ndarray:
+    """``resamples`` random splits of na + nb trials, each uniform over the C(na + nb, na)
+    subsets (a Generator seeded with (seed, na, nb)), as running counts: row r, column i holds
+    how many of trials 0…i − 1 draw r puts in arm a.
+
+    They depend only on the design, so they are drawn once per design and seed and serve every
+    comparison of that design: each comparison's p-value is still a Monte Carlo permutation
+    p-value with draws independent of its data.
+    """
+    rng = np.random.default_rng([seed, na, nb])
+    n = na + nb
+    picked = np.argsort(rng.random((resamples, n)), axis=1)[:, :na]
+    chosen = np.zeros((resamples, n + 1), dtype=np.int32)
+    np.put_along_axis(chosen, picked + 1, 1, axis=1)
+    running = np.cumsum(chosen, axis=1, dtype=np.int32)  # trials 0…i−1 of each draw in arm a
+    running.setflags(write=False)
+    return running
 
 
 def _log_comb(n: int, k) -> np.ndarray:
@@ -233,7 +381,9 @@ def _exact_split_count(m: np.ndarray, n: int) -> int:
 
 def _sums(x: np.ndarray, values: np.ndarray, from_a: np.ndarray) -> tuple[np.ndarray, ...]:
     """Per split (rows of x): trials from arm a, Σ value, Σ value², Σ value of arm-a trials."""
-    return x @ from_a, x @ values, x @ values**2, x @ (values * from_a)
+    per_colour = np.stack([from_a, values, values**2, values * from_a])
+    # einsum's own loop: BLAS would start threads for these small products
+    return tuple(np.einsum("sc,fc->fs", x, per_colour))
 
 
 def _enumerate(m: np.ndarray, n: int, limit: int, values: np.ndarray, from_a: np.ndarray):
@@ -243,7 +393,7 @@ def _enumerate(m: np.ndarray, n: int, limit: int, values: np.ndarray, from_a: np
     can still reach n; only the running sums are kept (the statistic is linear in x), so no
     split matrix is built.
     """
-    if split_count(m, n, cap=limit + 1) > limit:
+    if math.comb(int(m.sum()), n) > limit and split_count(m, n, cap=limit + 1) > limit:
         return None
     rest = np.concatenate([np.cumsum(m[::-1])[::-1][1:], [0]])  # capacity after colour j
     used = np.zeros(1, dtype=np.int64)
@@ -269,8 +419,9 @@ def hns_pvalue(a: Histogram, b: Histogram, *, seed: int = 0) -> float:
     vb, cb = _clean(b)
     if not ca.sum() or not cb.sum():
         return float("nan")
-    null = _Null(va, ca, vb, cb, seed=seed, resamples=RESAMPLES, exact_max=EXACT_MAX_SPLITS)
-    return float(null.pvalue(np.zeros(1))[0])
+    with _quiet():
+        null = _Null(va, ca, vb, cb, seed=seed, resamples=RESAMPLES, exact_max=EXACT_MAX_SPLITS)
+        return null.p_at_zero()[0]
 
 
 LATTICE = 12  # HNS levels of the planning model: k/12 (two stages of weights 1, 2 give ninths)

@@ -169,7 +169,8 @@ def test_permutation_p_matches_scipy_on_exact_cases(na, nb, seed):
         ref = stats.permutation_test((a, b), _welch, permutation_type="independent",
                                      n_resamples=np.inf, vectorized=True).pvalue
     got = scoring.compare_hns(histogram(a), histogram(b))
-    assert got.exact and got.p_value == pytest.approx(ref, abs=1e-12)
+    assert got.exact and got.p_permutation == pytest.approx(ref, abs=1e-12)
+    assert got.p_value >= got.p_permutation  # Hsu's floor only ever raises it
 
 
 def test_an_arm_of_one_trial_permutes_the_plain_difference():
@@ -185,10 +186,10 @@ def test_monte_carlo_states_its_seed_and_stays_within_its_error_bound():
     rng = np.random.default_rng(5)
     levels = np.arange(13) / 12
     a, b = histogram(rng.choice(levels, 9)), histogram(rng.choice(levels, 9))
-    exact = scoring.compare_hns(a, b)
+    exact = _permutation.compare_hns(a, b, exact_max=50_000)
     drawn = _permutation.compare_hns(a, b, exact_max=10, seed=7, resamples=4999)
     assert exact.exact and not drawn.exact and "seed 7" in drawn.method
-    assert abs(drawn.p_value - exact.p_value) <= drawn.mc_error
+    assert abs(drawn.p_permutation - exact.p_permutation) <= drawn.mc_error
     again = _permutation.compare_hns(a, b, exact_max=10, seed=7, resamples=4999)
     assert again == drawn  # seeded: the same numbers every time
 
