@@ -110,24 +110,30 @@ def table_ranks(n1: int, n2: int) -> np.ndarray:
     new = np.ones(len(order), dtype=bool)
     new[1:] = np.diff(s_sorted) >= _NEAR
     starts = np.flatnonzero(new)
-    ends = np.append(starts[1:], len(order))
-    numerators = totals = None
-    bits = 0
-    for lo, hi in zip(starts.tolist(), ends.tolist(), strict=True):
-        if hi - lo > 1:  # a run of near-equal statistics: order it exactly
-            members = order[lo:hi]
-            if numerators is None:
-                numerators = _exact_numerators(n1, n2)
-                totals = _comb_row(n1 + n2)
-                # floor(S·2^bits) is equal for equal rationals and differs for unequal ones
-                # (their gap is at least 1 / C(N, t)² > 2^-bits): exact integer keys.
-                bits = 2 * max(totals).bit_length() + 2
-            exact = [(numerators[a + b][a] << bits) // totals[a + b]
-                     for a, b in (divmod(int(m), n2 + 1) for m in members)]
-            by_value = sorted(range(hi - lo), key=exact.__getitem__)
-            order[lo:hi] = members[by_value]
-            ranked = [exact[i] for i in by_value]
-            new[lo + 1:hi] = [a != b for a, b in zip(ranked[1:], ranked[:-1], strict=True)]
+    sizes = np.diff(np.append(starts, len(order)))
+    runs = np.flatnonzero(sizes > 1)  # runs of near-equal statistics: ordered exactly
+    if len(runs):
+        numerators, totals = _exact_numerators(n1, n2), _comb_row(n1 + n2)
+        # floor(S·2^bits) is equal for equal rationals and differs for unequal ones (their gap
+        # is at least 1 / C(N, t)² > 2^-bits): exact integer keys.
+        bits = 2 * max(totals).bit_length() + 2
+        run_of = np.repeat(runs, sizes[runs])
+        first = starts[runs]
+        pos = np.arange(len(run_of)) - np.repeat(np.cumsum(sizes[runs]) - sizes[runs],
+                                                 sizes[runs]) + np.repeat(first, sizes[runs])
+        members = order[pos]
+        k1s, k2s = np.divmod(members, n2 + 1)
+        exact = [(numerators[a + b][a] << bits) // totals[a + b]
+                 for a, b in zip(k1s.tolist(), k2s.tolist(), strict=True)]
+        distinct = {v: i for i, v in enumerate(sorted(set(exact)))}
+        key = np.fromiter((distinct[v] for v in exact), dtype=np.int64, count=len(exact))
+        by_value = np.lexsort((key, run_of))  # within each run, by exact value
+        order[pos] = members[by_value]
+        key = key[by_value]
+        same = np.zeros(len(pos), dtype=bool)
+        same[1:] = (run_of[1:] == run_of[:-1]) & (key[1:] == key[:-1])
+        new[pos] = ~same
+        new[first] = True
     rank = np.empty(len(order), dtype=np.int64)
     rank[order] = np.cumsum(new) - 1
     return rank.reshape(n1 + 1, n2 + 1)
