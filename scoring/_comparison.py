@@ -85,6 +85,16 @@ def mark_best(cells: list[CellSummary], criterion: str,
     return cells, _meta(rule, min_ns, refs, tested)
 
 
+def references(cells: list[CellSummary], criterion: str,
+               rule: ComparisonRule) -> dict[str, CellSummary | None]:
+    """Each task's best cell, the one the others are tested against (None: none eligible)."""
+    by_task: dict[str, list[CellSummary]] = {}
+    for c in cells:
+        by_task.setdefault(c.task, []).append(c)
+    return {t: _reference(col, criterion, rule.column_min_n([c.n for c in col]))
+            for t, col in by_task.items()}
+
+
 def _reference(col: list[CellSummary], criterion: str, min_n: int) -> CellSummary | None:
     eligible = [c for c in col if c.n >= min_n]
     if not eligible:

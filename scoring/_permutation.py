@@ -40,6 +40,10 @@ from ._histogram import Histogram
 EXACT_MAX_SPLITS = 2_000  # no more than the Monte Carlo would draw
 RESAMPLES = 1999
 _TIE = 1e-9
+# A split's standard error below this is no spread at all (its variance formula leaves ~1e-16
+# of rounding, a spread of ~1e-8); a difference below _FLAT_DIFF is none.
+_FLAT_SE = 1e-7
+_FLAT_DIFF = 1e-9
 PRECISION = 1e-4  # width of the last bracket of each bound
 _POINTS = 16  # evenly spaced points per narrowing round
 _FIRST = (0.05, 0.15, 0.3, 0.5, 1.0, 2.0)  # round 1: the floor's end + se·f
@@ -129,7 +133,6 @@ class _Null:
         self.size = len(sums[0])
         self.studentize = na > 1 and nb > 1
         self.coef = self._coefficients(sums, values, from_a, m)
-        self.tiny = 1e-12 * (1 + float(np.abs(self.coef[0]).max()) + float(np.abs(self.coef[1]).max()))
         self.diff = float(va @ ca / na - vb @ cb / nb)
         if self.studentize:
             var_a = float(ca @ (va - va @ ca / na) ** 2) / (na - 1)
@@ -138,7 +141,6 @@ class _Null:
             self.df = min(na, nb) - 1
         else:
             self.se, self.df = 1.0, None
-        self.se_tiny = 1e-12 * (2 + abs(self.diff))
 
     def _coefficients(self, sums, values, from_a, m) -> tuple[np.ndarray, ...]:
         """(A, B, C0, C1, C2) per split, from its sums (trials from arm a, Σ value, Σ value²,
@@ -162,20 +164,21 @@ class _Null:
     def observed_t(self, delta: np.ndarray) -> np.ndarray:
         """The observed split's t at each δ (±∞ where neither arm has any spread)."""
         gap = self.diff - delta
-        if self.se > self.se_tiny:
+        if self.se > _FLAT_SE:
             return gap / self.se
-        return np.where(np.abs(gap) <= self.se_tiny, 0.0, np.copysign(np.inf, gap))
+        return np.where(np.abs(gap) <= _FLAT_DIFF, 0.0, np.copysign(np.inf, gap))
 
     @staticmethod
-    def _t(coef, tiny, delta: np.ndarray) -> np.ndarray:
+    def _t(coef, delta: np.ndarray) -> np.ndarray:
         """Welch t (or the plain difference, where an arm has one trial) at each δ (rows)."""
         a, b, c0, c1, c2 = coef
         diff = a - b * delta
         se = np.sqrt(np.maximum(c0 + (c1 + c2 * delta) * delta, 0.0))
         t = diff / se  # (callers silence the 0/0 warnings: _quiet)
-        flat = se <= tiny  # no spread in either arm: the sign of the difference, or 0
+        flat = se <= _FLAT_SE  # no spread in either arm: the sign of the difference, or 0
         if flat.any():
-            t = np.where(flat, np.where(np.abs(diff) <= tiny, 0.0, np.copysign(np.inf, diff)), t)
+            t = np.where(flat, np.where(np.abs(diff) <= _FLAT_DIFF, 0.0,
+                                        np.copysign(np.inf, diff)), t)
         return t
 
     def _tails(self, keep, delta: np.ndarray, fixed=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
@@ -183,9 +186,8 @@ class _Null:
         ``fixed`` of splits already known to lie at or beyond t (weights; counts for Monte
         Carlo), ties within 10⁻⁹."""
         coef = self.coef if keep is None else tuple(c[keep] for c in self.coef)
-        tiny = self.tiny
         observed = self.observed_t(delta)[:, None]
-        null = self._t(coef, tiny, delta[:, None])  # (δ, splits)
+        null = self._t(coef, delta[:, None])  # (δ, splits)
         gap = _TIE * np.where(np.isfinite(observed), np.maximum(1.0, np.abs(observed)), 0.0)
         ge = null >= observed - gap
         le = null <= observed + gap
@@ -236,7 +238,7 @@ class _Null:
             zero_here = p0 <= alpha and self.diff * side < 0  # 0 on this side, and rejected
             accepted = self.diff if zero_here or self.diff * side >= 0 else 0.0
             rejected = 0.0 if zero_here else 1.5 * side
-            if crit is not None and self.se > self.se_tiny:  # the floor accepts diff ± crit·se
+            if crit is not None and self.se > _FLAT_SE:  # the floor accepts diff ± crit·se
                 floor_end = self.diff + side * crit * self.se * (1 - 1e-12)
                 if (floor_end - accepted) * side > 0:
                     accepted = min(floor_end, rejected) if side > 0 else max(floor_end, rejected)
@@ -297,7 +299,7 @@ class _Null:
         the tie tolerance) keeps its side over the whole bracket. Splits of no spread somewhere
         on the bracket are always kept.
         """
-        if self.se <= self.se_tiny:
+        if self.se <= _FLAT_SE:
             return None, (0.0, 0.0)
         a, b, c0, c1, c2 = self.coef
         mid, half = (lo + hi) / 2, abs(hi - lo) / 2
@@ -309,7 +311,7 @@ class _Null:
         slope = (np.abs(b) * q_ends.max(axis=0) + np.abs(a - b * ends).max(axis=0)
                  * np.abs(c1 + 2 * c2 * ends).max(axis=0) / 2) / q_min**1.5 + 1 / self.se
         o_mid = float(self.observed_t(np.array([mid]))[0])
-        gap = self._t(self.coef, self.tiny, np.array([mid]))[0] - o_mid
+        gap = self._t(self.coef, np.array([mid]))[0] - o_mid
         tie = 4 * _TIE * (1.0 + abs(o_mid) + half / self.se)
         sure = (q_min > 1e-24) & (np.abs(gap) > slope * half + tie)  # NaN/∞ slopes: not sure
         above, below = sure & (gap > 0), sure & (gap < 0)

@@ -149,8 +149,8 @@ def diff_hns_method(comparisons: Sequence[_permutation.HnsComparison], seed: int
         how.append(f"Monte Carlo over {_permutation.RESAMPLES:,} random splits, seed {seed} "
                    f"({drawn} row{'s' * (drawn != 1)}: more than "
                    f"{_permutation.EXACT_MAX_SPLITS:,} distinct splits)")
-    return (f"{_permutation.TEST}, {' and '.join(how)}; interval by inverting it under a "
-            f"{_permutation.MODEL}")
+    return (f"{_permutation.TEST}, {' and '.join(how)}; {_permutation.FLOOR}; interval by "
+            f"inverting it under a {_permutation.MODEL}")
 
 
 def mean_interval(hists: Sequence[Histogram], confidence: float = CONFIDENCE) -> tuple[np.ndarray, np.ndarray]:

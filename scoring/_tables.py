@@ -16,7 +16,7 @@ from functools import cached_property
 import numpy as np
 import pandas as pd
 
-from ._comparison import ComparisonRule, mark_best
+from ._comparison import ComparisonRule, mark_best, references
 from ._errors import ScoringError
 from ._rubric import Benchmark, Task
 from ._scores import CellSummary, interval_methods, summarize
@@ -263,7 +263,11 @@ def leaderboard(
     """One task's policies ranked by success rate under ``criterion`` (default: the first), then HNS.
 
     Each row gets ``best``, ``p_adj`` and ``not_shown_worse`` under ``rule`` (see
-    :class:`ComparisonRule`; the family is this one task).
+    :class:`ComparisonRule`; the family is this one task), and each row tested against the
+    best its difference from the best with the ablation table's intervals
+    (:data:`DELTA_TO_BEST_KEYS`: ``delta_success`` with its exact unconditional interval,
+    ``delta_hns`` with the permutation test's interval and ``hns_p_value``; two-sided 95%,
+    unadjusted; meta ``delta_success_ci`` and ``delta_hns_ci`` name the methods).
     """
     bm_task = trials.benchmark.task(task)
     criterion = criterion or bm_task.criteria[0].name
@@ -272,6 +276,7 @@ def leaderboard(
                         n_resamples=n_resamples)
     rule = rule or ComparisonRule()
     cells, comparison = mark_best(table.cells, criterion, rule)
+    comparison.update(_deltas_to_best(cells, criterion, rule, intervals, seed=seed))
     cells.sort(key=lambda c: (-c.success[criterion].rate, -c.hns, c.policy))
     for rank, c in enumerate(cells, 1):
         c.extra["rank"] = rank
@@ -279,7 +284,8 @@ def leaderboard(
     def build_frame() -> pd.DataFrame:
         position = {p: i for i, p in enumerate(table.frame["policy"])}
         frame = table.frame.iloc[[position[c.policy] for c in cells]].reset_index(drop=True)
-        return frame.assign(**{key: [c.extra[key] for c in cells] for key in rule.flags()})
+        return frame.assign(**{key: [c.extra.get(key) for c in cells]
+                               for key in (*rule.flags(), *DELTA_TO_BEST_KEYS)})
 
     meta = dict(table.meta, table="leaderboard", criterion=criterion, **comparison)
     display = [(c.policy, [c] * len(table.display_columns)) for c in cells]
@@ -331,6 +337,43 @@ def _success_column(criterion: str, *, header: str, kind: str = "rate") -> Colum
                   low=lambda c: c.success[criterion].ci_low,
                   high=lambda c: c.success[criterion].ci_high,
                   k=lambda c: (c.success[criterion].k, c.success[criterion].n))
+
+
+DELTA_TO_BEST_KEYS = ("delta_success", "delta_success_ci_low", "delta_success_ci_high",
+                      "delta_hns", "delta_hns_ci_low", "delta_hns_ci_high", "hns_p_value")
+
+
+def _deltas_to_best(cells, criterion, rule, intervals, *, seed) -> dict:
+    """Write each tested cell's Δ to its task's best (DELTA_TO_BEST_KEYS) into its extra;
+    returns the meta naming the methods. The best cell and untested cells get None."""
+    refs = references(cells, criterion, rule)
+    pairs = [(c, refs[c.task]) for c in cells
+             if refs.get(c.task) is not None and c is not refs[c.task]]
+    for c in cells:
+        c.extra.update(dict.fromkeys(DELTA_TO_BEST_KEYS))
+    if not pairs:
+        return {"delta_success_ci": None, "delta_hns_ci": None, "delta_hns_model": None}
+    ka = [a.success[criterion].k for a, _ in pairs]
+    kr = [r.success[criterion].k for _, r in pairs]
+    na, nr = [a.n for a, _ in pairs], [r.n for _, r in pairs]
+    if intervals:
+        d_lo, d_hi = rate_diff_exact_ci(ka, na, kr, nr, CONFIDENCE)
+    hns = compare_hns_pairs([(a.hns_histogram, r.hns_histogram) for a, r in pairs], seed=seed)
+    for i, (a, r) in enumerate(pairs):
+        a.extra.update(
+            delta_success=a.success[criterion].rate - r.success[criterion].rate,
+            delta_success_ci_low=_f(d_lo[i]) if intervals else None,
+            delta_success_ci_high=_f(d_hi[i]) if intervals else None,
+            delta_hns=a.hns - r.hns, hns_p_value=_f(hns[i].p_value),
+            delta_hns_ci_low=_f(hns[i].ci_low) if intervals else None,
+            delta_hns_ci_high=_f(hns[i].ci_high) if intervals else None)
+    return {"delta_success_ci": diff_rate_method(list(zip(na, nr, strict=True))) + " (against "
+            "the best; two-sided, unadjusted: it excludes 0 exactly when the two-sided test "
+            "rejects at 5%, which is not the one-sided Holm-adjusted 'not shown worse' test)"
+            if intervals else None,
+            "delta_hns_ci": diff_hns_method(hns, seed) + " (against the best)" if intervals
+            else None,
+            "delta_hns_model": PERMUTATION_MODEL if intervals else None}
 
 
 def _ablation_deltas(pairs, criterion, intervals, *, confidence, seed):

@@ -117,18 +117,21 @@ def test_exact_interval_matches_an_own_enumeration(k1, n1, k2, n2):
 
 @pytest.mark.slow
 def test_interval_excludes_zero_exactly_when_the_test_rejects_on_designs_to_30():
-    """Designs n1 ∈ {1, 2, 3, 5, 8, 13, 21, 30} against every n2 ≤ 30, at the two tables of
-    the middle row k1 = n1 // 2 where the test's decision changes (the other tables follow)."""
+    """Every design up to 30 vs 30 (all 900), at the two tables of the middle row
+    k1 = n1 // 2 where the test's decision changes (the other tables of a row follow), and at
+    the row's last table, where it rejects whenever any table of the row does."""
     rows = []
-    for n1, n2 in itertools.product((1, 2, 3, 5, 8, 13, 21, 30), range(1, 31)):
+    for n1, n2 in itertools.product(range(1, 31), range(1, 31)):
         k1 = n1 // 2
         p = scoring.compare_rates(np.full(n2 + 1, k1), n1, np.arange(n2 + 1), n2)
         flips = np.flatnonzero(np.diff(p <= ALPHA))
         rows += [(k1, n1, int(f) + d, n2) for f in flips[:1] for d in (0, 1)]
+        rows.append((k1, n1, n2, n2))
     k1, n1, k2, n2 = (np.array(c) for c in zip(*rows, strict=True))
     p = scoring.compare_rates(k1, n1, k2, n2)
     lo, hi = scoring.rate_diff_exact_ci(k1, n1, k2, n2)
-    assert len(rows) > 300 and (p <= ALPHA).any() and (p > ALPHA).any()
+    assert len({(a, b) for a, b in zip(n1.tolist(), n2.tolist(), strict=True)}) == 900
+    assert len(rows) > 2000 and (p <= ALPHA).any() and (p > ALPHA).any()
     assert ((lo > 0) | (hi < 0)).tolist() == (p <= ALPHA).tolist()
 
 
@@ -306,3 +309,25 @@ def test_unpaired_fallback_carries_the_tables_tests():
     assert u.p_value == pytest.approx(scoring.exact_test_pvalue(9, 10, 4, 10))
     assert u.delta_success_ci_low > 0 and u.hns_p_value <= ALPHA and u.delta_hns_ci_low > 0
     assert res.to_dict()["unpaired"]["delta_hns_method"].startswith("studentized permutation")
+
+
+def test_not_shown_worse_rows_carry_their_difference_to_the_best(paper_trials):
+    """The leaderboard (task page, API) gives each row tested against the best its Δ success and
+    Δ HNS with the ablation table's intervals, and its caption names both methods."""
+    table = scoring.leaderboard(paper_trials, task="peg_insertion")
+    best = next(r for r in table.rows if r["best"])
+    assert best["delta_success"] is None and best["delta_hns_ci_low"] is None
+    tested = [r for r in table.rows if not r["best"]]
+    assert len(tested) == 7
+    for r in tested:
+        k, n = r["success"]["success"]["k"], r["success"]["success"]["n"]
+        kb, nb = best["success"]["success"]["k"], best["success"]["success"]["n"]
+        p = scoring.compare_rates(k, n, kb, nb)[0]
+        assert (r["delta_success_ci_low"] > 0 or r["delta_success_ci_high"] < 0) == (p <= ALPHA)
+        assert r["delta_success_ci_low"] <= r["delta_success"] <= r["delta_success_ci_high"]
+        assert ((r["delta_hns_ci_low"] > 0 or r["delta_hns_ci_high"] < 0)
+                == (r["hns_p_value"] <= ALPHA))
+    dp = next(r for r in tested if r["policy"] == "DP")
+    assert dp["delta_hns_ci_high"] < 0 and dp["delta_success_ci_high"] < 0
+    caption = scoring.export(table, "latex")
+    assert "Chan" in caption and "permutation" in caption and "against the best" in caption
