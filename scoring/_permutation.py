@@ -5,25 +5,34 @@ t = (x̄_a − x̄_b) / √(s²_a/n_a + s²_b/n_b); its null distribution is tha
 splitting the pooled trials into arms of n_a and n_b (all C(N, n_a) splits equally likely).
 Where the arms are exchangeable under the null (same distribution) the test is exact at any n;
 studentizing keeps it asymptotically valid when only the means are equal and the spreads
-differ, where the plain difference of means is not (``bench/coverage.py`` measures both). An
+differ, where the plain difference of means is not (``bench/comparisons.py`` measures both). An
 arm of one trial has no spread: then the plain difference of means is permuted (exact).
 Two-sided p = min(1, 2·min(P(t* ≥ t), P(t* ≤ t))), scipy's definition (ties within 10⁻⁹).
+
+Small-sample floor (:data:`FLOOR`): the printed p-value is never below that of the same Welch t
+referred to Student's t with min(n_a, n_b) − 1 degrees of freedom (Hsu 1938; Mickey & Brown
+1966: under normality that test keeps its level whatever the ratio of the spreads, the
+Behrens–Fisher problem's conservative answer). With few trials and unequal spreads the
+permutation distribution of t is too narrow (the test is liberal there); the floor takes over
+exactly there and fades as n grows (t₉ at 10 trials, t₄₉ at 50). It cannot help where an arm
+shows no spread at all (t is infinite), the case README's size table names.
 
 Counting, not resampling: a split is fixed by how many trials of each distinct outcome go to
 arm a. Outcomes are coloured by value *and* arm (2d colours for d distinct values per arm), a
 split is a vector x with Σ x = n_a, 0 ≤ x_j ≤ m_j, of probability Π C(m_j, x_j) / C(N, n_a),
 and every split's t follows from four sums over x. Where there are at most
-:data:`EXACT_MAX_SPLITS` such vectors they are all enumerated (exact p); otherwise
-:data:`RESAMPLES` splits are drawn (multivariate hypergeometric, a Generator seeded with
-(seed, n_a, n_b)) and p = (1 + #{as extreme}) / (B + 1), a valid p-value at any B, within
-±2.58·√(p(1 − p)/B) of the exact one with 99% probability.
+:data:`EXACT_MAX_SPLITS` such vectors (no more than the Monte Carlo would draw) they are all
+enumerated (exact p); otherwise :data:`RESAMPLES` random splits of the N trials are used, drawn
+once per design (n_a, n_b) and seed (a Generator seeded with (seed, n_a, n_b)) and shared by
+every comparison of that design, and p = (1 + #{as extreme}) / (B + 1), a valid p-value at any
+B, within ±2.58·√(p(1 − p)/B) of the exact one with 99% probability.
 
-Interval (inversion under the shift model): δ is in the interval when the same test does not
-reject for arm a's values shifted by −δ (the model: arm a's distribution is arm b's shifted by
-δ). The coloured splits do not depend on δ, only the values do, so one enumeration (or one set
-of draws) serves every δ. Each bound is bisected between a δ the test accepts and one it
-rejects, starting from the printed decision at δ = 0: the interval excludes 0 exactly when the
-printed p-value is ≤ α.
+Interval (inversion under the shift model): δ is in the interval when the same test (floor
+included) does not reject for arm a's values shifted by −δ (the model: arm a's distribution is
+arm b's shifted by δ). The splits do not depend on δ, only the values do, so one enumeration
+(or one set of draws) serves every δ. Each bound is the rejected end of a bracket of width
+≤ :data:`PRECISION` next to an accepted point, starting from the printed decision at δ = 0:
+the interval excludes 0 exactly when the printed p-value is ≤ α (:meth:`_Null.interval`).
 """
 
 from __future__ import annotations
