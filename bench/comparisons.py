@@ -3,10 +3,11 @@
 - **Size** of the two-sided tests at α = 0.05, at n = 2, 3, 5, 10, 20, 50 per arm, equal and
   unequal arms (n vs 2n): Boschloo's test exactly (the supremum over the common rate of the
   rejection probability, every outcome enumerated, 2,000 rates); the studentized permutation
-  test of Δ HNS by simulation under nulls with equal distributions (the paper's cells and the
-  bench's synthetic ones) and with **equal means and unequal spreads** (0.5 for sure against 0
+  test of Δ HNS (with its Hsu floor) by simulation under nulls with equal distributions (the
+  paper's cells and the bench's synthetic ones) and with **equal means and unequal spreads** (0.5 for sure against 0
   or 1; a narrow lattice against a wide one of the same mean), beside the plain (not
-  studentized) permutation test, which the unequal-spread nulls break.
+  studentized) permutation test, which the unequal-spread nulls break; "0.5 for sure against 0
+  or 1" also exactly (every outcome of arm b).
 - **Coverage** of both Δ intervals: Δ success exactly (every outcome) at small n, Δ HNS by
   simulation over the paper's pairs (ViTacFormer against each other policy of a task).
 - **Power** (n per arm × true Δ) beside the Bonferroni intervals the tables printed before
@@ -92,6 +93,20 @@ def hns_size(pair, n1, n2, reps, rng, *, plain: bool = False) -> float:
     return hits / reps
 
 
+def half_vs_coin_size(n1: int, n2: int) -> tuple[float, float]:
+    """Exact size of the Δ HNS test under "0.5 for sure against 0 or 1" (arm b's successes
+    enumerated): (printed test, permutation test alone). Arm b shows no spread (all 0 or all 1)
+    with probability 2^(1 − n2), and every Welch-type test rejects those samples."""
+    a = (np.array([0.5]), np.array([float(n1)]))
+    size = perm = 0.0
+    for k in range(n2 + 1):
+        r = scoring.compare_hns(a, (np.array([0.0, 1.0]), np.array([n2 - k, k], dtype=float)))
+        w = float(stats.binom.pmf(k, n2, 0.5))
+        size += w * (r.p_value <= ALPHA)
+        perm += w * (r.p_permutation <= ALPHA)
+    return size, perm
+
+
 def rate_diff_coverage(n1: int, n2: int, points) -> float:
     """Smallest exact coverage of the Δ success interval over (p1, p2) ``points``."""
     k1, k2 = (g.ravel() for g in np.meshgrid(np.arange(n1 + 1), np.arange(n2 + 1),
@@ -167,9 +182,9 @@ def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, print_=print) -> 
     nulls = null_pairs(trials)
     print_(f"size at α = {ALPHA} (Boschloo exact; Δ HNS simulated, {reps} samples each; "
            "largest over the nulls)")
-    print_("| n1 | n2 | Boschloo | Δ HNS studentized | Δ HNS studentized, unequal spreads "
-           "| plain permutation, unequal spreads |")
-    print_("|---:|---:|---:|---:|---:|---:|")
+    print_("| n1 | n2 | Boschloo | Δ HNS | Δ HNS, unequal spreads | 0.5 vs {0, 1} exact: Δ HNS "
+           "(permutation alone) | plain permutation, unequal spreads |")
+    print_("|---:|---:|---:|---:|---:|---:|---:|")
     for n in ns:
         for n1, n2 in ((n, n), (n, 2 * n)):
             same = max(hns_size(p, n1, n2, reps, rng) for k, p in nulls.items()
@@ -178,11 +193,13 @@ def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, print_=print) -> 
                          if k.startswith("spread"))
             plain = max(hns_size(p, n1, n2, reps, rng, plain=True) for k, p in nulls.items()
                         if k.startswith("spread"))
+            exact, exact_perm = half_vs_coin_size(n1, n2)
             row = dict(n1=n1, n2=n2, boschloo=boschloo_size(n1, n2), hns=same,
-                       hns_spread=spread, plain_spread=plain)
+                       hns_spread=spread, plain_spread=plain, hns_half_coin=exact,
+                       perm_half_coin=exact_perm)
             out["size"].append(row)
             print_(f"| {n1} | {n2} | {row['boschloo']:.4f} | {same:.3f} | {spread:.3f} "
-                   f"| {plain:.3f} |")
+                   f"| {exact:.4f} ({exact_perm:.4f}) | {plain:.3f} |")
     grid = [(a, b) for a in (0.05, 0.3, 0.5, 0.7, 0.95) for b in (0.05, 0.3, 0.5, 0.7, 0.95)]
     pops = {}
     for c in scoring.summarize(trials, intervals=False):
