@@ -331,3 +331,21 @@ def test_not_shown_worse_rows_carry_their_difference_to_the_best(paper_trials):
     assert dp["delta_hns_ci_high"] < 0 and dp["delta_success_ci_high"] < 0
     caption = scoring.export(table, "latex")
     assert "Chan" in caption and "permutation" in caption and "against the best" in caption
+
+
+@pytest.mark.parametrize("n1,n2", [(5, 10), (20, 10), (10, 10)])
+def test_hsu_floor_keeps_the_size_where_the_permutation_test_alone_is_liberal(n1, n2):
+    """Equal means, unequal spreads: arm a is 0.5 for sure, arm b 0 or 1 (each outcome of arm b
+    enumerated, so the size is exact). The permutation test alone rejects 10.9% at 5 vs 10 and
+    20 vs 10; with Hsu's floor the printed test keeps 5%."""
+    a = (np.array([0.5]), np.array([float(n1)]))
+    size = perm = 0.0
+    for k in range(n2 + 1):
+        r = scoring.compare_hns(a, (np.array([0.0, 1.0]), np.array([n2 - k, k], dtype=float)))
+        w = stats.binom.pmf(k, n2, 0.5)
+        size += w * (r.p_value <= ALPHA)
+        perm += w * (r.p_permutation <= ALPHA)
+        assert (r.ci_low > 0 or r.ci_high < 0) == (r.p_value <= ALPHA)
+    assert size <= ALPHA
+    if n1 != n2:
+        assert perm > 0.1  # what the tables printed before the floor
