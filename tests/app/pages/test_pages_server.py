@@ -196,6 +196,21 @@ def test_task_page_shows_rubric_leaderboard_and_charts(client, sign_in, paper):
     assert 'id="funnel-fig"' in client.get("/tasks/make_hamburger").text
 
 
+def test_task_page_shows_each_rows_difference_to_the_best(client, sign_in, paper):
+    """Every row tested against the best shows its Δ success and Δ HNS with their intervals;
+    the best row shows none, and the API's rows carry the same numbers."""
+    sign_in("vic")
+    page = client.get("/tasks/peg_insertion").text
+    assert "Δ success vs best" in page and "Δ HNS vs best" in page
+    shown = re.findall(r'data-delta-hns data-sort="([^"]+)">([^<]*)<span class="ci">', page)
+    rows = client.get("/api/v1/tasks/peg_insertion/leaderboard").json()["rows"]
+    tested = [r for r in rows if r["delta_hns"] is not None]
+    assert len(shown) == len(tested) == 7
+    dp = next(r for r in rows if r["policy"] == "DP")
+    assert dp["delta_hns_ci_high"] < 0 and dp["delta_success_ci_high"] < 0
+    assert f"{dp['delta_hns']:.2f}" in page
+
+
 def test_empty_states_say_what_to_do(client, sign_in, rubric):
     sign_in("rhea")
     page = client.get("/tasks/peg_insertion").text
