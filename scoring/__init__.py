@@ -8,7 +8,7 @@ and takes every random seed explicitly.
 from ._agreement import RankAgreement, kendall_tau, rank_agreement
 from ._arena import ArenaError, ArenaPairs, Ranking, arena_pairs, fit_ranking
 from ._arena_design import Separation, first_counts, meetings, next_pair, pairs_needed, win_rates
-from ._arena_export import export_ranking, ranking_frame
+from ._arena_export import export_pairs, export_ranking, ranking_frame
 from ._arena_tasks import TaskAwareFit, fit_task_aware, simulate_pairs, simulate_task_arena
 from ._audit import AuditFinding, PublishedTable, audit_tables, load_paper_tables
 from ._benchmarks import (
@@ -205,6 +205,7 @@ __all__ = [
     "equivalence_pvalue",
     "exact_test_pvalue",
     "export",
+    "export_pairs",
     "export_ranking",
     "first_counts",
     "fit_ranking",

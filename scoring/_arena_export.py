@@ -1,6 +1,7 @@
-"""An arena leaderboard as a table and in each registered format (CSV, LaTeX, Markdown, JSON).
+"""An arena leaderboard as a table and in each registered format (CSV, LaTeX, Markdown, JSON),
+and an arena's raw pairs as CSV.
 
-Columns: ``rank``, ``policy``, ``ability`` (centred log-ability), ``ability_ci_low``,
+Leaderboard columns: ``rank``, ``policy``, ``ability`` (centred log-ability), ``ability_ci_low``,
 ``ability_ci_high``, ``rank_ci_low``, ``rank_ci_high``, ``pairs`` (pairs the policy played).
 """
 
@@ -17,6 +18,29 @@ from ._registry import format_spec
 
 COLUMNS = ["rank", "policy", "ability", "ability_ci_low", "ability_ci_high", "rank_ci_low", "rank_ci_high",
            "pairs"]
+
+PAIR_COLUMNS = ["pair", "task", "a", "b", "first", "preference", "reason", "initial_condition", "station", "site",
+                "grader", "a_scores", "a_progress", "a_hns", "b_scores", "b_progress", "b_hns", "version",
+                "created_at"]
+
+
+def export_pairs(rows: Sequence[dict]) -> str:
+    """Raw pairs as CSV, one row per pair (``PAIR_COLUMNS``; stage scores space-separated;
+    text that a spreadsheet would run as a formula is neutralised)."""
+    flat = []
+    for r in rows:
+        row = {k: r[k] for k in ("task", "a", "b", "first", "preference", "reason", "initial_condition", "station",
+                                 "site", "grader", "version")}
+        row["pair"], row["created_at"] = r["id"], str(r["created_at"])
+        for side in ("A", "B"):
+            trial = r["trials"].get(side, {})
+            scores = trial.get("scores")
+            row[f"{side.lower()}_scores"] = " ".join(map(str, scores)) if scores is not None else ""
+            row[f"{side.lower()}_progress"] = trial.get("progress")
+            row[f"{side.lower()}_hns"] = trial.get("hns")
+        flat.append(row)
+    frame = pd.DataFrame(flat, columns=PAIR_COLUMNS)
+    return neutralise_formulas(frame).to_csv(index=False, lineterminator="\n")
 
 
 def ranking_frame(rows: Sequence[dict]) -> pd.DataFrame:

@@ -60,6 +60,7 @@ from app.models.schedule import (
     SlotPublic,
 )
 from app.models.session import UserSession, UserSessionPublic
+from app.models.site import MemberCreate, MemberPublic, ShareCreate, SharePublic, SiteMember, SitePublic, SiteShare
 from app.models.snapshot import (
     Snapshot,
     SnapshotCampaign,
@@ -139,6 +140,7 @@ __all__ = [
     "Trial", "TrialCreate", "TrialPublic", "TrialUpdate", "User", "UserCreate", "UserPublic",
     "UserSession", "UserSessionPublic", "UserUpdate",
     "Snapshot", "SnapshotCampaign", "SnapshotCampaignPublic", "SnapshotCreate", "SnapshotPublic",
+    "MemberCreate", "MemberPublic", "ShareCreate", "SharePublic", "SiteMember", "SitePublic", "SiteShare",
     "Schedule", "ScheduleCreate", "SchedulePublic", "ScheduleSlot", "SlotDeviation", "SlotPublic",
     "CheckpointManifest", "CheckpointPart", "SlotAssignment", "StageMark", "StageMarkIn",
     "StageMarkPublic", "StageMarks", "StationRun", "StationRunCreate", "StationRunPublic",

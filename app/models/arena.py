@@ -117,7 +117,9 @@ class ArenaTrial(SQLModel, table=True):
 class ArenaCreate(SQLModel):
     name: Name = Field(max_length=200)
     benchmark: Slug | None = Field(default=None, description="Whose rubric tasks and policies are used.")
-    policies: list[Name] = PField(min_length=2, max_length=100, description="Policy names of the pool.")
+    policies: list[Name] = PField(default_factory=list, max_length=100, description="Policy names of the pool.")
+    checkpoints: list[int] = PField(default_factory=list, max_length=100,
+                                    description="Checkpoint ids of the pool (each a member of its own).")
     tasks: list[Slug] = PField(default_factory=list, max_length=200, description="Rubric task slugs.")
     open_tasks: list[ShortText] = PField(default_factory=list, max_length=1000,
                                          description="Open tasks, each named in a sentence.")
@@ -147,7 +149,8 @@ class PairCreate(SQLModel):
     reason: FreeText = ""
     initial_condition: ShortText = ""
     station: ShortText = ""
-    site: ShortText = ""
+    site: ShortText = Field(default="", description=(
+        "Left empty, the recorder's site (or their station's); only researchers outside every site name one."))
 
 
 class PairUpdate(SQLModel):
@@ -193,6 +196,8 @@ class ArenaPublic(SQLModel):
     selection: str
     seed: int | None
     policies: list[str] | None = Field(description="Null while the arena is blind to you.")
+    checkpoint_ids: list[int | None] | None = Field(
+        default=None, description="Each member's checkpoint (null: the policy itself); null while blind.")
     n_policies: int
     tasks: list[str]
     n_pairs: int

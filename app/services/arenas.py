@@ -4,7 +4,9 @@ Rules kept here: a pair is recorded from a draw the arena handed out (so the ope
 names a policy), in one transaction with both trials and the preference, or not at all; a
 rubric task takes stage scores (HNS from the rubric), an open task a progress score 0–100;
 edits need the current version and a reason and go to the history; only researchers open and
-reveal arenas. Who sees which policy is the blind rule's (``campaigns.arena_hidden``).
+reveal arenas. Who sees which policy is the blind rule's (``campaigns.arena_hidden``); whose
+raw pairs a viewer reads is the site rule's (``site_sight``); which site a new pair carries is
+``sites.pair_site``. A pool member is a policy (by name) or one of its checkpoints (by id).
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ from app.core.errors import Conflict, Forbidden, InvalidData, NotFound
 from app.models import (
     Arena,
     ArenaCreate,
+    Checkpoint,
+    HistoryPublic,
+    Policy,
     ArenaDraw,
     ArenaPair,
     ArenaPolicy,
@@ -36,7 +41,10 @@ from app.services._base import check_version, commit, jsonable, record, unit_of_
 from app.services._rubric import scoring_benchmark
 from app.services.benchmarks import default_benchmark
 from app.services.campaigns import arena_hidden, sees_everything
-from app.services.policies import policy_by_name
+from app.services.history import entity_history
+from app.services.policies import get_checkpoint, policy_by_name
+from app.services.site_sight import site_sight
+from app.services.sites import pair_site
 
 SIDES = ("A", "B")
 
@@ -48,15 +56,23 @@ def create_arena(session: Session, *, data: ArenaCreate, actor: User | None) -> 
         raise InvalidData("name at least one task: a rubric task slug in 'tasks' or a sentence in 'open_tasks'")
     if len(set(data.policies)) != len(data.policies):
         raise InvalidData("a policy is named twice in 'policies'")
+    if len(set(data.checkpoints)) != len(data.checkpoints):
+        raise InvalidData("a checkpoint is named twice in 'checkpoints'")
+    if len(data.policies) + len(data.checkpoints) < 2:
+        raise InvalidData("a pool needs at least two members: policies by name, checkpoints by id")
     bench = default_benchmark(session, name=data.benchmark)
     arena = Arena(name=data.name, notes=data.notes, benchmark_id=bench.id, selection=data.selection,
                   seed=data.seed if data.seed is not None else secrets.randbelow(2**31 - 1),
                   created_by_id=actor.id if actor else None)
     session.add(arena)
     session.flush()
-    for position, name in enumerate(data.policies):
-        policy = policy_by_name(session, benchmark_id=bench.id, name=name)
-        session.add(ArenaPolicy(arena_id=arena.id, position=position, policy_id=policy.id, label=name))
+    members = [(policy_by_name(session, benchmark_id=bench.id, name=name).id, None, name) for name in data.policies]
+    members += [_checkpoint_member(session, bench.id, ckpt) for ckpt in data.checkpoints]
+    if len({label for *_, label in members}) != len(members):
+        raise InvalidData("two pool members would show the same name: give the checkpoints distinct names")
+    for position, (policy_id, checkpoint_id, label) in enumerate(members):
+        session.add(ArenaPolicy(arena_id=arena.id, position=position, policy_id=policy_id,
+                                checkpoint_id=checkpoint_id, label=label))
     for slug in dict.fromkeys(data.tasks):
         task = session.exec(select(Task).where(Task.benchmark_id == bench.id, Task.slug == slug,
                                                Task.deleted_at.is_(None))).first()
@@ -66,9 +82,19 @@ def create_arena(session: Session, *, data: ArenaCreate, actor: User | None) -> 
     for sentence in dict.fromkeys(t.strip() for t in data.open_tasks if t.strip()):
         session.add(ArenaTask(arena_id=arena.id, label=sentence))
     record(session, entity="arena", entity_id=arena.id, action="create",
-           changes={"name": arena.name, "policies": list(data.policies), "seed": arena.seed}, actor=actor)
+           changes={"name": arena.name, "policies": [label for *_, label in members],
+                    "checkpoint_ids": list(data.checkpoints), "seed": arena.seed}, actor=actor)
     commit(session)
     return arena
+
+
+def _checkpoint_member(session: Session, benchmark_id: int, checkpoint_id: int) -> tuple[int, int, str]:
+    """(policy id, checkpoint id, label "policy · checkpoint") of a checkpoint of this benchmark."""
+    ckpt: Checkpoint = get_checkpoint(session, checkpoint_id=checkpoint_id)
+    policy = session.get(Policy, ckpt.policy_id)
+    if policy.benchmark_id != benchmark_id or policy.deleted_at is not None:
+        raise InvalidData(f"checkpoint {checkpoint_id} belongs to a policy of another benchmark")
+    return policy.id, ckpt.id, f"{policy.name} · {ckpt.name}"
 
 
 def get_arena(session: Session, *, arena_id: int) -> Arena:
@@ -103,7 +129,8 @@ def arena_public(session: Session, arena: Arena, viewer: User | None) -> dict[st
     n_pairs = session.exec(select(func.count()).where(ArenaPair.arena_id == arena.id)).one()
     return {"id": arena.id, "name": arena.name, "notes": arena.notes, "revealed": arena.revealed_at is not None,
             "selection": arena.selection, "seed": None if blind else arena.seed,
-            "policies": None if blind else [m.label for m in members], "n_policies": len(members),
+            "policies": None if blind else [m.label for m in members],
+            "checkpoint_ids": None if blind else [m.checkpoint_id for m in members], "n_policies": len(members),
             "tasks": [t.label for t in tasks_of(session, arena.id)], "n_pairs": int(n_pairs),
             "created_at": arena.created_at, "version": arena.version}
 
@@ -214,20 +241,23 @@ def _bump(session: Session, arena_id: int) -> None:
 
 
 @unit_of_work
-def record_pair(session: Session, *, arena_id: int, data: PairCreate, actor: User | None) -> ArenaPair:
-    """Store both trials and the preference of a handed-out draw, all or nothing."""
+def record_pair(session: Session, *, arena_id: int, data: PairCreate, actor: User | None,
+                station: str | None = None) -> ArenaPair:
+    """Store both trials and the preference of a handed-out draw, all or nothing; the pair carries
+    the recorder's site (``sites.pair_site``) and, from a station token, its station."""
     arena = get_arena(session, arena_id=arena_id)
     if arena.revealed_at is not None:
         raise Conflict("this arena is revealed: its pairs are closed")
     draw = get_draw(session, draw_id=data.draw_id, arena_id=arena.id)
     if draw.pair_id is not None:
         raise Conflict(f"draw {draw.id} is already recorded as pair {draw.pair_id}; ask for the next pair")
+    site = pair_site(session, actor=actor, station=station, given=data.site)
     task = _task_for(session, arena, data.task.strip())
     trials = [_trial(session, arena, task, side, t) for side, t in zip(SIDES, (data.a, data.b), strict=True)]
     pair = ArenaPair(arena_id=arena.id, arena_task_id=task.id, policy_a_id=draw.policy_a_id,
                      policy_b_id=draw.policy_b_id, first=data.first, preference=data.preference,
-                     reason=data.reason, initial_condition=data.initial_condition, station=data.station,
-                     site=data.site, grader_id=actor.id if actor else None,
+                     reason=data.reason, initial_condition=data.initial_condition,
+                     station=data.station or station or "", site=site, grader_id=actor.id if actor else None,
                      grader=actor.username if actor else "cli")
     session.add(pair)
     session.flush()
@@ -243,9 +273,10 @@ def record_pair(session: Session, *, arena_id: int, data: PairCreate, actor: Use
 
 
 @unit_of_work
-def update_pair(session: Session, *, pair_id: int, data: PairUpdate, actor: User | None) -> ArenaPair:
+def update_pair(session: Session, *, pair_id: int, data: PairUpdate, actor: User | None,
+                station: str | None = None) -> ArenaPair:
     """Change a pair's preference, reason or trials (current version and a reason; history kept)."""
-    pair = get_pair_row(session, pair_id=pair_id)
+    pair = visible_pair(session, pair_id=pair_id, viewer=actor, station=station)
     if actor is not None and not sees_everything(actor) and pair.grader_id != actor.id:
         raise Forbidden("a grader changes only the pairs they recorded")
     check_version(pair, data.version, what="pair")
@@ -275,16 +306,23 @@ def update_pair(session: Session, *, pair_id: int, data: PairUpdate, actor: User
     return pair
 
 
-def get_pair_row(session: Session, *, pair_id: int) -> ArenaPair:
-    """The pair with this id."""
+def visible_pair(session: Session, *, pair_id: int, viewer: User | None, station: str | None = None) -> ArenaPair:
+    """The pair with this id if ``viewer`` may read it (``site_sight``); 404 as for a missing one."""
     pair = session.get(ArenaPair, pair_id)
-    if pair is None:
+    if pair is None or not site_sight(session, viewer, station=station).sees(pair):
         raise NotFound(f"no pair with id {pair_id}")
     return pair
 
 
+def pair_history(session: Session, *, pair_id: int, viewer: User | None,
+                 station: str | None = None) -> list[HistoryPublic]:
+    """Every change to a pair ``viewer`` may read: who, when, why."""
+    visible_pair(session, pair_id=pair_id, viewer=viewer, station=station)
+    return entity_history(session, entity="arena_pair", entity_id=pair_id)
+
+
 def pair_public(session: Session, pair: ArenaPair, viewer: User | None) -> dict[str, Any]:
-    """A pair as ``viewer`` may see it (A and B while blind to them)."""
+    """A pair as ``viewer`` may see it (A and B while blind to them); the caller checked the site rule."""
     return _pairs_public(session, get_arena(session, arena_id=pair.arena_id), [pair], viewer)[0]
 
 
@@ -304,12 +342,23 @@ def _pairs_public(session: Session, arena: Arena, pairs: list[ArenaPair], viewer
             for p in pairs]
 
 
-def list_pairs(session: Session, *, arena_id: int, viewer: User | None, limit: int = 100) -> list[dict[str, Any]]:
-    """The arena's latest pairs, newest first."""
+def list_pairs(session: Session, *, arena_id: int, viewer: User | None, limit: int = 100,
+               station: str | None = None, site: str | None = None) -> list[dict[str, Any]]:
+    """The arena's latest pairs ``viewer`` may read (``site_sight``), newest first; optionally one site's."""
     arena = get_arena(session, arena_id=arena_id)
-    rows = session.exec(select(ArenaPair).where(ArenaPair.arena_id == arena_id)
-                        .order_by(ArenaPair.id.desc()).limit(limit)).all()
+    stmt = select(ArenaPair).where(ArenaPair.arena_id == arena_id,
+                                   site_sight(session, viewer, station=station).where(arena_id))
+    if site:
+        stmt = stmt.where(ArenaPair.site == site)
+    rows = session.exec(stmt.order_by(ArenaPair.id.desc()).limit(limit)).all()
     return _pairs_public(session, arena, list(rows), viewer)
+
+
+def pairs_export(session: Session, *, arena_id: int, viewer: User | None, station: str | None = None,
+                 site: str | None = None) -> tuple[str, str]:
+    """Every pair ``viewer`` may read as CSV (``scoring.export_pairs``): (text, file name)."""
+    rows = list_pairs(session, arena_id=arena_id, viewer=viewer, station=station, site=site, limit=10**9)
+    return scoring.export_pairs(rows[::-1]), f"arena-{arena_id}-pairs.csv"
 
 
 @unit_of_work

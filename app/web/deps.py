@@ -193,6 +193,16 @@ def get_station(request: Request, session: SessionDep, user: CurrentUser) -> Sta
 StationCaller = Annotated[Station, Depends(get_station)]
 
 
+def get_station_name(request: Request, session: SessionDep, user: OptionalUser) -> str | None:
+    """The station a request's bearer token speaks for, if it is a station token (its site
+    decides which raw arena pairs it reads: ``app.services.site_sight``)."""
+    token = security.bearer_token(request.headers.get("authorization"))
+    return stations.station_of_token(session, token=token) if token and user is not None else None
+
+
+StationName = Annotated[str | None, Depends(get_station_name)]
+
+
 async def if_match_version(if_match: Annotated[str | None, Header()] = None) -> int | None:
     """The version in an ``If-Match`` header (``"3"``, ``W/"3"`` or ``3``), if any."""
     if if_match is None:

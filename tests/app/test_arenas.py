@@ -11,8 +11,16 @@ API = "/api/v1"
 POOL = ["ViTacFormer", "ACT", "DP"]
 
 
+def _join(client, researcher: dict, headers: dict, site: str) -> None:
+    """Put the user behind ``headers`` in ``site`` (their pairs then carry it)."""
+    me = client.get(f"{API}/auth/me", headers=headers).json()["username"]
+    r = client.post(f"{API}/sites/members", headers=researcher, json={"site": site, "username": me})
+    assert r.status_code == 201, r.text
+
+
 @pytest.fixture
-def arena(client, rubric, researcher) -> dict:
+def arena(client, rubric, researcher, grader) -> dict:
+    _join(client, researcher, grader, "lab-a")
     r = client.post(f"{API}/arenas", headers=researcher, json={
         "name": "Touch arena", "policies": POOL, "tasks": ["peg_insertion"],
         "open_tasks": ["put the red cup on the plate"], "seed": 11})
@@ -25,8 +33,7 @@ def _run(client, arena_id: int, headers: dict, *, task: str = "peg_insertion", p
     trial = {"scores": [3, 2]} if task == "peg_insertion" else {"progress": 40}
     r = client.post(f"{API}/arenas/{arena_id}/pairs", headers=headers, json={
         "draw_id": draw["id"], "task": task, "a": trial, "b": trial, "preference": preference,
-        "reason": "A grasped on the first try", "initial_condition": "peg left", "station": "rig 1",
-        "site": "lab-a"})
+        "reason": "A grasped on the first try", "initial_condition": "peg left", "station": "rig 1"})
     assert r.status_code == 201, r.text
     return r.json()
 
@@ -81,9 +88,12 @@ def test_open_tasks_take_progress_and_rubric_tasks_take_scores(client, arena, gr
     assert "fold the towel twice" in client.get(f"{API}/arenas/{arena['id']}", headers=grader).json()["tasks"]
 
 
-def test_edits_need_the_version_and_a_reason_and_go_to_the_history(client, arena, grader, make_user):
+def test_edits_need_the_version_and_a_reason_and_go_to_the_history(client, arena, grader, make_user,
+                                                                    researcher):
     pair = _run(client, arena["id"], grader)
+    assert pair["site"] == "lab-a"  # the recorder's site
     other = make_user("grader")
+    _join(client, researcher, other, "lab-a")
     r = client.patch(f"{API}/arenas/pairs/{pair['id']}", headers=other, json={
         "version": 1, "reason_for_change": "typo", "preference": "B"})
     assert r.status_code == 403

@@ -14,6 +14,7 @@ from app.web.api import (
     imports,
     policies,
     schedules,
+    sites,
     snapshots,
     stations,
     tables,
@@ -47,7 +48,7 @@ api_router.include_router(evaluations.router)
 for module_router in (auth.router, users.router, benchmarks.router, policies.router,
                       policies.checkpoints, campaigns.router, tables.router, snapshots.router,
                       schedules.router, schedules.comparisons, schedules.plans, grades.router,
-                      arenas.router):
+                      arenas.router, sites.router):
     api_router.include_router(module_router, dependencies=_json)
 api_router.include_router(benchmarks.document_router)
 # The station's and the videos' routes (a chunk is a raw body, so no JSON rule on the router).

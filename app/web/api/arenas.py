@@ -1,5 +1,6 @@
 """Arenas: pairwise A/B evaluations (open, draw the next pair, record it whole, edit, reveal)
-and their ranking. Below researcher, policies show as "A" and "B" until the arena is revealed."""
+and their ranking. Below researcher, policies show as "A" and "B" until the arena is revealed;
+a site reads its own raw pairs and those shared with it (``site_sight``), everyone the ranking."""
 
 from typing import Annotated
 
@@ -7,9 +8,8 @@ from fastapi import APIRouter, Path, Query, Response, status
 
 from app.models import ArenaCreate, ArenaPublic, DrawPublic, HistoryPublic, PairCreate, PairPublic, PairUpdate
 from app.services import arena_rankings, arenas
-from app.services.history import entity_history
 from app.web.api._common import IdPath
-from app.web.deps import CacheDep, GraderUser, Reader, ResearcherUser, SessionDep
+from app.web.deps import CacheDep, GraderUser, Reader, ResearcherUser, SessionDep, StationName
 
 router = APIRouter(prefix="/arenas", tags=["arenas"])
 Cut = Annotated[str | None, Query(max_length=2000, description="Only the pairs of this site / task.")]
@@ -42,17 +42,26 @@ def draw_pair(arena_id: IdPath, session: SessionDep, user: GraderUser):
 
 
 @router.post("/{arena_id}/pairs", response_model=PairPublic, status_code=status.HTTP_201_CREATED)
-def record_pair(arena_id: IdPath, data: PairCreate, session: SessionDep, user: GraderUser):
-    """Record a drawn pair: both trials and the preference, all or nothing."""
-    pair = arenas.record_pair(session, arena_id=arena_id, data=data, actor=user)
+def record_pair(arena_id: IdPath, data: PairCreate, session: SessionDep, user: GraderUser, station: StationName):
+    """Record a drawn pair: both trials and the preference, all or nothing (it carries your site)."""
+    pair = arenas.record_pair(session, arena_id=arena_id, data=data, actor=user, station=station)
     return arenas.pair_public(session, pair, user)
 
 
 @router.get("/{arena_id}/pairs", response_model=list[PairPublic])
-def list_pairs(arena_id: IdPath, session: SessionDep, user: Reader,
-               limit: Annotated[int, Query(ge=1, le=1000)] = 100):
-    """The arena's latest pairs, newest first."""
-    return arenas.list_pairs(session, arena_id=arena_id, viewer=user, limit=limit)
+def list_pairs(arena_id: IdPath, session: SessionDep, user: Reader, station: StationName,
+               limit: Annotated[int, Query(ge=1, le=1000)] = 100, site: Cut = None):
+    """The arena's latest pairs you may read (your site's, shared ones, your own), newest first."""
+    return arenas.list_pairs(session, arena_id=arena_id, viewer=user, limit=limit, station=station, site=site)
+
+
+@router.get("/{arena_id}/pairs.csv", response_class=Response)
+def pairs_file(arena_id: IdPath, session: SessionDep, user: Reader, station: StationName,
+               site: Cut = None) -> Response:
+    """Every pair you may read as CSV, oldest first (A and B while the arena is blind to you)."""
+    text, name = arenas.pairs_export(session, arena_id=arena_id, viewer=user, station=station, site=site)
+    return Response(text, media_type="text/csv; charset=utf-8",
+                    headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
 
 @router.post("/{arena_id}/reveal", response_model=ArenaPublic)
@@ -80,20 +89,20 @@ def ranking_file(arena_id: IdPath, ext: Annotated[str, Path(pattern=r"^[a-z]{1,8
 
 
 @router.get("/pairs/{pair_id}", response_model=PairPublic)
-def get_pair(pair_id: IdPath, session: SessionDep, user: Reader):
-    """One pair with both trials."""
-    return arenas.pair_public(session, arenas.get_pair_row(session, pair_id=pair_id), user)
+def get_pair(pair_id: IdPath, session: SessionDep, user: Reader, station: StationName):
+    """One pair with both trials (404 for another site's pair not shared with yours)."""
+    return arenas.pair_public(session, arenas.visible_pair(session, pair_id=pair_id, viewer=user,
+                                                            station=station), user)
 
 
 @router.patch("/pairs/{pair_id}", response_model=PairPublic)
-def update_pair(pair_id: IdPath, data: PairUpdate, session: SessionDep, user: GraderUser):
+def update_pair(pair_id: IdPath, data: PairUpdate, session: SessionDep, user: GraderUser, station: StationName):
     """Change a pair (its version and a reason; the history keeps the old values)."""
-    pair = arenas.update_pair(session, pair_id=pair_id, data=data, actor=user)
+    pair = arenas.update_pair(session, pair_id=pair_id, data=data, actor=user, station=station)
     return arenas.pair_public(session, pair, user)
 
 
 @router.get("/pairs/{pair_id}/history", response_model=list[HistoryPublic])
-def pair_history(pair_id: IdPath, session: SessionDep, user: Reader):
+def pair_history(pair_id: IdPath, session: SessionDep, user: Reader, station: StationName):
     """Every change to the pair: who, when, why."""
-    arenas.get_pair_row(session, pair_id=pair_id)
-    return entity_history(session, entity="arena_pair", entity_id=pair_id)
+    return arenas.pair_history(session, pair_id=pair_id, viewer=user, station=station)
