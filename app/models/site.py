@@ -2,13 +2,16 @@
 a researcher shares one site's raw arena pairs with another, in one arena or in all of them."""
 
 from datetime import datetime
+from typing import Annotated
 
-import sqlalchemy as sa
+from pydantic import StringConstraints
 from sqlmodel import CheckConstraint, Field, SQLModel, UniqueConstraint
 
-from app.models._types import MAX_ID, UTCDateTime, utcnow
+from app.models._types import MAX_ID, FreeText, UTCDateTime, utcnow
 
 SITE_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,63}$"
+SiteName = Annotated[str, StringConstraints(pattern=SITE_PATTERN)]
+StationLabel = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")]
 
 
 class SiteMember(SQLModel, table=True):
@@ -45,10 +48,9 @@ class SiteShare(SQLModel, table=True):
 
 
 class MemberCreate(SQLModel):
-    site: str = Field(regex=SITE_PATTERN, description="The site (lowercase letters, digits, . _ -).")
+    site: SiteName = Field(description="The site (lowercase letters, digits, . _ -).")
     username: str | None = Field(default=None, max_length=64, description="A user who joins the site.")
-    station: str | None = Field(default=None, max_length=64, regex=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$",
-                                description="A robot station (its station tokens) that joins the site.")
+    station: StationLabel | None = Field(default=None, description="A robot station (its tokens) that joins it.")
 
 
 class MemberPublic(SQLModel):
@@ -60,10 +62,10 @@ class MemberPublic(SQLModel):
 
 
 class ShareCreate(SQLModel):
-    site: str = Field(regex=SITE_PATTERN, description="Whose raw pairs are shared.")
-    with_site: str = Field(regex=SITE_PATTERN, description="The site that may read them.")
+    site: SiteName = Field(description="Whose raw pairs are shared.")
+    with_site: SiteName = Field(description="The site that may read them.")
     arena_id: int | None = Field(default=None, ge=1, le=MAX_ID, description="One arena; every arena when absent.")
-    reason: str = Field(default="", max_length=2000, sa_type=sa.Text)
+    reason: FreeText = Field(default="", max_length=2000)
 
 
 class SharePublic(SQLModel):

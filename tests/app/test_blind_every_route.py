@@ -141,6 +141,7 @@ def _build(url: str, tmp_path, swap: bool) -> World:
         "schedule_id": [schedule["id"]], "slot_id": [s["id"] for s in schedule["slots"][:2]],
         "arena_id": [arena["id"]], "pair_id": arena_pairs,
         "sha256": [video], "upload_id": [upload], "code": ["A", "B"], "n": [0],
+        "member_id": [1], "share_id": [1],
     }
     for name in ("gina", "vic"):
         world.api[name] = TestClient(app, headers=headers[name])

@@ -18,6 +18,7 @@ from app.web.pages import (
     grading,
     home,
     schedules,
+    sites,
     snapshots,
     tables,
     tasks,
@@ -26,7 +27,7 @@ from app.web.pages import (
 
 pages_router = APIRouter()
 for _module in (assets, auth, home, campaigns, checkpoints, grading, grades, tasks, tables,
-                snapshots, schedules, arenas, videos, admin):
+                snapshots, schedules, arenas, sites, videos, admin):
     pages_router.include_router(_module.router)
 
 __all__ = ["pages_router"]

@@ -9,6 +9,7 @@ from pydantic import ValidationError
 from app.core.errors import AppError
 from app.models import PairCreate
 from app.services import arena_rankings, arenas
+from app.services.site_sight import site_of
 from app.web import charts
 from app.web.deps import GraderUser, PageForm, Reader, ResearcherUser, SessionDep
 from app.web.pages._common import cache, cached, checked_id, form_error
@@ -46,8 +47,8 @@ def arena_page(request: Request, arena_id: int, session: SessionDep, user: Reade
         current = arenas.draw_public(session, found, user) if found.pair_id is None else None
     return render(request, "arenas/arena.html", {
         "arena": view, "board": board, "withheld": withheld, "figures": figures, "draw": current,
-        "site": site or "", "task": task or "", "pairs": arenas.list_pairs(session, arena_id=row.id, viewer=user,
-                                                                          limit=20)})
+        "site": site or "", "task": task or "", "my_site": site_of(session, user),
+        "pairs": arenas.list_pairs(session, arena_id=row.id, viewer=user, limit=20)})
 
 
 @router.post("/arenas/{arena_id}/draw")
