@@ -9,7 +9,14 @@ from ._agreement import RankAgreement, kendall_tau, rank_agreement
 from ._arena import ArenaError, ArenaPairs, Ranking, arena_pairs, fit_ranking
 from ._arena_design import Separation, first_counts, meetings, next_pair, pairs_needed, win_rates
 from ._arena_export import export_pairs, export_ranking, ranking_frame
-from ._arena_tasks import TaskAwareFit, fit_task_aware, simulate_pairs, simulate_task_arena
+from ._arena_tasks import (
+    TaskAwareFit,
+    TaskAwareRanking,
+    fit_task_aware,
+    simulate_pairs,
+    simulate_task_arena,
+    task_aware_ranking,
+)
 from ._audit import AuditFinding, PublishedTable, audit_tables, load_paper_tables
 from ._benchmarks import (
     BUILTIN_BENCHMARKS,
@@ -176,6 +183,7 @@ __all__ = [
     "TallySet",
     "Task",
     "TaskAwareFit",
+    "TaskAwareRanking",
     "TaskScores",
     "TaskTallies",
     "TrialDataError",
@@ -260,6 +268,7 @@ __all__ = [
     "table_spec",
     "tally_block",
     "tally_rows",
+    "task_aware_ranking",
     "task_detail",
     "trial_results",
     "unpaired_comparison",

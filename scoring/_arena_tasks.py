@@ -13,6 +13,14 @@ rₖᵦ ∝ νᵦ·Πₚ P(yₚ | b); the M-step sets ν to the mean responsibil
 expected penalised log-likelihood in (θ, τ, ψ) with ``scipy.optimize.minimize`` (BFGS,
 analytic gradient), warm-started, a few steps per M-step (generalised EM: each M-step
 only has to improve). The start is seeded; open tasks named once each make one-pair tasks.
+
+Intervals (:func:`task_aware_ranking`) resample pairs (seeded multinomial draws over the
+observed (task, two policies, outcome) cells, as for Davidson) and move the full fit by one
+Newton step per resample: x* = x̂ + H⁻¹·Uᵀ(w − w₀), with w the resample's counts, w₀ the
+observed ones, U each cell's gradient of the expected log-likelihood and H the Hessian of the
+penalised objective at x̂, the task buckets' responsibilities held at the full fit's (the
+linear bootstrap of Davison & Hinkley 1997, §2.7; a full EM refit per resample costs seconds).
+Abilities are centred in each resample; ranks come from the same resamples.
 """
 
 from __future__ import annotations
@@ -23,7 +31,7 @@ import numpy as np
 from scipy import optimize, sparse
 from scipy.special import expit, log_expit, logsumexp
 
-from ._arena import ArenaError, ArenaPairs, _ranks, one_blas_thread
+from ._arena import DEFAULT_RESAMPLES, ArenaError, ArenaPairs, _ranks, one_blas_thread
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,6 +158,98 @@ def fit_task_aware(pairs: ArenaPairs, *, buckets: int = 3, seed: int = 0, penalt
     shift = theta.mean()
     return TaskAwareFit(pairs.policies, pairs.tasks, theta - shift, tau - shift, psi, prior, resp,
                         loglik, it, converged)
+
+
+@dataclass(frozen=True, eq=False)
+class TaskAwareRanking:
+    """A task-aware fit with percentile intervals on global abilities and ranks (module docstring)."""
+
+    fit: TaskAwareFit
+    pairs: np.ndarray
+    confidence: float
+    resamples: int
+    ability_ci: np.ndarray
+    rank_ci: np.ndarray
+
+    def rows(self) -> list[dict]:
+        """One dict per policy, best first (the columns of ``Ranking.rows``)."""
+        rank = self.fit.rank
+        return [{"policy": self.fit.policies[i], "rank": int(rank[i]), "ability": float(self.fit.ability[i]),
+                 "ability_ci": tuple(map(float, self.ability_ci[i])), "rank_ci": tuple(map(int, self.rank_ci[i])),
+                 "pairs": int(self.pairs[i])} for i in np.argsort(rank, kind="stable")]
+
+    def buckets(self) -> list[dict]:
+        """Each bucket's difficulty τ and prior ν, easiest first, with the tasks most likely in it."""
+        fit = self.fit
+        best = fit.task_buckets.argmax(axis=1) if fit.task_buckets.size else np.zeros(0, dtype=int)
+        order = np.argsort(fit.difficulty, kind="stable")
+        return [{"bucket": n + 1, "difficulty": float(fit.difficulty[b]), "prior": float(fit.bucket_prior[b]),
+                 "tasks": [t for t, k in zip(fit.tasks, best, strict=False) if k == b]}
+                for n, b in enumerate(order)]
+
+
+def _unit_gradients(x: np.ndarray, design: _Design, resp_cells: np.ndarray, n: int, buckets: int) -> np.ndarray:
+    """(cells·3, parameters): the expected log-likelihood's gradient of one pair in each (cell, outcome)."""
+    cells = design.lo.size
+    rows = []
+    for k in range(3):
+        one = np.zeros((cells, 3))
+        one[:, k] = 1.0
+        _, ga, gb = _cell_terms(x, _Design(design.lo, design.hi, design.task, one), n, buckets, grad=True)
+        ra, rb = resp_cells * ga, resp_cells * gb  # (cells, buckets)
+        g = np.zeros((cells, n + buckets + n * buckets))
+        idx = np.arange(cells)
+        np.add.at(g, (idx, design.lo), ra.sum(axis=1))
+        np.add.at(g, (idx, design.hi), rb.sum(axis=1))
+        g[:, n:n + buckets] = -(ra + rb)
+        cols = n + buckets + np.arange(buckets)
+        np.add.at(g, (idx[:, None], design.lo[:, None] * buckets + cols[None, :]), ra)
+        np.add.at(g, (idx[:, None], design.hi[:, None] * buckets + cols[None, :]), rb)
+        rows.append(g)
+    return np.stack(rows, axis=1).reshape(cells * 3, -1)
+
+
+def _objective_hessian(x: np.ndarray, design: _Design, resp_cells: np.ndarray, n: int, buckets: int,
+                       penalty: float) -> np.ndarray:
+    """The penalised objective's Hessian at ``x`` (central differences of its analytic gradient)."""
+
+    def grad(z: np.ndarray) -> np.ndarray:
+        _, ga, gb = _cell_terms(z, design, n, buckets, grad=True)
+        theta, _, psi = _unpack(z, n, buckets)
+        g_logit = _per_policy(design.lo, resp_cells * ga, n) + _per_policy(design.hi, resp_cells * gb, n)
+        return np.concatenate([-g_logit.sum(axis=1) + theta.sum(), g_logit.sum(axis=0),
+                               (-g_logit + penalty * psi).ravel()])
+
+    step = 1e-5
+    eye = np.eye(x.size) * step
+    hess = np.stack([(grad(x + e) - grad(x - e)) / (2 * step) for e in eye])
+    return (hess + hess.T) / 2
+
+
+@one_blas_thread
+def task_aware_ranking(pairs: ArenaPairs, *, buckets: int = 3, seed: int = 0, penalty: float = 1.0,
+                       resamples: int = DEFAULT_RESAMPLES, confidence: float = 0.95) -> TaskAwareRanking:
+    """:func:`fit_task_aware` with intervals from seeded resamples of the pairs (module docstring)."""
+    if resamples < 2:
+        raise ArenaError(f"intervals need at least 2 resamples, not {resamples}")
+    fit = fit_task_aware.__wrapped__(pairs, buckets=buckets, seed=seed, penalty=penalty)
+    n, design = len(pairs.policies), _design(pairs)
+    x = np.concatenate([fit.ability, fit.difficulty, fit.offsets.ravel()])
+    resp_cells = design.task.T @ fit.task_buckets
+    units = _unit_gradients(x, design, resp_cells, n, buckets)
+    hess = _objective_hessian(x, design, resp_cells, n, buckets, penalty)
+    observed = design.counts.ravel()
+    total = int(observed.sum())
+    drawn = np.random.default_rng(seed).multinomial(total, observed / total, size=resamples)
+    moved = x[None, :] + np.linalg.solve(hess, ((drawn - observed) @ units).T).T
+    theta = moved[:, :n] - moved[:, :n].mean(axis=1, keepdims=True)
+    alpha = (1 - confidence) / 2
+    ability_ci = np.quantile(theta, [alpha, 1 - alpha], axis=0).T
+    ranks = _ranks(theta)
+    rank_ci = np.stack([np.quantile(ranks, alpha, axis=0, method="lower"),
+                        np.quantile(ranks, 1 - alpha, axis=0, method="higher")], axis=1).astype(int)
+    played = np.bincount(np.concatenate([pairs.a, pairs.b]), minlength=n)
+    return TaskAwareRanking(fit, played, confidence, resamples, ability_ci, rank_ci)
 
 
 def simulate_pairs(abilities: np.ndarray, *, n_pairs: int, seed: int, tie: float = 0.0,

@@ -1,7 +1,12 @@
 """An arena's ranking as people read it: Davidson abilities with intervals, who met whom, win
 rates, pairs still needed, and the HNS ranking of the same policies where rubric tasks were used.
 
-Withheld below researcher until the arena is revealed (``campaigns.arena_hidden``). The fit is
+Beside it, on request (``fit="task-aware"``), RoboArena's task-aware ranking
+(``scoring.task_aware_ranking``: task buckets, policy–task offsets, EM) with intervals from
+the same number of seeded resamples; it takes seconds where Davidson takes milliseconds, so
+it is fitted only when asked for.
+
+Withheld below researcher until the arena is revealed (``campaigns.arena_hidden``). Every fit is
 cached per arena data version (every pair written bumps it), site and task cut.
 """
 
@@ -19,40 +24,50 @@ from app.services._cache import ResultCache
 from app.services.arenas import get_arena, hidden, pairs_of, pool
 
 RESAMPLES = 1000
+FITS = ("davidson", "task-aware")
+BUCKETS = 3  # RoboArena's easy, medium and hard
+PENALTY = 4.0  # λ on the policy–task offsets (scoring's simulations use the same)
 WITHHELD = "this arena's ranking is withheld until a researcher reveals it"
 
 
 def arena_ranking(session: Session, *, arena_id: int, viewer: User | None, cache: ResultCache | None,
-                  site: str | None = None, task: str | None = None) -> dict[str, Any]:
+                  site: str | None = None, task: str | None = None, fit: str = "davidson") -> dict[str, Any]:
     """The arena's ranking (module docstring); ``ready`` is false with a message when it cannot be fitted yet."""
+    if fit not in FITS:
+        raise InvalidData(f"unknown fit '{fit}': choose one of {', '.join(FITS)}")
     arena = get_arena(session, arena_id=arena_id)
     if hidden(arena, viewer):
         raise Forbidden(WITHHELD, code="results_withheld")
-    key = ("arena-ranking", arena.id, arena.data_version, site or "", task or "")
+    key = ("arena-ranking", fit, arena.id, arena.data_version, site or "", task or "")
     found = cache.get(key) if cache is not None else None
     if found is None:
-        found = _compute(session, arena.id, arena.seed, site=site, task=task)
+        compute = _compute if fit == "davidson" else _compute_task_aware
+        found = compute(session, arena.id, arena.seed, site=site, task=task)
         if cache is not None:
             cache.put(key, found)
     return found
 
 
 def ranking_export(session: Session, *, arena_id: int, viewer: User | None, cache: ResultCache | None,
-                   extension: str, site: str | None = None, task: str | None = None) -> tuple[str, str, str]:
+                   extension: str, site: str | None = None, task: str | None = None,
+                   fit: str = "davidson") -> tuple[str, str, str]:
     """The leaderboard as a file: (text, media type, file name), in a registered format."""
     try:
         spec = scoring.format_for_extension(extension)
     except scoring.UnknownNameError as exc:
         raise InvalidData(str(exc)) from None
-    board = arena_ranking(session, arena_id=arena_id, viewer=viewer, cache=cache, site=site, task=task)
+    board = arena_ranking(session, arena_id=arena_id, viewer=viewer, cache=cache, site=site, task=task, fit=fit)
     if not board["ready"]:
         raise Conflict(board["message"], code="not_ready")
     arena = get_arena(session, arena_id=arena_id)
     cut = "".join(f", {k} {v}" for k, v in (("site", site), ("task", task)) if v)
-    caption = (f"{arena.name}{cut}: Bradley–Terry with ties (Davidson), {board['n_pairs']} pairs, "
+    model = ("Bradley–Terry with ties (Davidson)" if fit == "davidson" else
+             f"task-aware Bradley–Terry ({board['buckets_fitted']} task buckets, policy–task offsets, EM)")
+    caption = (f"{arena.name}{cut}: {model}, {board['n_pairs']} pairs, "
                f"{round(board['confidence'] * 100)}% intervals from {board['resamples']} resamples (seed {arena.seed})")
     text = scoring.export_ranking(board["rows"], spec.name, caption=caption)
-    return text, spec.media_type, f"arena-{arena.id}-ranking.{spec.extension}"
+    suffix = "" if fit == "davidson" else "-task-aware"
+    return text, spec.media_type, f"arena-{arena.id}-ranking{suffix}.{spec.extension}"
 
 
 def _played(pairs: scoring.ArenaPairs) -> scoring.ArenaPairs:
@@ -83,6 +98,29 @@ def _compute(session: Session, arena_id: int, seed: int, *, site: str | None, ta
                dropped=fit.dropped, rows=fit.rows(),
                plan=[vars(s) for s in scoring.pairs_needed(fit, confidence=fit.confidence)])
     out["hns"]["kendall_tau"] = _kendall(fit, out["hns"]["rows"])
+    return out
+
+
+def _compute_task_aware(session: Session, arena_id: int, seed: int, *, site: str | None,
+                        task: str | None) -> dict[str, Any]:
+    """The task-aware fit with intervals (no cache)."""
+    pairs = pairs_of(session, arena_id, site=site, task=task)
+    out: dict[str, Any] = {"arena_id": arena_id, "site": site, "task": task, "n_pairs": len(pairs),
+                           "model": "task-aware", "ready": False, "rows": [], "buckets": []}
+    if len(pairs) == 0:
+        out["message"] = "no pairs yet: run some A/B pairs"
+        return out
+    played = _played(pairs)
+    buckets = max(1, min(BUCKETS, len(played.tasks)))
+    try:
+        ranked = scoring.task_aware_ranking(played, buckets=buckets, seed=seed, penalty=PENALTY,
+                                            resamples=RESAMPLES)
+    except scoring.ArenaError as exc:
+        out["message"] = str(exc)
+        return out
+    out.update(ready=True, confidence=ranked.confidence, resamples=ranked.resamples, buckets_fitted=buckets,
+               penalty=PENALTY, converged=ranked.fit.converged, iterations=ranked.fit.iterations,
+               rows=ranked.rows(), buckets=ranked.buckets())
     return out
 
 

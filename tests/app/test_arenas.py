@@ -178,3 +178,28 @@ def test_the_uncertain_choice_draws_the_pair_the_fit_cannot_call(client, rubric,
             "preference": preference}).status_code == 201
     drawn = [client.post(f"{API}/arenas/{arena['id']}/draws", headers=researcher).json() for _ in range(3)]
     assert all({d["a"], d["b"]} == {"ACT", "DP"} for d in drawn)
+
+
+def test_the_task_aware_ranking_with_intervals_beside_davidson(client, arena, grader, researcher):
+    prefs = ["A", "B", "tie", "A"]
+    for k in range(16):
+        _run(client, arena["id"], grader, task="peg_insertion" if k % 2 else "fold the towel", preference=prefs[k % 4])
+    assert client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader,
+                      params={"fit": "task-aware"}).status_code == 403
+    client.post(f"{API}/arenas/{arena['id']}/reveal", headers=researcher)
+    board = client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader, params={"fit": "task-aware"}).json()
+    assert board["ready"], board
+    assert board["model"] == "task-aware" and board["resamples"] == 1000 and board["buckets_fitted"] == 2
+    assert sorted(r["policy"] for r in board["rows"]) == sorted(POOL)
+    assert all(r["ability_ci"][0] <= r["ability"] <= r["ability_ci"][1] for r in board["rows"])
+    assert sum(r["pairs"] for r in board["rows"]) == 32
+    assert sorted(t for b in board["buckets"] for t in b["tasks"]) == ["fold the towel", "peg_insertion"]
+    plain = client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader).json()
+    assert plain["model"] == "davidson" and plain["rows"] != board["rows"]
+    csv = client.get(f"{API}/arenas/{arena['id']}/ranking.csv", headers=grader, params={"fit": "task-aware"})
+    assert csv.status_code == 200 and "task-aware Bradley–Terry (2 task buckets" in csv.text.splitlines()[0]
+    assert csv.headers["content-disposition"].endswith('ranking-task-aware.csv"')
+    page = client.get(f"/arenas/{arena['id']}?fit=task-aware", headers=grader).text
+    assert 'id="task-aware-leaderboard"' in page and 'id="task-buckets"' in page
+    assert client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader,
+                      params={"fit": "elo"}).status_code == 422

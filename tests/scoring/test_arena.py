@@ -164,3 +164,26 @@ def test_well_separated_ranks_need_no_more_pairs():
 def test_kendall_tau_between_two_rankings():
     assert scoring.kendall_tau([1, 2, 3], [1, 3, 2]) == pytest.approx(1 / 3)
     assert scoring.kendall_tau([1, 2, 3], [5, 5, 5]) is None
+
+
+def test_task_aware_intervals_are_seeded_hold_the_fit_and_narrow_with_more_pairs():
+    truth = np.linspace(-1.5, 1.5, 5)
+    few, _ = scoring.simulate_task_arena(truth, difficulty=np.array([-1.0, 1.0]), n_tasks=4, n_pairs=300, seed=2)
+    many, _ = scoring.simulate_task_arena(truth, difficulty=np.array([-1.0, 1.0]), n_tasks=4, n_pairs=2400, seed=2)
+    one = scoring.task_aware_ranking(few, buckets=2, seed=3, penalty=4.0, resamples=300)
+    two = scoring.task_aware_ranking(few, buckets=2, seed=3, penalty=4.0, resamples=300)
+    other = scoring.task_aware_ranking(few, buckets=2, seed=4, penalty=4.0, resamples=300)
+    np.testing.assert_array_equal(one.ability_ci, two.ability_ci)
+    assert not np.array_equal(one.ability_ci, other.ability_ci)
+    lo, hi = one.ability_ci.T
+    assert np.all((lo < one.fit.ability) & (one.fit.ability < hi))
+    assert all(lo <= r <= hi for r, (lo, hi) in zip(one.fit.rank, one.rank_ci, strict=True))
+    wide = np.ptp(one.ability_ci, axis=1).mean()
+    narrow = np.ptp(scoring.task_aware_ranking(many, buckets=2, seed=3, penalty=4.0, resamples=300).ability_ci,
+                    axis=1).mean()
+    assert narrow < 0.6 * wide  # 8 times the pairs: about a third of the width
+    rows = one.rows()
+    assert [r["policy"] for r in rows][0] == "policy 5" and sum(r["pairs"] for r in rows) == 600
+    buckets = one.buckets()
+    assert [b["bucket"] for b in buckets] == [1, 2] and buckets[0]["difficulty"] < buckets[1]["difficulty"]
+    assert sorted(t for b in buckets for t in b["tasks"]) == sorted(few.tasks)

@@ -2,7 +2,7 @@
 and their ranking. Below researcher, policies show as "A" and "B" until the arena is revealed;
 a site reads its own raw pairs and those shared with it (``site_sight``), everyone the ranking."""
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Path, Query, Response, status
 
@@ -13,6 +13,8 @@ from app.web.deps import CacheDep, GraderUser, Reader, ResearcherUser, SessionDe
 
 router = APIRouter(prefix="/arenas", tags=["arenas"])
 Cut = Annotated[str | None, Query(max_length=2000, description="Only the pairs of this site / task.")]
+Fit = Annotated[Literal["davidson", "task-aware"], Query(description=(
+    "davidson (Bradley–Terry with ties), or task-aware (RoboArena: task buckets, offsets, EM; seconds to fit)"))]
 
 
 @router.get("", response_model=list[ArenaPublic])
@@ -72,19 +74,21 @@ def reveal(arena_id: IdPath, session: SessionDep, user: ResearcherUser):
 
 @router.get("/{arena_id}/ranking")
 def ranking(arena_id: IdPath, session: SessionDep, cache: CacheDep, user: Reader, site: Cut = None,
-            task: Cut = None) -> dict:
+            task: Cut = None, fit: Fit = "davidson") -> dict:
     """Davidson abilities with intervals on abilities and ranks, who met whom, win rates, pairs
-    still needed, and the HNS ranking beside it (withheld until the arena is revealed)."""
+    still needed, and the HNS ranking beside it; or (``fit=task-aware``) the task-aware abilities
+    with intervals and the task buckets (withheld until the arena is revealed)."""
     return arena_rankings.arena_ranking(session, arena_id=arena_id, viewer=user, cache=cache, site=site,
-                                        task=task)
+                                        task=task, fit=fit)
 
 
 @router.get("/{arena_id}/ranking.{ext}", response_class=Response)
 def ranking_file(arena_id: IdPath, ext: Annotated[str, Path(pattern=r"^[a-z]{1,8}$")], session: SessionDep,
-                 cache: CacheDep, user: Reader, site: Cut = None, task: Cut = None) -> Response:
-    """The leaderboard as CSV, LaTeX (tex), Markdown (md) or JSON."""
+                 cache: CacheDep, user: Reader, site: Cut = None, task: Cut = None,
+                 fit: Fit = "davidson") -> Response:
+    """The leaderboard (Davidson, or task-aware) as CSV, LaTeX (tex), Markdown (md) or JSON."""
     text, media_type, name = arena_rankings.ranking_export(session, arena_id=arena_id, viewer=user, cache=cache,
-                                                           extension=ext, site=site, task=task)
+                                                           extension=ext, site=site, task=task, fit=fit)
     return Response(text, media_type=media_type, headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
 

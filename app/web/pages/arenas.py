@@ -27,11 +27,12 @@ def arena_list(request: Request, session: SessionDep, user: Reader):
 
 @router.get("/arenas/{arena_id}")
 def arena_page(request: Request, arena_id: int, session: SessionDep, user: Reader, draw: int | None = None,
-               site: str | None = None, task: str | None = None):
-    """The arena: the pair to run now, and the ranking once it may be shown."""
+               site: str | None = None, task: str | None = None, fit: str | None = None):
+    """The arena: the pair to run now, and the ranking once it may be shown (the task-aware one
+    beside it when asked for: ``?fit=task-aware``)."""
     row = arenas.get_arena(session, arena_id=checked_id(arena_id))
     view = arenas.arena_public(session, row, user)
-    board, withheld, figures = None, None, {}
+    board, withheld, figures, aware = None, None, {}, None
     try:
         board = arena_rankings.arena_ranking(session, arena_id=row.id, viewer=user, cache=cache(request),
                                              site=site or None, task=task or None)
@@ -39,6 +40,9 @@ def arena_page(request: Request, arena_id: int, session: SessionDep, user: Reade
         figures["wins"] = cached(request, ("arena-wins", row.id, row.data_version, site or "", task or ""),
                                  lambda: charts.to_json(charts.win_rate_heatmap(board["policies"],
                                                                                 board["win_rates"])))
+        if fit == "task-aware":
+            aware = arena_rankings.arena_ranking(session, arena_id=row.id, viewer=user, cache=cache(request),
+                                                 site=site or None, task=task or None, fit="task-aware")
     except AppError as exc:
         withheld = exc.message
     current = None
@@ -46,7 +50,7 @@ def arena_page(request: Request, arena_id: int, session: SessionDep, user: Reade
         found = arenas.get_draw(session, draw_id=checked_id(draw), arena_id=row.id)
         current = arenas.draw_public(session, found, user) if found.pair_id is None else None
     return render(request, "arenas/arena.html", {
-        "arena": view, "board": board, "withheld": withheld, "figures": figures, "draw": current,
+        "arena": view, "board": board, "aware": aware, "withheld": withheld, "figures": figures, "draw": current,
         "site": site or "", "task": task or "", "my_site": site_of(session, user),
         "pairs": arenas.list_pairs(session, arena_id=row.id, viewer=user, limit=20)})
 
