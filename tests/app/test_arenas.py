@@ -203,3 +203,50 @@ def test_the_task_aware_ranking_with_intervals_beside_davidson(client, arena, gr
     assert 'id="task-aware-leaderboard"' in page and 'id="task-buckets"' in page
     assert client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader,
                       params={"fit": "elo"}).status_code == 422
+
+
+def _checkpoint(client, researcher: dict, policy: str, name: str) -> int:
+    policies = client.get(f"{API}/policies?limit=100", headers=researcher).json()["items"]
+    policy_id = next(p["id"] for p in policies if p["name"] == policy)
+    r = client.post(f"{API}/checkpoints", headers=researcher, json={
+        "policy_id": policy_id, "name": name, "sha256": "a" * 64})
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def test_checkpoints_join_the_pool_blind_until_the_reveal(client, rubric, researcher, grader):
+    early, late = _checkpoint(client, researcher, "ACT", "epoch 10"), _checkpoint(client, researcher, "ACT", "epoch 90")
+    r = client.post(f"{API}/arenas", headers=researcher, json={
+        "name": "Which one", "policies": ["DP"], "checkpoints": [early, late], "tasks": ["peg_insertion"],
+        "seed": 6})
+    assert r.status_code == 201, r.text
+    arena = r.json()
+    assert arena["policies"] == ["DP", "ACT · epoch 10", "ACT · epoch 90"]
+    assert arena["checkpoint_ids"] == [None, early, late]
+    for k in range(6):
+        draw = client.post(f"{API}/arenas/{arena['id']}/draws", headers=grader).json()
+        assert (draw["a"], draw["b"]) == ("A", "B")
+        assert client.post(f"{API}/arenas/{arena['id']}/pairs", headers=grader, json={
+            "draw_id": draw["id"], "task": "peg_insertion", "a": {"scores": [3, 2]}, "b": {"scores": [1, 0]},
+            "preference": ["A", "B", "tie"][k % 3]}).status_code == 201
+    seen = client.get(f"{API}/arenas/{arena['id']}", headers=grader).json()
+    assert seen["policies"] is None and seen["checkpoint_ids"] is None
+    for path in (f"/arenas/{arena['id']}", f"/arenas/{arena['id']}/pairs", f"/arenas/{arena['id']}/pairs.csv"):
+        text = client.get(API + path, headers=grader).text
+        assert "epoch" not in text and "ACT" not in text, path
+    assert "epoch" not in client.get(f"/arenas/{arena['id']}", headers=grader).text
+    client.post(f"{API}/arenas/{arena['id']}/reveal", headers=researcher)
+    board = client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader).json()
+    assert sorted(r["policy"] for r in board["rows"]) == ["ACT · epoch 10", "ACT · epoch 90", "DP"]
+    assert "ACT · epoch 90" in client.get(f"/arenas/{arena['id']}", headers=grader).text
+
+
+def test_a_pool_names_real_checkpoints_of_its_benchmark(client, rubric, researcher):
+    body = {"name": "x", "policies": ["DP"], "tasks": ["peg_insertion"]}
+    r = client.post(f"{API}/arenas", headers=researcher, json={**body, "checkpoints": [999]})
+    assert r.status_code == 404 and "checkpoint with id 999" in r.json()["error"]["message"]
+    r = client.post(f"{API}/arenas", headers=researcher, json=body)
+    assert r.status_code == 422 and "at least two members" in r.json()["error"]["message"]
+    ckpt = _checkpoint(client, researcher, "ACT", "final")
+    r = client.post(f"{API}/arenas", headers=researcher, json={**body, "checkpoints": [ckpt, ckpt]})
+    assert r.status_code == 422 and "named twice" in r.json()["error"]["message"]
