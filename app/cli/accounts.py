@@ -10,7 +10,7 @@ from pydantic import ValidationError
 
 from app.cli._common import domain_errors, fail, group, open_session
 from app.core.settings import get_settings
-from app.models import Role, UserCreate
+from app.models import MemberCreate, Role, ShareCreate, UserCreate
 
 
 def user_add(
@@ -54,8 +54,56 @@ def token_create(
                "'Authorization: Bearer <token>'", err=True)
 
 
+def site_add(
+    site: Annotated[str, typer.Argument(help="The site (lowercase letters, digits, . _ -).")],
+    user: Annotated[str | None, typer.Option(help="A user who joins the site.")] = None,
+    station: Annotated[str | None, typer.Option(help="A robot station (its station tokens) that joins it.")] = None,
+) -> None:
+    """Put a user or a station in a site (it leaves the site it was in); its pairs then carry the site."""
+    from app.services import sites
+
+    try:
+        data = MemberCreate(site=site, username=user, station=station)
+    except ValidationError as exc:
+        raise fail("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())) from None
+    with open_session(get_settings()) as session, domain_errors():
+        sites.add_member(session, data=data, actor=None)
+    typer.echo(f"{'user ' + user if user else 'station ' + str(station)} is now in site '{site}'")
+
+
+def site_share(
+    site: Annotated[str, typer.Argument(help="Whose raw arena pairs are shared.")],
+    with_site: Annotated[str, typer.Option("--with", help="The site that may read them.")],
+    arena: Annotated[int | None, typer.Option(help="One arena (every arena when left out).")] = None,
+    reason: Annotated[str, typer.Option(help="Why; kept in the history.")] = "",
+) -> None:
+    """Show one site's raw arena pairs to another site."""
+    from app.services import sites
+
+    try:
+        data = ShareCreate(site=site, with_site=with_site, arena_id=arena, reason=reason)
+    except ValidationError as exc:
+        raise fail("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())) from None
+    with open_session(get_settings()) as session, domain_errors():
+        row = sites.share(session, data=data, actor=None)
+    typer.echo(f"share {row.id}: site '{site}' pairs readable by '{with_site}' "
+               f"{'in arena ' + str(arena) if arena else 'in every arena'}")
+
+
+def site_list() -> None:
+    """Every site: its users, stations, pairs and shares (JSON)."""
+    from app.cli._common import write_json
+    from app.services import sites
+
+    with open_session(get_settings()) as session, domain_errors():
+        write_json("-", sites.sites(session))
+
 
 def register(cli: typer.Typer) -> None:
-    """Add the ``user`` and ``token`` groups to the root command line."""
+    """Add the ``user``, ``token`` and ``site`` groups to the root command line."""
     group(cli, "user", "Accounts.").command("add")(user_add)
     group(cli, "token", "API tokens.").command("create")(token_create)
+    sites_cli = group(cli, "site", "Sites: who belongs to which lab, and whose raw arena pairs are shared.")
+    sites_cli.command("add")(site_add)
+    sites_cli.command("share")(site_share)
+    sites_cli.command("list")(site_list)

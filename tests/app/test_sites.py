@@ -158,6 +158,32 @@ def test_a_station_token_reads_and_records_as_its_station_s_site(client, labs, r
     assert _readable(client, labs["arena"], labs["ana"]) == {"lab-a"}
 
 
+def test_the_command_line_adds_members_and_shares(labs, client, researcher, settings, monkeypatch):
+    import typer
+    from typer.testing import CliRunner
+
+    from app.cli import accounts
+    from app.core.settings import get_settings
+
+    monkeypatch.setenv("VITACEVAL_DATA_DIR", str(settings.data_dir))
+    monkeypatch.setenv("VITACEVAL_DATABASE_URL", settings.database_url)
+    get_settings.cache_clear()
+    root = typer.Typer()
+    accounts.register(root)
+    run = CliRunner().invoke
+    r = run(root, ["site", "add", "lab-b", "--station", "rig-b"])
+    assert r.exit_code == 0 and "station rig-b is now in site 'lab-b'" in r.output, r.output
+    r = run(root, ["site", "share", "lab-b", "--with", "lab-a", "--arena", str(labs["arena"]), "--reason", "audit"])
+    assert r.exit_code == 0 and f"in arena {labs['arena']}" in r.output, r.output
+    assert _readable(client, labs["arena"], labs["ana"]) == {"lab-a", "lab-b"}
+    r = run(root, ["site", "add", "Lab B", "--user", "ana"])
+    assert r.exit_code == 2 and "error: site: String should match pattern" in r.output, r.output
+    r = run(root, ["site", "list"])
+    listed = {s["name"]: s for s in __import__("json").loads(r.stdout)}
+    assert listed["lab-b"]["stations"] == ["rig-b"] and listed["lab-b"]["shared_with"][0]["with_site"] == "lab-a"
+    get_settings.cache_clear()
+
+
 # --- every route, walked as a site member ------------------------------------------------------
 
 
