@@ -174,6 +174,9 @@ def _station_and_arena_rows(client, session: Session, world: World, folder: Path
     ok(client.post(f"{API}/arenas/{arena['id']}/pairs", headers=res, json={
         "draw_id": draw["id"], "task": "cap_twist", "a": {"scores": [3, 2]},
         "b": {"scores": [1, 0]}, "preference": "A", "reason": "A finished the twist"}), 201)
+    ok(client.post(f"{API}/sites/members", headers=res, json={"site": "lab-a", "username": "grader1"}), 201)
+    ok(client.post(f"{API}/sites/shares", headers=res, json={"site": "lab-b", "with_site": "lab-a",
+                                                             "arena_id": arena["id"]}), 201)
     station_user = users.create_user(session, username="robot", role=Role.grader, password=None)
     token = users.create_token(session, user=station_user, station="robot-1").token
     listed = ok(client.get(f"{API}/schedules", headers=res))
