@@ -2,7 +2,8 @@
 
 Prints, median of ``--repeat`` runs: the fit alone, the fit with ``--resamples`` bootstrap
 resamples (abilities and ranks), and choix's plain Bradley–Terry fit of the same pairs
-(``ilsr_pairwise``, the same data without ties) as the baseline ratio; then the task-aware EM fit.
+(``ilsr_pairwise``, the same data without ties) as the baseline ratio; then the task-aware EM fit,
+alone and with its resampled intervals (the ratio of the two).
 The 2-core machine is shared: the load average is printed beside the figures.
 
     python bench/arena.py [--policies 20 --pairs 10000 --resamples 1000 --repeat 5]
@@ -58,6 +59,10 @@ def main() -> None:
                                            n_pairs=args.pairs, seed=3)
     em = timed(lambda: scoring.fit_task_aware(arena, buckets=3, seed=0, penalty=4.0), max(1, args.repeat // 2))
     print(f"task-aware EM fit (3 buckets, 40 tasks) {em * 1e3:6.1f} ms")
+    ranked = timed(lambda: scoring.task_aware_ranking(arena, buckets=3, seed=0, penalty=4.0,
+                                                      resamples=args.resamples), max(1, args.repeat // 2))
+    print(f"task-aware fit + {args.resamples} resamples   {ranked * 1e3:8.1f} ms   "
+          f"{ranked / em:.2f} x the fit alone")
 
 
 if __name__ == "__main__":

@@ -114,8 +114,8 @@ def _build(url: str, tmp_path, swap: bool) -> World:
         "initial_conditions": ["cap loose", "cap tight"]}).json()
     assert len(schedule["slots"]) == 4, schedule
     arena = c.post(f"{API}/arenas", headers=rita, json={
-        "name": "Cap Twist arena", "policies": [first, second, "DP"], "tasks": ["cap_twist"],
-        "open_tasks": ["stack the cups"], "seed": 5}).json()
+        "name": "Cap Twist arena", "policies": [first, second, "DP"], "checkpoints": [ckpt[first]],
+        "tasks": ["cap_twist"], "open_tasks": ["stack the cups"], "seed": 5}).json()
     arena_pairs = []
     for scores in ([3, 3], [1, 0]):  # the same draws and outcomes in both worlds, names swapped
         draw = c.post(f"{API}/arenas/{arena['id']}/draws", headers=rita).json()

@@ -5,6 +5,8 @@ the other lab's pairs in this arena."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import httpx
 import pytest
 
@@ -76,7 +78,7 @@ def test_each_lab_sees_only_its_own_pairs_until_a_researcher_shares_them(page_fo
     assert "bob saw B slip" in _pairs_table(bob) and "lab A" not in _pairs_table(bob)
     with ana.expect_download() as got:
         ana.click("#pairs-csv")
-    csv = open(got.value.path(), encoding="utf-8").read()
+    csv = Path(got.value.path()).read_text(encoding="utf-8")
     assert "ana seated the peg" in csv and "bob saw" not in csv and "lab-a" in csv
     shot(ana, "sites-lab-a")
 
