@@ -13,6 +13,7 @@ import pytest
 pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("browser")]
 POOL = ["ViTacFormer", "ACT", "DP"]
 PASSWORD = "site-grader-pass-1"
+READY = "domcontentloaded"  # the pair lists are server-rendered; the charts' script need not have run
 
 
 def _api(live_server, method: str, path: str, **kwargs) -> httpx.Response:
@@ -30,8 +31,8 @@ def _sign_in(page, username: str) -> None:
 
 
 def _run_pair(page, url: str, reason: str, site: str) -> None:
-    page.goto(url)
-    with page.expect_navigation():
+    page.goto(url, wait_until=READY)
+    with page.expect_navigation(wait_until=READY):
         page.click("#next-pair")
     assert page.inner_text("#run-pair h2") == "Run A first, then B"
     assert page.inner_text("#pair-site") == f"Site: {site}"  # the pair carries the grader's site
@@ -41,7 +42,7 @@ def _run_pair(page, url: str, reason: str, site: str) -> None:
     page.fill("#b-scores", "1 0")
     page.check("input[name=preference][value='A']")
     page.fill("#pair-reason", reason)
-    with page.expect_navigation():
+    with page.expect_navigation(wait_until=READY):
         page.click("#save-pair")
     assert "Pair recorded" in page.inner_text(".flash")
 
@@ -72,8 +73,8 @@ def test_each_lab_sees_only_its_own_pairs_until_a_researcher_shares_them(page_fo
     _sign_in(bob, "bob")
     _run_pair(ana, url, "ana seated the peg in lab A", "lab-a")
     _run_pair(bob, url, "bob saw B slip in lab B", "lab-b")
-    ana.goto(url)
-    bob.goto(url)
+    ana.goto(url, wait_until=READY)
+    bob.goto(url, wait_until=READY)
     assert "ana seated the peg" in _pairs_table(ana) and "lab B" not in _pairs_table(ana)
     assert "bob saw B slip" in _pairs_table(bob) and "lab A" not in _pairs_table(bob)
     with ana.expect_download() as got:
@@ -90,8 +91,8 @@ def test_each_lab_sees_only_its_own_pairs_until_a_researcher_shares_them(page_fo
     with rhea.expect_navigation():
         rhea.click("#share-save")
     assert "shared with lab-a" in rhea.inner_text(".flash")
-    ana.reload()
+    ana.reload(wait_until=READY)
     assert "bob saw B slip" in _pairs_table(ana)
-    bob.reload()
+    bob.reload(wait_until=READY)
     assert "lab A" not in _pairs_table(bob)  # a share goes one way
     assert _api(live_server, "GET", f"/arenas/{arena['id']}").json()["n_pairs"] == 2
