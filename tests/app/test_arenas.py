@@ -11,8 +11,16 @@ API = "/api/v1"
 POOL = ["ViTacFormer", "ACT", "DP"]
 
 
+def _join(client, researcher: dict, headers: dict, site: str) -> None:
+    """Put the user behind ``headers`` in ``site`` (their pairs then carry it)."""
+    me = client.get(f"{API}/auth/me", headers=headers).json()["username"]
+    r = client.post(f"{API}/sites/members", headers=researcher, json={"site": site, "username": me})
+    assert r.status_code == 201, r.text
+
+
 @pytest.fixture
-def arena(client, rubric, researcher) -> dict:
+def arena(client, rubric, researcher, grader) -> dict:
+    _join(client, researcher, grader, "lab-a")
     r = client.post(f"{API}/arenas", headers=researcher, json={
         "name": "Touch arena", "policies": POOL, "tasks": ["peg_insertion"],
         "open_tasks": ["put the red cup on the plate"], "seed": 11})
@@ -25,8 +33,7 @@ def _run(client, arena_id: int, headers: dict, *, task: str = "peg_insertion", p
     trial = {"scores": [3, 2]} if task == "peg_insertion" else {"progress": 40}
     r = client.post(f"{API}/arenas/{arena_id}/pairs", headers=headers, json={
         "draw_id": draw["id"], "task": task, "a": trial, "b": trial, "preference": preference,
-        "reason": "A grasped on the first try", "initial_condition": "peg left", "station": "rig 1",
-        "site": "lab-a"})
+        "reason": "A grasped on the first try", "initial_condition": "peg left", "station": "rig 1"})
     assert r.status_code == 201, r.text
     return r.json()
 
@@ -81,9 +88,12 @@ def test_open_tasks_take_progress_and_rubric_tasks_take_scores(client, arena, gr
     assert "fold the towel twice" in client.get(f"{API}/arenas/{arena['id']}", headers=grader).json()["tasks"]
 
 
-def test_edits_need_the_version_and_a_reason_and_go_to_the_history(client, arena, grader, make_user):
+def test_edits_need_the_version_and_a_reason_and_go_to_the_history(client, arena, grader, make_user,
+                                                                    researcher):
     pair = _run(client, arena["id"], grader)
+    assert pair["site"] == "lab-a"  # the recorder's site
     other = make_user("grader")
+    _join(client, researcher, other, "lab-a")
     r = client.patch(f"{API}/arenas/pairs/{pair['id']}", headers=other, json={
         "version": 1, "reason_for_change": "typo", "preference": "B"})
     assert r.status_code == 403
@@ -168,3 +178,75 @@ def test_the_uncertain_choice_draws_the_pair_the_fit_cannot_call(client, rubric,
             "preference": preference}).status_code == 201
     drawn = [client.post(f"{API}/arenas/{arena['id']}/draws", headers=researcher).json() for _ in range(3)]
     assert all({d["a"], d["b"]} == {"ACT", "DP"} for d in drawn)
+
+
+def test_the_task_aware_ranking_with_intervals_beside_davidson(client, arena, grader, researcher):
+    prefs = ["A", "B", "tie", "A"]
+    for k in range(16):
+        _run(client, arena["id"], grader, task="peg_insertion" if k % 2 else "fold the towel", preference=prefs[k % 4])
+    assert client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader,
+                      params={"fit": "task-aware"}).status_code == 403
+    client.post(f"{API}/arenas/{arena['id']}/reveal", headers=researcher)
+    board = client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader, params={"fit": "task-aware"}).json()
+    assert board["ready"], board
+    assert board["model"] == "task-aware" and board["resamples"] == 1000 and board["buckets_fitted"] == 2
+    assert sorted(r["policy"] for r in board["rows"]) == sorted(POOL)
+    assert all(r["ability_ci"][0] <= r["ability"] <= r["ability_ci"][1] for r in board["rows"])
+    assert sum(r["pairs"] for r in board["rows"]) == 32
+    assert sorted(t for b in board["buckets"] for t in b["tasks"]) == ["fold the towel", "peg_insertion"]
+    plain = client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader).json()
+    assert plain["model"] == "davidson" and plain["rows"] != board["rows"]
+    csv = client.get(f"{API}/arenas/{arena['id']}/ranking.csv", headers=grader, params={"fit": "task-aware"})
+    assert csv.status_code == 200 and "task-aware Bradley–Terry (2 task buckets" in csv.text.splitlines()[0]
+    assert csv.headers["content-disposition"].endswith('ranking-task-aware.csv"')
+    page = client.get(f"/arenas/{arena['id']}?fit=task-aware", headers=grader).text
+    assert 'id="task-aware-leaderboard"' in page and 'id="task-buckets"' in page
+    assert client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader,
+                      params={"fit": "elo"}).status_code == 422
+
+
+def _checkpoint(client, researcher: dict, policy: str, name: str) -> int:
+    policies = client.get(f"{API}/policies?limit=100", headers=researcher).json()["items"]
+    policy_id = next(p["id"] for p in policies if p["name"] == policy)
+    r = client.post(f"{API}/checkpoints", headers=researcher, json={
+        "policy_id": policy_id, "name": name, "sha256": "a" * 64})
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def test_checkpoints_join_the_pool_blind_until_the_reveal(client, rubric, researcher, grader):
+    early, late = _checkpoint(client, researcher, "ACT", "epoch 10"), _checkpoint(client, researcher, "ACT", "epoch 90")
+    r = client.post(f"{API}/arenas", headers=researcher, json={
+        "name": "Which one", "policies": ["DP"], "checkpoints": [early, late], "tasks": ["peg_insertion"],
+        "seed": 6})
+    assert r.status_code == 201, r.text
+    arena = r.json()
+    assert arena["policies"] == ["DP", "ACT · epoch 10", "ACT · epoch 90"]
+    assert arena["checkpoint_ids"] == [None, early, late]
+    for k in range(6):
+        draw = client.post(f"{API}/arenas/{arena['id']}/draws", headers=grader).json()
+        assert (draw["a"], draw["b"]) == ("A", "B")
+        assert client.post(f"{API}/arenas/{arena['id']}/pairs", headers=grader, json={
+            "draw_id": draw["id"], "task": "peg_insertion", "a": {"scores": [3, 2]}, "b": {"scores": [1, 0]},
+            "preference": ["A", "B", "tie"][k % 3]}).status_code == 201
+    seen = client.get(f"{API}/arenas/{arena['id']}", headers=grader).json()
+    assert seen["policies"] is None and seen["checkpoint_ids"] is None
+    for path in (f"/arenas/{arena['id']}", f"/arenas/{arena['id']}/pairs", f"/arenas/{arena['id']}/pairs.csv"):
+        text = client.get(API + path, headers=grader).text
+        assert "epoch" not in text and "ACT" not in text, path
+    assert "epoch" not in client.get(f"/arenas/{arena['id']}", headers=grader).text
+    client.post(f"{API}/arenas/{arena['id']}/reveal", headers=researcher)
+    board = client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader).json()
+    assert sorted(r["policy"] for r in board["rows"]) == ["ACT · epoch 10", "ACT · epoch 90", "DP"]
+    assert "ACT · epoch 90" in client.get(f"/arenas/{arena['id']}", headers=grader).text
+
+
+def test_a_pool_names_real_checkpoints_of_its_benchmark(client, rubric, researcher):
+    body = {"name": "x", "policies": ["DP"], "tasks": ["peg_insertion"]}
+    r = client.post(f"{API}/arenas", headers=researcher, json={**body, "checkpoints": [999]})
+    assert r.status_code == 404 and "checkpoint with id 999" in r.json()["error"]["message"]
+    r = client.post(f"{API}/arenas", headers=researcher, json=body)
+    assert r.status_code == 422 and "at least two members" in r.json()["error"]["message"]
+    ckpt = _checkpoint(client, researcher, "ACT", "final")
+    r = client.post(f"{API}/arenas", headers=researcher, json={**body, "checkpoints": [ckpt, ckpt]})
+    assert r.status_code == 422 and "named twice" in r.json()["error"]["message"]

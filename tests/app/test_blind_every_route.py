@@ -114,8 +114,8 @@ def _build(url: str, tmp_path, swap: bool) -> World:
         "initial_conditions": ["cap loose", "cap tight"]}).json()
     assert len(schedule["slots"]) == 4, schedule
     arena = c.post(f"{API}/arenas", headers=rita, json={
-        "name": "Cap Twist arena", "policies": [first, second, "DP"], "tasks": ["cap_twist"],
-        "open_tasks": ["stack the cups"], "seed": 5}).json()
+        "name": "Cap Twist arena", "policies": [first, second, "DP"], "checkpoints": [ckpt[first]],
+        "tasks": ["cap_twist"], "open_tasks": ["stack the cups"], "seed": 5}).json()
     arena_pairs = []
     for scores in ([3, 3], [1, 0]):  # the same draws and outcomes in both worlds, names swapped
         draw = c.post(f"{API}/arenas/{arena['id']}/draws", headers=rita).json()
@@ -141,6 +141,7 @@ def _build(url: str, tmp_path, swap: bool) -> World:
         "schedule_id": [schedule["id"]], "slot_id": [s["id"] for s in schedule["slots"][:2]],
         "arena_id": [arena["id"]], "pair_id": arena_pairs,
         "sha256": [video], "upload_id": [upload], "code": ["A", "B"], "n": [0],
+        "member_id": [1], "share_id": [1],
     }
     for name in ("gina", "vic"):
         world.api[name] = TestClient(app, headers=headers[name])
