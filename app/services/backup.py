@@ -38,6 +38,7 @@ from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+import orjson
 from alembic.script import ScriptDirectory
 from alembic.util.exc import CommandError
 from sqlalchemy import Connection, Engine, create_engine, inspect, text
@@ -159,10 +160,11 @@ def _rows_payload(url: str, out: Path) -> tuple[str, dict[str, int], str]:
                 for table in db_copy.tables():
                     fh.write(db_copy.row_line({"table": table.name,  # type: ignore[arg-type]
                                                "columns": [c.name for c in table.columns]}))
+                    line, rows = db_copy.line_encoder(table), db_copy.encoded_rows(conn, table)
                     counts[table.name] = 0
-                    for row in db_copy.encoded_rows(conn, table):
-                        fh.write(db_copy.row_line(row))
-                        counts[table.name] += 1
+                    while chunk := list(itertools.islice(rows, db_copy.CHUNK)):
+                        fh.write(b"".join(map(line, chunk)))  # one compress call per chunk
+                        counts[table.name] += len(chunk)
     finally:
         engine.dispose()
     return revision, counts, "rows"
@@ -354,17 +356,19 @@ def _restore_pg_dump(url: str, payload: Path, manifest: Manifest) -> None:
 
 
 def _restore_rows(settings: Settings, payload: Path, revision: str) -> None:
-    """Rows into the target migrated to the archive's revision, in one transaction."""
+    """Rows into the target migrated to the archive's revision, in one transaction, every table
+    read back and compared with the archive's rows before the commit."""
     url = settings.database_uri
     _refuse_later_target(url, revision)
     upgrade(settings, revision=revision)
     engine = _engine(url)
     try:
         with engine.connect() as conn, conn.begin(), gzip.open(payload, "rb") as fh:
-            for (name, columns), group in itertools.groupby(_tagged_rows(fh), key=lambda t: t[0]):
-                table = db_copy.insert_table(conn, name, list(columns))
-                db_copy.write_rows(conn, table, (row for _, row in group))
-            db_copy.advance_sequences(conn)
+            batches = ((db_copy.insert_table(conn, name, list(columns)),
+                        (row for _, row in group))
+                       for (name, columns), group in itertools.groupby(_tagged_rows(fh),
+                                                                       key=lambda t: t[0]))
+            db_copy.load_verified(conn, batches, "the backup")
     finally:
         engine.dispose()
 
@@ -372,7 +376,10 @@ def _restore_rows(settings: Settings, payload: Path, revision: str) -> None:
 def _tagged_rows(lines: Iterator[bytes]) -> Iterator[tuple[tuple[str, tuple[str, ...]], list]]:
     tag: tuple[str, tuple[str, ...]] | None = None
     for line in lines:
-        item = json.loads(line)
+        try:
+            item = orjson.loads(line)
+        except orjson.JSONDecodeError:  # what only the standard library reads (NaN, huge ints)
+            item = json.loads(line)
         if isinstance(item, dict):
             tag = (item["table"], tuple(item["columns"]))
         elif tag is None:

@@ -6,8 +6,10 @@ from __future__ import annotations
 import re
 
 from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, select
 
 from app.core.settings import Settings
+from app.services import db_copy
 from app.web.main import create_app
 
 from .conftest import API, PASSWORD, bearer, ok, scalar, snapshot_exports
@@ -78,3 +80,26 @@ def test_copy_refuses_a_target_that_holds_rows_and_the_source_itself(filled, cli
     assert table_digests(there) == before
     r = cli("db", "copy", "--to", settings.database_url)
     assert r.exit_code == 1 and "the target is the source database" in r.output, r.output
+
+
+def _typed_rows(conn, table) -> list[list]:
+    """A table's rows as SQLAlchemy's column types read them, in the row format and key order."""
+    rows = [[db_copy.encode(v) for v in row] for row in conn.execute(select(*table.columns))]
+    keys = [list(table.columns).index(c) for c in table.primary_key.columns]
+    return sorted(rows, key=lambda r: [r[i] for i in keys])
+
+
+def test_the_driver_level_reader_gives_what_the_column_types_give(filled, settings):
+    """The fast reader (raw driver values, one converter per column) reads every table of a
+    lab's record exactly as SQLAlchemy's types do: timestamps, booleans, JSON, text, floats."""
+    engine = create_engine(settings.database_uri)
+    try:
+        with engine.connect() as conn:
+            for table in db_copy.tables():
+                want = [db_copy.row_line(r) for r in _typed_rows(conn, table)]
+                assert want, f"the filled database has no {table.name} rows"
+                # Compared as lines: 1 == True in Python, but not in the digest.
+                have = [db_copy.row_line(r) for r in db_copy.encoded_rows(conn, table)]
+                assert have == want, table.name
+    finally:
+        engine.dispose()
