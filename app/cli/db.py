@@ -103,11 +103,12 @@ def db_copy(
 @contextlib.contextmanager
 def _move_errors() -> Iterator[None]:
     """A backup, restore or copy that cannot go on: its message, exit 1."""
+    from app.core.in_use import DatabaseInUse
     from app.services.db_copy import DatabaseMoveError
 
     try:
         yield
-    except DatabaseMoveError as exc:
+    except (DatabaseMoveError, DatabaseInUse) as exc:
         raise fail(exc, code=REFUSED) from None
 
 

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from app.cli._common import open_session, upgrade_database
+from app.cli._common import REFUSED, fail, open_session, upgrade_database
 from app.core.settings import Settings, get_settings, proxy_warnings
 from app.models import Role
 
@@ -29,6 +29,24 @@ def serve(
              "from the environment, as for one process.")] = 1,
 ) -> None:
     """Run the web service (migrating the database first)."""
+    from app.core.in_use import DatabaseInUse, serving
+
+    settings = get_settings()
+    # The server's claim on its database for as long as it runs (app.core.in_use): a restore or
+    # copy into it is refused meanwhile, and a server does not start during one.
+    claim = serving(settings.database_uri)
+    try:
+        claim.__enter__()
+    except DatabaseInUse as exc:
+        raise fail(exc, code=REFUSED) from None
+    try:
+        _serve(settings, host, port, demo, worker, workers)
+    finally:
+        claim.__exit__(None, None, None)
+
+
+def _serve(settings: Settings, host: str, port: int, demo: bool, worker: bool,
+           workers: int) -> None:
     import signal
 
     import uvicorn
@@ -36,7 +54,6 @@ def serve(
     from app.jobs.worker import spawn_worker_process
     from app.web.main import create_app
 
-    settings = get_settings()
     upgrade_database(settings)
     if demo:
         _demo(settings, host, port)

@@ -44,6 +44,7 @@ from alembic.util.exc import CommandError
 from sqlalchemy import Connection, Engine, create_engine, inspect, text
 from sqlalchemy.engine import make_url
 
+from app.core import in_use
 from app.core.migrate import alembic_config, current_revision, head_revision, upgrade
 from app.core.settings import Settings
 from app.core.storage import sha256_file
@@ -257,19 +258,20 @@ def restore(settings: Settings, path: Path) -> Manifest:
     manifest = read_archive(path)
     _refuse_newer(manifest.revision)
     url = settings.database_uri
-    _refuse_full_target(url)
-    with _extracted(path, url) as payload:
-        if manifest.payload == "pg_dump":
-            _restore_pg_dump(url, payload, manifest)
-        elif manifest.payload == "sqlite" and db_copy.engine_name(url) == "sqlite":
-            _restore_sqlite_file(url, payload)
-        elif manifest.payload == "sqlite":
-            _restore_sqlite_into_postgres(settings, payload)
-        else:
-            _restore_rows(settings, payload, manifest.revision)
-    if manifest.payload != "sqlite" or db_copy.engine_name(url) == "sqlite":
-        _check_counts(url, manifest)
-    upgrade(settings)
+    with in_use.exclusive(url, "a restore"):
+        _refuse_full_target(url)
+        with _extracted(path, url) as payload:
+            if manifest.payload == "pg_dump":
+                _restore_pg_dump(url, payload, manifest)
+            elif manifest.payload == "sqlite" and db_copy.engine_name(url) == "sqlite":
+                _restore_sqlite_file(url, payload)
+            elif manifest.payload == "sqlite":
+                _restore_sqlite_into_postgres(settings, payload)
+            else:
+                _restore_rows(settings, payload, manifest.revision)
+        if manifest.payload != "sqlite" or db_copy.engine_name(url) == "sqlite":
+            _check_counts(url, manifest)
+        upgrade(settings)
     return manifest
 
 
@@ -427,12 +429,13 @@ def copy(source: Settings, target: Settings) -> db_copy.CopyReport:
     try:
         with src.connect() as conn:
             _require_head(_revision(conn), "copying it")
-        upgrade(target)
-        dst = _engine(target.database_uri)
-        try:
-            return db_copy.copy_database(src, dst)
-        finally:
-            dst.dispose()
+        with in_use.exclusive(target.database_uri, "a copy into it"):
+            upgrade(target)
+            dst = _engine(target.database_uri)
+            try:
+                return db_copy.copy_database(src, dst)
+            finally:
+                dst.dispose()
     finally:
         src.dispose()
 
