@@ -368,11 +368,22 @@ def _restore_rows(settings: Settings, payload: Path, revision: str) -> None:
         with engine.connect() as conn, conn.begin(), gzip.open(payload, "rb") as fh:
             batches = ((db_copy.insert_table(conn, name, list(columns)),
                         (row for _, row in group))
-                       for (name, columns), group in itertools.groupby(_tagged_rows(fh),
+                       for (name, columns), group in itertools.groupby(_tagged_rows(_lines(fh)),
                                                                        key=lambda t: t[0]))
             db_copy.load_verified(conn, batches, "the backup")
     finally:
         engine.dispose()
+
+
+def _lines(fh: io.BufferedIOBase) -> Iterator[bytes]:
+    """The lines of a (gzip) file, read in large blocks (its own readline is slow per line)."""
+    rest = b""
+    while block := fh.read(1 << 20):
+        lines = (rest + block).split(b"\n")
+        rest = lines.pop()
+        yield from lines
+    if rest.strip():
+        yield rest
 
 
 def _tagged_rows(lines: Iterator[bytes]) -> Iterator[tuple[tuple[str, tuple[str, ...]], list]]:

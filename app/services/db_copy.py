@@ -122,7 +122,8 @@ def encoded_rows(conn: Connection, table: Table) -> Iterator[list]:
     sql = (f"SELECT {', '.join(listed)} FROM {quote(table.name)}"
            + (f" ORDER BY {', '.join(quote(c.name) for c in keys)}" if by_sql else ""))
     readers = [(i, fn) for i, fn in enumerate(_readers(table, conn.dialect.name)) if fn]
-    rows = (_converted(raw, readers) for raw in _raw_rows(conn, sql))
+    raw = _raw_rows(conn, sql)
+    rows = (_converted(r, readers) for r in raw) if readers else map(list, raw)
     if by_sql:
         yield from rows
         return

@@ -4,21 +4,17 @@ a bulk import, and schema-driven fuzzing of the OpenAPI."""
 from __future__ import annotations
 
 import os
-import threading
-import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import httpx
 import hypothesis
-import numpy as np
-import pandas as pd
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, Phase
 from sqlalchemy import create_engine, text
-from sqlalchemy.engine import make_url
+
+from tests.app._imports import SMALL_CSV, kill_during_import
 
 API = "/api/v1"
 CLIENTS, TRIALS = 16, 50
@@ -77,73 +73,20 @@ def test_concurrent_clients_with_retries_store_exactly_the_expected_trials(
     assert stored(settings, 'SELECT max("index") FROM trial') == CLIENTS * TRIALS
 
 
-def _big_csv(n_trials: int) -> str:
-    policies = ["DP", "ACT", "HATO", "ACT w/T", "ViTacFormer"]
-    per = n_trials // len(policies)
-    rng = np.random.default_rng(7)
-    return pd.DataFrame({
-        "task": "peg_insertion", "policy": np.repeat(policies, per * 2),
-        "trial": np.tile(np.repeat(np.arange(1, per + 1), 2), len(policies)),
-        "stage": np.tile([1, 2], per * len(policies)),
-        "score": rng.integers(0, 4, per * len(policies) * 2), "intervention": "false",
-    }).to_csv(index=False)
-
-
-def _writing(settings, baseline: int, conn) -> bool:
-    """Whether the import's transaction is writing rows right now."""
-    url = make_url(settings.database_uri)
-    if url.get_backend_name() == "sqlite":
-        wal = Path(url.database + "-wal")
-        return wal.exists() and wal.stat().st_size > baseline + 256 * 1024
-    return bool(conn.execute(text(
-        "SELECT count(*) FROM pg_stat_activity WHERE datname = current_database() "
-        "AND state = 'active' AND (query ILIKE 'INSERT INTO%' OR query ILIKE 'COPY %') "
-        "AND pid <> pg_backend_pid()"
-    )).scalar())
-
-
 @pytest.mark.slow
 def test_sigkill_during_a_bulk_import_leaves_all_or_nothing(live_server, settings, grader,
                                                             rubric):
     n_trials = 40_000
-    body = _big_csv(n_trials)
-    server = live_server()
-    url = make_url(settings.database_uri)
-    wal = Path(f"{url.database}-wal") if url.get_backend_name() == "sqlite" else None
-    baseline = wal.stat().st_size if wal and wal.exists() else 0
-    outcome: dict = {}
-
-    def upload() -> None:
-        try:
-            r = httpx.post(f"{server.url}{API}/imports/trials", content=body, timeout=120,
-                           headers={**grader, "Content-Type": "text/csv"})
-            outcome["status"] = r.status_code
-        except httpx.HTTPError as exc:
-            outcome["error"] = exc
-
-    watcher = create_engine(settings.database_uri, isolation_level="AUTOCOMMIT")
-    thread = threading.Thread(target=upload)
-    with watcher.connect() as conn:
-        thread.start()
-        deadline = time.monotonic() + 60
-        while (not _writing(settings, baseline, conn) and thread.is_alive()
-               and time.monotonic() < deadline):
-            time.sleep(0.005)
-        server.kill()
-    watcher.dispose()
-    thread.join(30)
-    assert "status" not in outcome, f"the import finished ({outcome}) before the kill"
+    kill_during_import(live_server(), settings, grader, n_trials)
 
     trials = stored(settings, "SELECT count(*) FROM trial")
     scores = stored(settings, "SELECT count(*) FROM stage_score")
     assert (trials, scores) in ((0, 0), (n_trials, 2 * n_trials))
-    if url.get_backend_name() == "sqlite":
+    if settings.is_sqlite:
         assert stored(settings, "PRAGMA integrity_check") == "ok"
 
     again = live_server()
-    small = "task,policy,trial,stage,score,intervention\nbook_flip,DP,1,1,3,false\n" \
-            "book_flip,DP,1,2,2,false\n"
-    r = httpx.post(f"{again.url}{API}/imports/trials", content=small, timeout=30,
+    r = httpx.post(f"{again.url}{API}/imports/trials", content=SMALL_CSV, timeout=30,
                    headers={**grader, "Content-Type": "text/csv"})
     assert r.status_code == 201, r.text
     assert stored(settings, "SELECT count(*) FROM trial") == trials + 1

@@ -29,8 +29,8 @@ from app.core.settings import Settings
 from app.services import imports, outcomes, tallies
 from app.services.backup import read_archive
 from app.services.db_copy import DatabaseMoveError
+from tests.app._imports import SMALL_CSV, big_csv, kill_during_import
 from tests.app.conftest import campaign  # noqa: F401 - a fixture
-from tests.app.test_service_reliability import _big_csv, _writing
 
 from .conftest import API, LiveServer, scalar, vitaceval
 
@@ -109,33 +109,7 @@ def test_sigkill_of_serve_while_graders_post_keeps_every_acknowledged_trial_whol
 def test_sigkill_of_serve_during_a_bulk_import_leaves_all_or_nothing_and_exact_counts(
         live_server, settings, grader, rubric):
     n_trials = 20_000
-    body = _big_csv(n_trials)
-    server = live_server()
-    url = make_url(settings.database_uri)
-    wal = Path(f"{url.database}-wal") if settings.is_sqlite else None
-    baseline = wal.stat().st_size if wal and wal.exists() else 0
-    outcome: dict = {}
-
-    def upload() -> None:
-        try:
-            outcome["status"] = httpx.post(
-                f"{server.url}{API}/imports/trials", content=body, timeout=120,
-                headers={**grader, "Content-Type": "text/csv"}).status_code
-        except httpx.HTTPError as exc:
-            outcome["error"] = exc
-
-    watcher = create_engine(settings.database_uri, isolation_level="AUTOCOMMIT")
-    thread = threading.Thread(target=upload)
-    with watcher.connect() as conn:
-        thread.start()
-        deadline = time.monotonic() + 60
-        while (not _writing(settings, baseline, conn) and thread.is_alive()
-               and time.monotonic() < deadline):
-            time.sleep(0.002)
-        server.kill()
-    watcher.dispose()
-    thread.join(30)
-    assert "status" not in outcome, f"the import finished ({outcome}) before the kill"
+    kill_during_import(live_server(), settings, grader, n_trials)
     trials = scalar(settings.database_uri, "SELECT count(*) FROM trial")
     assert trials in (0, n_trials)
     assert_intact(settings)
@@ -145,7 +119,7 @@ def _fill(settings: Settings, n_trials: int) -> None:
     engine = create_db_engine(settings)
     try:
         with Session(engine, expire_on_commit=False) as session:
-            imports.import_trials(session, csv_text=_big_csv(n_trials), source="big.csv",
+            imports.import_trials(session, csv_text=big_csv(n_trials), source="big.csv",
                                   benchmark=None, create_policies=False, actor=None)
     finally:
         engine.dispose()
@@ -238,7 +212,7 @@ def test_a_full_disk_during_an_import_gives_a_clear_error_and_an_intact_database
     limit = max(p.stat().st_size for p in path.parent.iterdir() if p.is_file()) + 1024 * 1024
     server = LimitedServer(settings, tmp_path / "limited.log", limit)
     try:
-        r = httpx.post(f"{server.url}{API}/imports/trials", content=_big_csv(20_000), timeout=120,
+        r = httpx.post(f"{server.url}{API}/imports/trials", content=big_csv(20_000), timeout=120,
                        headers={**grader, "Content-Type": "text/csv"})
         assert r.status_code == 507, r.text
         assert r.json()["error"]["code"] == "storage_full"
@@ -246,9 +220,7 @@ def test_a_full_disk_during_an_import_gives_a_clear_error_and_an_intact_database
         assert "nothing of this request was stored" in r.json()["error"]["message"]
         assert scalar(settings.database_uri, "SELECT count(*) FROM trial") == 0
         assert_intact(settings)
-        small = "task,policy,trial,stage,score,intervention\nbook_flip,DP,1,1,3,false\n" \
-                "book_flip,DP,1,2,2,false\n"
-        r = httpx.post(f"{server.url}{API}/imports/trials", content=small, timeout=30,
+        r = httpx.post(f"{server.url}{API}/imports/trials", content=SMALL_CSV, timeout=30,
                        headers={**grader, "Content-Type": "text/csv"})
         assert r.status_code == 201, r.text
     finally:
