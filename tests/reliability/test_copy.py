@@ -91,7 +91,8 @@ def _typed_rows(conn, table) -> list[list]:
 
 def test_the_driver_level_reader_gives_what_the_column_types_give(filled, settings):
     """The fast reader (raw driver values, one converter per column) reads every table of a
-    lab's record exactly as SQLAlchemy's types do: timestamps, booleans, JSON, text, floats."""
+    lab's record exactly as SQLAlchemy's types do: timestamps, booleans, JSON, text, floats;
+    and the fast line encoder writes exactly the standard library's lines."""
     engine = create_engine(settings.database_uri)
     try:
         with engine.connect() as conn:
@@ -99,7 +100,9 @@ def test_the_driver_level_reader_gives_what_the_column_types_give(filled, settin
                 want = [db_copy.row_line(r) for r in _typed_rows(conn, table)]
                 assert want, f"the filled database has no {table.name} rows"
                 # Compared as lines: 1 == True in Python, but not in the digest.
-                have = [db_copy.row_line(r) for r in db_copy.encoded_rows(conn, table)]
-                assert have == want, table.name
+                rows = list(db_copy.encoded_rows(conn, table))
+                assert [db_copy.row_line(r) for r in rows] == want, table.name
+                # The fast line encoder (orjson where no float can occur) writes the same bytes.
+                assert [db_copy.line_encoder(table)(r) for r in rows] == want, table.name
     finally:
         engine.dispose()
