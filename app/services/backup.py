@@ -38,11 +38,13 @@ from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+import orjson
 from alembic.script import ScriptDirectory
 from alembic.util.exc import CommandError
 from sqlalchemy import Connection, Engine, create_engine, inspect, text
 from sqlalchemy.engine import make_url
 
+from app.core import in_use
 from app.core.migrate import alembic_config, current_revision, head_revision, upgrade
 from app.core.settings import Settings
 from app.core.storage import sha256_file
@@ -159,10 +161,11 @@ def _rows_payload(url: str, out: Path) -> tuple[str, dict[str, int], str]:
                 for table in db_copy.tables():
                     fh.write(db_copy.row_line({"table": table.name,  # type: ignore[arg-type]
                                                "columns": [c.name for c in table.columns]}))
+                    line, rows = db_copy.line_encoder(table), db_copy.encoded_rows(conn, table)
                     counts[table.name] = 0
-                    for row in db_copy.encoded_rows(conn, table):
-                        fh.write(db_copy.row_line(row))
-                        counts[table.name] += 1
+                    while chunk := list(itertools.islice(rows, db_copy.CHUNK)):
+                        fh.write(b"".join(map(line, chunk)))  # one compress call per chunk
+                        counts[table.name] += len(chunk)
     finally:
         engine.dispose()
     return revision, counts, "rows"
@@ -255,19 +258,20 @@ def restore(settings: Settings, path: Path) -> Manifest:
     manifest = read_archive(path)
     _refuse_newer(manifest.revision)
     url = settings.database_uri
-    _refuse_full_target(url)
-    with _extracted(path, url) as payload:
-        if manifest.payload == "pg_dump":
-            _restore_pg_dump(url, payload, manifest)
-        elif manifest.payload == "sqlite" and db_copy.engine_name(url) == "sqlite":
-            _restore_sqlite_file(url, payload)
-        elif manifest.payload == "sqlite":
-            _restore_sqlite_into_postgres(settings, payload)
-        else:
-            _restore_rows(settings, payload, manifest.revision)
-    if manifest.payload != "sqlite" or db_copy.engine_name(url) == "sqlite":
-        _check_counts(url, manifest)
-    upgrade(settings)
+    with in_use.exclusive(url, "a restore"):
+        _refuse_full_target(url)
+        with _extracted(path, url) as payload:
+            if manifest.payload == "pg_dump":
+                _restore_pg_dump(url, payload, manifest)
+            elif manifest.payload == "sqlite" and db_copy.engine_name(url) == "sqlite":
+                _restore_sqlite_file(url, payload)
+            elif manifest.payload == "sqlite":
+                _restore_sqlite_into_postgres(settings, payload)
+            else:
+                _restore_rows(settings, payload, manifest.revision)
+        if manifest.payload != "sqlite" or db_copy.engine_name(url) == "sqlite":
+            _check_counts(url, manifest)
+        upgrade(settings)
     return manifest
 
 
@@ -354,25 +358,41 @@ def _restore_pg_dump(url: str, payload: Path, manifest: Manifest) -> None:
 
 
 def _restore_rows(settings: Settings, payload: Path, revision: str) -> None:
-    """Rows into the target migrated to the archive's revision, in one transaction."""
+    """Rows into the target migrated to the archive's revision, in one transaction, every table
+    read back and compared with the archive's rows before the commit."""
     url = settings.database_uri
     _refuse_later_target(url, revision)
     upgrade(settings, revision=revision)
     engine = _engine(url)
     try:
         with engine.connect() as conn, conn.begin(), gzip.open(payload, "rb") as fh:
-            for (name, columns), group in itertools.groupby(_tagged_rows(fh), key=lambda t: t[0]):
-                table = db_copy.insert_table(conn, name, list(columns))
-                db_copy.write_rows(conn, table, (row for _, row in group))
-            db_copy.advance_sequences(conn)
+            batches = ((db_copy.insert_table(conn, name, list(columns)),
+                        (row for _, row in group))
+                       for (name, columns), group in itertools.groupby(_tagged_rows(_lines(fh)),
+                                                                       key=lambda t: t[0]))
+            db_copy.load_verified(conn, batches, "the backup")
     finally:
         engine.dispose()
+
+
+def _lines(fh: io.BufferedIOBase) -> Iterator[bytes]:
+    """The lines of a (gzip) file, read in large blocks (its own readline is slow per line)."""
+    rest = b""
+    while block := fh.read(1 << 20):
+        lines = (rest + block).split(b"\n")
+        rest = lines.pop()
+        yield from lines
+    if rest.strip():
+        yield rest
 
 
 def _tagged_rows(lines: Iterator[bytes]) -> Iterator[tuple[tuple[str, tuple[str, ...]], list]]:
     tag: tuple[str, tuple[str, ...]] | None = None
     for line in lines:
-        item = json.loads(line)
+        try:
+            item = orjson.loads(line)
+        except orjson.JSONDecodeError:  # what only the standard library reads (NaN, huge ints)
+            item = json.loads(line)
         if isinstance(item, dict):
             tag = (item["table"], tuple(item["columns"]))
         elif tag is None:
@@ -420,12 +440,13 @@ def copy(source: Settings, target: Settings) -> db_copy.CopyReport:
     try:
         with src.connect() as conn:
             _require_head(_revision(conn), "copying it")
-        upgrade(target)
-        dst = _engine(target.database_uri)
-        try:
-            return db_copy.copy_database(src, dst)
-        finally:
-            dst.dispose()
+        with in_use.exclusive(target.database_uri, "a copy into it"):
+            upgrade(target)
+            dst = _engine(target.database_uri)
+            try:
+                return db_copy.copy_database(src, dst)
+            finally:
+                dst.dispose()
     finally:
         src.dispose()
 
