@@ -179,7 +179,7 @@ class GradingAgreement:
             "method": {
                 "alpha": "Krippendorff's alpha, ordinal, missing grades allowed (krippendorff)",
                 "kappa": "Cohen's kappa, quadratic weights, trials both graders graded "
-                         "(scikit-learn); only with exactly two graders",
+                         "(scikit-learn's formula); only with exactly two graders",
                 "overall": "every (trial, stage) score pooled; resampled by trial",
                 "interval": f"{self.confidence:.0%} percentile bootstrap over trials, "
                             f"{self.resamples} resamples, seed {self.seed}",
@@ -207,19 +207,18 @@ def krippendorff_alpha(ratings: np.ndarray) -> float | None:
 
 
 def quadratic_kappa(a: np.ndarray, b: np.ndarray) -> float | None:
-    """Cohen's kappa with quadratic weights (scikit-learn) over units both graders scored:
-    κ = 1 − Σ wᵢⱼ·oᵢⱼ / Σ wᵢⱼ·eᵢⱼ with wᵢⱼ = (i − j)²; None where undefined."""
-    import sklearn
-    from sklearn.metrics import cohen_kappa_score
+    """Cohen's kappa with quadratic weights over units both graders scored:
+    κ = 1 − Σ wᵢⱼ·oᵢⱼ / Σ wᵢⱼ·eᵢⱼ with wᵢⱼ = (i − j)²; None where undefined.
 
+    scikit-learn's ``cohen_kappa_score(..., weights="quadratic")`` formula on the confusion
+    matrix (the tests hold the two equal), computed here by the resamples' own vectorised
+    code: scikit-learn's input checks cost 3–4 ms a call, and a page after a grade needs one
+    per stage."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     both = np.isfinite(a) & np.isfinite(b)
     if both.sum() < 2:
         return None
-    with warnings.catch_warnings(), sklearn.config_context(skip_parameter_validation=True):
-        warnings.simplefilter("ignore")
-        value = cohen_kappa_score(a[both].astype(int), b[both].astype(int),
-                                  labels=list(LEVELS), weights="quadratic")
+    value = _kappas(a, b, np.ones((1, len(a))))[0]
     return float(value) if np.isfinite(value) else None
 
 

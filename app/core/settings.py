@@ -43,6 +43,10 @@ class Settings(BaseSettings):
     concurrent_writes: int = Field(default=2, ge=1, le=64, description=(
         "Writing requests handled at once; the rest queue without holding a thread."))
     cache_entries: int = 256
+    server_timing: bool = Field(default=False, description=(
+        "Add a Server-Timing header to every answer: the request's wall time and the process "
+        "CPU time it took (app;dur=…, cpu;dur=…), for profiling; off by default, because it "
+        "tells every client how long the server worked on its request."))
     debug_sql: bool = False
     # Offline evaluation: checkpoint store, shared storage, and the job backend.
     max_checkpoint_bytes: int = Field(default=4 * 1024**3, ge=1024)

@@ -111,14 +111,25 @@ def linked_results(session: Session, *, checkpoint_id: int, viewer: User | None,
 def _scored(session: Session, task: Task, campaign_ids: list[int], policy_id: int,
             cache: ResultCache | None, owed: GradeSight
             ) -> tuple[dict[str, Any] | None, dict[str, Any]]:
-    """The leaderboard row of the checkpoint's policy over the linked campaigns' trials."""
-    trials, _, _ = results_queries.load_tallies(session, benchmark_id=task.benchmark_id,
-                                        task_ids=[task.id], policy_ids=[policy_id],
-                                        campaign_ids=campaign_ids, cache=cache, owed=owed)
-    if trials is None:
-        return None, {}
-    table = scoring.leaderboard(trials, task=task.slug)
-    return (table.rows[0] if table.rows else None), dict(table.meta)
+    """The leaderboard row of the checkpoint's policy over the linked campaigns' trials, once
+    per data version of the task (a grade elsewhere in the benchmark leaves it cached)."""
+    version = results_queries.task_version(session, task.id)
+
+    def compute() -> tuple[tuple[dict[str, Any] | None, dict[str, Any]], bool]:
+        trials, _, _ = results_queries.load_tallies(
+            session, benchmark_id=task.benchmark_id, task_ids=[task.id],
+            policy_ids=[policy_id], campaign_ids=campaign_ids, cache=cache, owed=owed)
+        if trials is None:
+            found: tuple[dict[str, Any] | None, dict[str, Any]] = (None, {})
+        else:
+            table = scoring.leaderboard(trials, task=task.slug)
+            found = (table.rows[0] if table.rows else None), dict(table.meta)
+        return found, results_queries.task_version(session, task.id) == version
+
+    if cache is None:
+        return compute()[0]
+    return cache.get_or_compute(("checkpoint-scored", task.id, version, tuple(campaign_ids),
+                                 policy_id, owed.key), compute)
 
 
 def refuse_training_episodes(session: Session, *, data: EvaluationCreate) -> None:

@@ -132,9 +132,9 @@ def awaiting_grade(session: Session, *, campaign_id: int, viewer: User | None,
     rows = session.exec(select(Trial).where(Trial.campaign_id == campaign_id,
                                             Trial.deleted_at.is_(None))
                         .order_by(Trial.index)).all()
-    wanted = [t.id for t in rows if t.id not in mine and t.grader != viewer.username
+    wanted = [t for t in rows if t.id not in mine and t.grader != viewer.username
               and counts.get(t.id, 1) < campaign.grades_per_trial]
-    return [trials.get_trial(session, trial_id=t, viewer=viewer) for t in wanted[:limit]]
+    return trials.public_trials(session, wanted[:limit], viewer=viewer)
 
 
 # --- adjudication --------------------------------------------------------------------------
@@ -275,7 +275,7 @@ def agreement(session: Session, *, viewer: User | None, campaign_id: int | None 
     key = ("agreement", task_row.id, version, owed.key, campaign_id, seed)
 
     def compute() -> tuple[dict[str, Any], bool]:
-        scored = _scoring_task(session, task_row.id)
+        scored = _scoring_task(session, task_row.id, cache)
         ratings, graders = _ratings(session, ids, scored.n_stages, hidden=set(hidden))
         result = scoring.grading_agreement(scored, ratings, graders, seed=seed)
         judged = session.exec(select(Adjudication.trial_id)
@@ -416,9 +416,9 @@ def _ratings(session: Session, campaign_ids: list[int], n_stages: int, *,
     return out, graders
 
 
-def _scoring_task(session: Session, task_id: int):
+def _scoring_task(session: Session, task_id: int, cache: ResultCache | None = None):
     row = session.get(Task, task_id)
-    bench, _ = scoring_benchmark(session, benchmark_id=row.benchmark_id)
+    bench, _ = scoring_benchmark(session, benchmark_id=row.benchmark_id, cache=cache)
     return bench.task(row.slug)
 
 

@@ -59,7 +59,8 @@ class GradingContext:
 
 
 def grading_context(session: Session, *, campaign_id: int, viewer: User | None, secret: str,
-                    recent: int = 5, slot_id: int | None = None) -> GradingContext:
+                    recent: int = 5, slot_id: int | None = None,
+                    cache: ResultCache | None = None) -> GradingContext:
     """The grading form of a campaign: its rubric, the next trial number, the last trials,
     and the schedule slot it records (``slot_id``: pending, of this campaign)."""
     row = campaigns.campaign_row(session, campaign_id=campaign_id, viewer=viewer, secret=secret)
@@ -69,7 +70,7 @@ def grading_context(session: Session, *, campaign_id: int, viewer: User | None, 
     last, _ = trials.list_trials(session, viewer=viewer, campaign_id=campaign_id,
                                  offset=max(row.n_trials - recent, 0), limit=recent)
     outcomes = trial_outcomes(session, task_slug=row.task, items=list(reversed(last)),
-                              viewer=viewer)
+                              viewer=viewer, cache=cache)
     slot, title, video = None, "", None
     if slot_id is not None:
         slot = schedules.slot_row(session, slot_id=slot_id, viewer=viewer, secret=secret)

@@ -119,13 +119,16 @@ def _table_parts(
     benchmark_id = (get_task_row(session, slug=anchor).benchmark_id if anchor
                     else default_benchmark(session, name=benchmark).id)
     visible, tasks = _visible_tasks(session, benchmark_id, task, tasks, viewer)
-    version = benchmark_version(session, benchmark_id)
+    # a table of named tasks is a function of those tasks' data: a grade in another task
+    # leaves it cached (every write bumps the versions of the tasks it touches)
+    scope = [task] if task else list(tasks) if tasks else None
+    version = _scope_version(session, benchmark_id, scope)
     owed = grade_sight(session, viewer)
     key = ("table", benchmark_id, version, owed.key, name, task, tuple(tasks or ()),
            tuple(policies or ()), reference, criterion, seed, visible)
 
     def build() -> tuple[scoring.Table, bool]:
-        trials, v, stable = load_tallies(session, benchmark_id=benchmark_id, task_ids=visible,
+        trials, _, _ = load_tallies(session, benchmark_id=benchmark_id, task_ids=visible,
                                          cache=cache, owed=owed)
         if trials is None:
             raise InvalidData("there are no trials yet; record or import some first",
@@ -133,9 +136,18 @@ def _table_parts(
         _check_policies(trials, policies)
         built = scoring.build_table(name, trials, task=task, tasks=tasks, policies=policies,
                                     reference=reference, criterion=criterion, seed=seed)
-        return built, stable and v == version
+        return built, _scope_version(session, benchmark_id, scope) == version
 
     return key, build
+
+
+def _scope_version(session: Session, benchmark_id: int, slugs: list[str] | None) -> Any:
+    """The data version a table over ``slugs`` (None: every task) reflects: the benchmark's,
+    or the named tasks' own versions."""
+    if slugs is None:
+        return benchmark_version(session, benchmark_id)
+    return tuple(session.execute(select(Task.slug, Task.data_version).where(
+        Task.benchmark_id == benchmark_id, Task.slug.in_(slugs)).order_by(Task.slug)).all())
 
 
 def table_object(session: Session, *, cache: ResultCache | None = None, viewer: User | None,
@@ -243,20 +255,21 @@ def task_rows(session: Session, *, viewer: User | None) -> list[TaskRow]:
 def stage_funnel(session: Session, *, task: str, cache: ResultCache | None,
                  viewer: User | None) -> pd.DataFrame:
     """``scoring.stage_funnel`` of a task's stored trials (403 while withheld from ``viewer``);
-    cached per benchmark data version like every result."""
+    cached per data version of the task (a grade in another task leaves it cached)."""
     row = get_task_row(session, slug=task)
     campaigns.refuse_withheld(session, task_id=row.id, viewer=viewer)
-    version = benchmark_version(session, row.benchmark_id)
+    version = task_version(session, row.id)
     owed = grade_sight(session, viewer)
 
     def compute() -> tuple[pd.DataFrame, bool]:
-        loaded, v, stable = load_tallies(session, benchmark_id=row.benchmark_id,
-                                         task_ids=[row.id], cache=cache, owed=owed)
+        loaded, _, _ = load_tallies(session, benchmark_id=row.benchmark_id,
+                                    task_ids=[row.id], cache=cache, owed=owed)
+        stable = task_version(session, row.id) == version
         if loaded is None:
             return pd.DataFrame(columns=["policy", "stage", "name", "share", "k", "n"]), stable
-        return scoring.stage_funnel(loaded, task), stable and v == version
+        return scoring.stage_funnel(loaded, task), stable
 
-    return _cached(cache, ("funnel", row.benchmark_id, version, owed.key, task), compute)
+    return _cached(cache, ("funnel", row.id, version, owed.key, task), compute)
 
 
 def task_data_version(session: Session, *, task: str) -> tuple[int, int]:

@@ -243,6 +243,14 @@ def list_trials(
     total = session.exec(select(func.count()).select_from(stmt.subquery())).one()
     rows = list(session.exec(stmt.order_by(Trial.campaign_id, Trial.index)
                              .offset(offset).limit(limit)).all())
+    return public_trials(session, rows, viewer=viewer, seen=seen), int(total)
+
+
+def public_trials(session: Session, rows: list[Trial], *, viewer: User | None,
+                  seen: Sight | None = None) -> list[TrialPublic]:
+    """Trials as ``viewer`` may see them, in the order given: their scores and grade facts in
+    one query each, and each campaign's context once (not a query per trial)."""
+    seen = seen if seen is not None else sight(session, viewer)
     scores = _scores(session, [t.id for t in rows])
     counts, mine = grade_facts(session, [t.id for t in rows], viewer)
     contexts: dict[int, _Context] = {}
@@ -252,7 +260,7 @@ def list_trials(
             contexts[t.campaign_id] = _context(session, t.campaign_id, include_deleted=True)
         out.append(_public(t, contexts[t.campaign_id], scores[t.id], seen, counts, mine,
                            viewer))
-    return out, int(total)
+    return out
 
 
 @unit_of_work

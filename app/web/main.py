@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 from contextlib import asynccontextmanager
@@ -26,7 +27,13 @@ from app.core.settings import Settings, get_settings
 from app.services._cache import ResultCache
 from app.web.api import api_router
 from app.web.identity import AuthenticateFirst
-from app.web.middleware import BodySizeLimit, RefuseNul, SecurityHeaders, WriteQueue
+from app.web.middleware import (
+    BodySizeLimit,
+    RefuseNul,
+    SecurityHeaders,
+    ServerTiming,
+    WriteQueue,
+)
 from app.web.pages import pages_router
 from app.web.throttle import LoginThrottle
 
@@ -42,7 +49,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):
+        # What exists when the server starts (modules, the app, its templates: ~370k objects)
+        # is never scanned by the garbage collector again: a full collection of it costs
+        # ~300 ms of CPU, which the page that happened to trigger it would pay.
+        gc.freeze()
         yield
+        gc.unfreeze()
         engine.dispose()
 
     app = FastAPI(
@@ -70,6 +82,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes, streamed=streamed)
     app.add_middleware(RefuseNul)
     app.add_middleware(SecurityHeaders)
+    if settings.server_timing:  # outermost: the whole request, every middleware included
+        app.add_middleware(ServerTiming)
     app.include_router(api_router, prefix="/api/v1")
     app.include_router(pages_router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

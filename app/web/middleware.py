@@ -4,6 +4,7 @@ with NUL characters refused."""
 from __future__ import annotations
 
 import json
+import time
 from urllib.parse import unquote_to_bytes
 
 import anyio
@@ -42,6 +43,48 @@ class SecurityHeaders:
             await send(message)
 
         await self.app(scope, receive, with_headers)
+
+
+class ServerTiming:
+    """``Server-Timing: app;dur=<wall ms>, cpu;dur=<CPU ms>`` on every answer (when enabled).
+
+    Wall time runs from the request's arrival to its answer's headers (a page's body is
+    rendered by then). CPU time is the process's (every thread's, ``time.process_time``) over
+    the same span: the server's work alone when requests do not overlap, and unlike wall time
+    it does not grow when other processes compete for the cores. When requests overlap, each
+    one's CPU figure includes the others' work.
+    """
+
+    def __init__(self, app) -> None:
+        self.app = app
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+
+        async def timed(message: dict) -> None:
+            if message["type"] == "http.response.start":
+                wall = (time.perf_counter() - wall0) * 1000
+                cpu = (time.process_time() - cpu0) * 1000
+                value = f"app;dur={wall:.1f};desc=\"wall\", cpu;dur={cpu:.1f};desc=\"process CPU\""
+                message = {**message, "headers": [*message.get("headers", []),
+                                                  (b"server-timing", value.encode())]}
+            await send(message)
+
+        await self.app(scope, receive, timed)
+
+
+def server_timing(response_headers) -> dict[str, float]:
+    """The durations of a ``Server-Timing`` header by name, in ms: ``{"app": 12.3, "cpu": 9.8}``."""
+    found = {}
+    for metric in (response_headers.get("server-timing") or "").split(","):
+        name, *params = (p.strip() for p in metric.split(";"))
+        for param in params:
+            if param.startswith("dur="):
+                found[name] = float(param[4:])
+    return found
 
 
 class RefuseNul:

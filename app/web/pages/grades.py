@@ -11,7 +11,7 @@ from app.services import campaigns, grades, grading, marks, queue, trials, video
 from app.services.campaigns import sees_everything
 from app.services.tasks import get_task
 from app.web.deps import GraderUser, PageForm, ResearcherUser, SessionDep
-from app.web.pages._common import checked_id, form_errors, secret
+from app.web.pages._common import cache, checked_id, form_errors, secret
 from app.web.pages._render import redirect, render
 from app.web.pages._route import PageRoute
 from app.web.pages.grading import _missing, _scores, _values
@@ -42,7 +42,7 @@ def submit_grade(request: Request, trial_id: int, session: SessionDep, user: Gra
     if errors:
         return _page(request, ctx, trial, values=values, errors=errors, status_code=422)
     row = campaigns.campaign_row(session, campaign_id=trial.campaign_id, viewer=user,
-                                 secret=secret(request))
+                                 secret=secret(request), cache=cache(request))
     step = queue.next_step(session, viewer=user, secret=secret(request), rows=[row])
     more = step is not None and step.kind == "grade"
     return redirect(request, step.url if more else "/grade",
@@ -83,7 +83,7 @@ def adjudicate(request: Request, trial_id: int, session: SessionDep, user: Resea
 def _trial_and_context(request: Request, session, trial_id: int, user):
     trial = trials.get_trial(session, trial_id=trial_id, viewer=user)
     ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
-                                  secret=secret(request))
+                                  secret=secret(request), cache=cache(request))
     if trial.grades_per_trial < 2:
         raise InvalidData("this campaign asks for one grade per trial", code="single_grading")
     if not trial.scores_hidden and not sees_everything(user):

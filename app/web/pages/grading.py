@@ -28,7 +28,7 @@ def grade_form(request: Request, campaign_id: int, session: SessionDep, user: Gr
                saved: int | None = None, slot: int | None = None):
     """The grading form for the next trial of a campaign (for a schedule's slot: ``slot``)."""
     ctx = grading.grading_context(session, campaign_id=checked_id(campaign_id), viewer=user,
-                                  secret=secret(request),
+                                  secret=secret(request), cache=cache(request),
                                   slot_id=None if slot is None else checked_id(slot))
     saved_uuid = _saved_uuid(session, saved, campaign_id, user)
     return _form_page(request, ctx, values={}, client_uuid=str(uuid.uuid4()),
@@ -45,7 +45,8 @@ def submit_trial(request: Request, campaign_id: int, session: SessionDep,
     if slot_id is not None and client_uuid and trials.trial_by_uuid(session, client_uuid):
         slot_id = None  # a retry of a saved form: the slot is done, the UUID returns the trial
     ctx = grading.grading_context(session, campaign_id=campaign_id, viewer=user,
-                                  secret=secret(request), slot_id=slot_id)
+                                  secret=secret(request), slot_id=slot_id,
+                                  cache=cache(request))
     values = _values(form, len(ctx.task.stages))
     values["off_schedule_reason"] = str(form.get("off_schedule_reason", "")).strip()
     errors = _missing(values, ctx)
@@ -79,7 +80,7 @@ def edit_form(request: Request, trial_id: int, session: SessionDep, user: Grader
     """A stored trial in the grading form, with its history; saving asks for a reason."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
     ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
-                                  secret=secret(request))
+                                  secret=secret(request), cache=cache(request))
     return _edit_page(request, session, ctx, trial, values=_trial_values(trial))
 
 
@@ -88,7 +89,7 @@ def save_edit(request: Request, trial_id: int, session: SessionDep, user: Grader
     """Save an edit of a trial; the reason goes into its history."""
     trial = trials.get_trial(session, trial_id=checked_id(trial_id), viewer=user)
     ctx = grading.grading_context(session, campaign_id=trial.campaign_id, viewer=user,
-                                  secret=secret(request))
+                                  secret=secret(request), cache=cache(request))
     values = _values(form, len(ctx.task.stages))
     values["reason"] = str(form.get("reason", "")).strip()
     errors = _missing(values, ctx)
@@ -141,7 +142,7 @@ def _save_edit(session, trial, values: dict, version: int | None, user) -> None:
 def _after_slot(session, request: Request, schedule_id: int, user, trial_id: int) -> str:
     """Where a trial recorded for a slot leads: the schedule's next slot, or the schedule."""
     view = schedules.schedule_view(session, schedule_id=schedule_id, viewer=user,
-                                   secret=secret(request))
+                                   secret=secret(request), cache=cache(request))
     nxt = view.next_slot
     if nxt is None:
         return f"/schedules/{schedule_id}"
