@@ -40,6 +40,9 @@ def import_trials(
     ] = False,
     benchmark: Annotated[str | None, typer.Option(help="Benchmark (default: from the tasks).")
                          ] = None,
+    off_schedule_reason: Annotated[str, typer.Option(
+        "--off-schedule-reason", help="Why the trials are recorded outside the schedule that "
+                                      "drives their campaign (needed then).")] = "",
 ) -> None:
     """Import trials from a CSV file, all or nothing."""
     from app.services import imports
@@ -48,7 +51,7 @@ def import_trials(
     with open_session(get_settings()) as session, domain_errors():
         report = imports.import_trials(session, csv_text=text, source=file.name[:200],
                                        benchmark=benchmark, create_policies=create_policies,
-                                       actor=None)
+                                       actor=None, off_schedule_reason=off_schedule_reason)
     typer.echo(f"imported {report.trials} trials ({report.stage_scores} stage scores) into "
                f"{len(report.campaigns)} campaign(s) of '{report.benchmark}'"
                + (f"; created policies: {', '.join(report.created_policies)}"

@@ -37,7 +37,7 @@ from app.models import (
     User,
 )
 from app.models._types import SLUG_RE, check_name, utcnow
-from app.services import campaigns, import_writer, outcomes
+from app.services import campaigns, import_writer, outcomes, schedules
 from app.services._base import commit, lock_benchmark, unit_of_work
 from app.services._cache import ResultCache
 from app.services._rubric import scoring_benchmark
@@ -88,13 +88,17 @@ class ImportReport:
 def import_trials(
     session: Session, *, csv_text: str | None = None, rows: list[dict[str, Any]] | None = None,
     source: str = "<upload>", benchmark: str | None = None, create_policies: bool = False,
-    actor: User | None, cache: ResultCache | None = None,
+    actor: User | None, cache: ResultCache | None = None, off_schedule_reason: str = "",
 ) -> ImportReport:
     """Validate and store trial rows (CSV text or JSON rows) in one transaction.
 
     Sending the same rows again while the trials they stored are still there is a retry:
     it returns the first import's report (``replayed``) and stores nothing. Only researchers
-    (and the command line, ``actor=None``) may let an import create policies.
+    (and the command line, ``actor=None``) may let an import create policies. Rows going into
+    a campaign that a schedule drives (it has a pending slot) are trials recorded outside the
+    schedule: the import needs ``off_schedule_reason`` (409 ``off_schedule`` otherwise,
+    nothing stored; the rule is ``schedules.refuse_off_schedule``), kept in the schedule's
+    history.
     """
     if create_policies and actor is not None and not Role(actor.role).at_least(Role.researcher):
         raise Forbidden("creating policies needs the researcher role")
@@ -149,7 +153,17 @@ def import_trials(
     session.add(batch)
     session.flush()
     targets, made = _target_campaigns(session, groups, bench.id, task_ids, created, actor)
+    driven = schedules.refuse_off_schedule(
+        session, campaign_ids=sorted(set(targets.values()) - made), reason=off_schedule_reason,
+        what="these trials")
     n_trials, n_scores = import_writer.insert_trials(session, rows, targets, batch)
+    if driven:
+        per_campaign: dict[int, int] = {}
+        for pair, group in groups.items():
+            per_campaign[targets[pair]] = per_campaign.get(targets[pair], 0) + len(group.trials)
+        schedules.mark_import_off_schedule(session, driven=driven, import_id=batch.id,
+                                           trials_per_campaign=per_campaign,
+                                           reason=off_schedule_reason, actor=actor)
     if graded is not None:
         import_writer.insert_grades(session, graded, targets, batch, actor)
     outcomes.add(session, {(targets[pair], outcome): n

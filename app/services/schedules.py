@@ -196,18 +196,41 @@ def rerun_slot(session: Session, *, slot_id: int, reason: str,
 def pending_schedule_id(session: Session, *, campaign_id: int) -> int | None:
     """The schedule with a pending slot for this campaign (the lowest id), or None: while one
     exists the schedule drives the campaign and a trial outside it is a deviation."""
-    return session.exec(select(func.min(ScheduleSlot.schedule_id)).where(
-        ScheduleSlot.campaign_id == campaign_id, ScheduleSlot.status == "pending")).one()
+    return driving_schedules(session, campaign_ids=[campaign_id]).get(campaign_id)
+
+
+def driving_schedules(session: Session, *, campaign_ids: list[int]) -> dict[int, int]:
+    """Campaign id -> the schedule with a pending slot for it (the lowest id), for the
+    campaigns a schedule drives now."""
+    if not campaign_ids:
+        return {}
+    return {int(c): int(s) for c, s in session.exec(
+        select(ScheduleSlot.campaign_id, func.min(ScheduleSlot.schedule_id)).where(
+            ScheduleSlot.campaign_id.in_(campaign_ids), ScheduleSlot.status == "pending")
+        .group_by(ScheduleSlot.campaign_id)).all()}
 
 
 def check_off_schedule(session: Session, *, campaign_id: int, reason: str) -> int | None:
     """The driving schedule of a trial recorded without a slot; refused without a reason."""
-    schedule_id = pending_schedule_id(session, campaign_id=campaign_id)
-    if schedule_id is not None and not reason.strip():
-        raise Conflict(f"schedule {schedule_id} runs this campaign: record the trial for its "
-                       "next slot, or say why you record it outside the schedule "
-                       "(off_schedule_reason)", code="off_schedule")
-    return schedule_id
+    return refuse_off_schedule(session, campaign_ids=[campaign_id], reason=reason,
+                               what="the trial").get(campaign_id)
+
+
+def refuse_off_schedule(session: Session, *, campaign_ids: list[int], reason: str,
+                        what: str) -> dict[int, int]:
+    """The rule for trials recorded without a slot, one at a time or imported in bulk: while a
+    schedule has a pending slot for a campaign, a trial recorded there outside the schedule
+    needs a reason (409 ``off_schedule`` otherwise). Returns campaign id -> driving schedule
+    for the campaigns that are driven (the caller records the deviation)."""
+    driven = driving_schedules(session, campaign_ids=campaign_ids)
+    if driven and not reason.strip():
+        named = ", ".join(f"schedule {s} runs campaign {c}" for c, s in sorted(driven.items()))
+        raise Conflict(f"{named}: record {what} for its next slot, or say why you record "
+                       f"{'it' if what == 'the trial' else 'them'} outside the schedule "
+                       "(off_schedule_reason)", code="off_schedule",
+                       details={"campaigns": [{"campaign_id": c, "schedule_id": s}
+                                              for c, s in sorted(driven.items())]})
+    return driven
 
 
 def mark_off_schedule(session: Session, *, schedule_id: int, trial: Trial, reason: str,
@@ -217,6 +240,19 @@ def mark_off_schedule(session: Session, *, schedule_id: int, trial: Trial, reaso
     record(session, entity="schedule", entity_id=schedule_id, action="off_schedule",
            actor=actor, trial_id=trial.id, reason=reason.strip(),
            changes={"campaign_id": trial.campaign_id, "trial": trial.index})
+
+
+def mark_import_off_schedule(session: Session, *, driven: dict[int, int], import_id: int,
+                             trials_per_campaign: dict[int, int], reason: str,
+                             actor: User | None) -> None:
+    """Keep an import's trials recorded outside their campaigns' schedules, with the reason,
+    in each schedule's history: one entry per campaign, naming the import and how many
+    trials it brought (inside the import's write)."""
+    for campaign_id, schedule_id in sorted(driven.items()):
+        record(session, entity="schedule", entity_id=schedule_id, action="off_schedule",
+               actor=actor, reason=reason.strip(),
+               changes={"campaign_id": campaign_id, "import_id": import_id,
+                        "trials": trials_per_campaign.get(campaign_id, 0)})
 
 
 # --- reads -----------------------------------------------------------------------------------

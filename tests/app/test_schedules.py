@@ -353,3 +353,39 @@ def test_only_the_blocks_grader_or_a_researcher_skips_its_slots(client, research
     r = client.post(f"{API}/schedules/slots/{third['id']}/rerun", headers=researcher,
                     json={"reason": "a researcher may"})
     assert r.status_code == 201
+
+
+def test_an_import_into_a_driven_campaign_needs_the_reason_a_trial_would(client, researcher,
+                                                                        two):
+    """CSV bulk imports obey the off-schedule rule (``schedules.refuse_off_schedule``): rows
+    going into a campaign whose schedule has pending slots are refused with 409 off_schedule,
+    nothing stored (not even the rows of other campaigns), until the import says why; the
+    reason is kept in the schedule's history with the import."""
+    sched = _schedule(client, researcher, two, n_blocks=2)
+    header = "task,policy,trial,stage,score,intervention,grader,notes"
+    rows = (f"{header}\npeg_insertion,DP,1,1,3,false,rita,\npeg_insertion,DP,1,2,3,false,rita,\n"
+            "peg_insertion,ACT,1,1,3,false,rita,\npeg_insertion,ACT,1,2,0,false,rita,\n")
+    csv = {**researcher, "Content-Type": "text/csv"}
+    before = client.get(f"{API}/trials?task=peg_insertion&limit=100", headers=researcher).json()
+    r = client.post(f"{API}/imports/trials", headers=csv, content=rows)
+    assert r.status_code == 409, r.text
+    error = r.json()["error"]
+    assert error["code"] == "off_schedule" and "off_schedule_reason" in error["message"]
+    assert error["details"]["campaigns"] == [{"campaign_id": two[1], "schedule_id": sched["id"]}]
+    after = client.get(f"{API}/trials?task=peg_insertion&limit=100", headers=researcher).json()
+    assert after["total"] == before["total"]  # all or nothing: the DP rows were not stored
+    r = client.post(f"{API}/imports/trials?off_schedule_reason=+", headers=csv, content=rows)
+    assert r.status_code == 409  # a blank reason is no reason
+    r = client.post(f"{API}/imports/trials", headers=csv, params={
+        "off_schedule_reason": "warm-up runs logged on paper before the schedule"}, content=rows)
+    assert r.status_code == 201, r.text
+    history = client.get(f"{API}/schedules/{sched['id']}/history", headers=researcher).json()
+    (entry,) = [h for h in history if h["action"] == "off_schedule"]
+    assert entry["reason"] == "warm-up runs logged on paper before the schedule"
+    assert entry["changes"]["import_id"] == r.json()["import_id"]
+    assert entry["changes"]["campaign_id"] == two[1] and entry["changes"]["trials"] == 1
+    # a campaign no schedule drives imports as before
+    r = client.post(f"{API}/imports/trials", headers=csv,
+                    content=f"{header}\npeg_insertion,DP,2,1,3,false,rita,\n"
+                            "peg_insertion,DP,2,2,3,false,rita,\n")
+    assert r.status_code == 201, r.text

@@ -76,16 +76,21 @@ def import_trials(
     body: Annotated[Body, Depends(read_body)],
     create_policies: Annotated[bool, Query(description="Create policies the rows name.")] = False,
     benchmark: OptionalSlug = None,
+    off_schedule_reason: Annotated[str, Query(max_length=2000, description=(
+        "Why these trials are recorded outside the schedule that drives their campaign "
+        "(needed then: 409 off_schedule without it); kept in the schedule's history."))] = "",
 ):
     """Import trials all-or-nothing: the tidy CSV (task,policy,trial,stage,score,intervention
     [,grader,notes]) as a ``text/csv`` body or
     a multipart field ``file``, or the same rows as JSON. Every bad row is reported with its
     line; nothing is stored unless everything is valid. Sending the same rows again (a retry)
-    answers 200 with the first import's report and stores nothing."""
+    answers 200 with the first import's report and stores nothing. Rows going into a campaign
+    a schedule drives need ``off_schedule_reason``, as a trial recorded outside it does."""
     csv_text, rows, source = _payload(body)
     report = imports.import_trials(session, csv_text=csv_text, rows=rows, source=source,
                                    benchmark=benchmark, create_policies=create_policies,
-                                   actor=user, cache=cache)
+                                   actor=user, cache=cache,
+                                   off_schedule_reason=off_schedule_reason)
     if report.replayed:
         response.status_code = status.HTTP_200_OK
     return ImportResult(**asdict(report))

@@ -1,4 +1,10 @@
-"""plotly.js from the installed plotly package, so charts work without the internet."""
+"""plotly.js served from this package, so charts work without the internet.
+
+The bundle is plotly.js's partial "cartesian" bundle (npm ``plotly.js-cartesian-dist-min``,
+vendored unchanged under ``static/vendor`` with its licence, version and hash recorded in
+``static/vendor/README.md``): the trace types the charts use, 1.5 MB instead of the full
+bundle's 4.8 MB, which the browser would otherwise fetch, parse and compile on a first visit.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +13,11 @@ import hashlib
 from functools import lru_cache
 from pathlib import Path
 
-import plotly
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 
 router = APIRouter(include_in_schema=False)
-PLOTLY_JS = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
+PLOTLY_JS = Path(__file__).resolve().parent.parent / "static" / "vendor" / "plotly-cartesian.min.js"
 
 
 @lru_cache(maxsize=1)
@@ -40,5 +45,5 @@ def _plotly_hash() -> str:
 
 def plotly_url() -> str:
     """The bundle's URL with a hash of its content: a browser keeps it for a year and loads
-    it once per visit; a new plotly gives a new URL."""
+    it once per visit; a new bundle gives a new URL."""
     return f"/static/vendor/plotly.min.js?v={_plotly_hash()}"
