@@ -97,3 +97,7 @@ class SchedulePublic(SQLModel):
     slots: list[SlotPublic]
     next_slot: SlotPublic | None
     created_at: datetime
+    block_graders: dict[int, list[str]] = Field(default_factory=dict, description=(
+        "Who runs each taken block: the first grader to record, skip or re-run one of its "
+        "slots; only they or a researcher skip or re-run its slots. A block nobody has "
+        "taken is missing."))

@@ -16,7 +16,7 @@ Block numbers run on across a task's schedules, so blocks of two schedules never
 from __future__ import annotations
 
 import secrets
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 
 from sqlalchemy import func
@@ -85,6 +85,9 @@ class ScheduleView:
     hidden: bool
     slots: list[SlotRow]
     created_at: datetime
+    # block -> who runs it (``block_graders``): the first grader to record, skip or re-run one
+    # of its slots takes an untouched block; a block nobody has taken is missing
+    block_graders: dict[int, list[str]] = field(default_factory=dict)
 
     @property
     def next_slot(self) -> SlotRow | None:
@@ -316,7 +319,7 @@ def schedule_public(view: ScheduleView) -> SchedulePublic:
         counterbalancing=view.counterbalancing, campaign_ids=view.campaign_ids,
         slots=[slot_public(s) for s in view.slots],
         next_slot=slot_public(view.next_slot) if view.next_slot else None,
-        created_at=view.created_at)
+        created_at=view.created_at, block_graders=view.block_graders)
 
 
 def slot_public(slot: SlotRow) -> SlotPublic:
@@ -347,9 +350,17 @@ def _views(session: Session, rows: list[Schedule], *, viewer: User | None,
     camp_ids = sorted({s.campaign_id for s in slots})
     camps = {c.id: c for c in campaigns.campaign_rows(session, viewer=viewer, secret=secret,
                                                       campaign_ids=camp_ids, limit=10_000)[0]}
+    graders = dict(session.exec(select(Trial.id, Trial.grader).where(
+        Trial.id.in_([s.trial_id for s in slots if s.trial_id is not None] or [0]))).all())
     out = []
     for row in rows:
         mine = [s for s in slots if s.schedule_id == row.id and s.campaign_id in camps]
+        running: dict[int, set[str]] = {}
+        for s in (s for s in slots if s.schedule_id == row.id):  # as ``block_graders``
+            who = {graders.get(s.trial_id) if s.trial_id is not None else None,
+                   s.changed_by if s.status in ("skipped", "rerun") else None} - {None, ""}
+            if who:
+                running.setdefault(s.block, set()).update(who)
         ids = sorted({s.campaign_id for s in mine})
         hidden = any(camps[c].policy_hidden for c in ids)
         first = camps[ids[0]] if ids else None
@@ -359,7 +370,8 @@ def _views(session: Session, rows: list[Schedule], *, viewer: User | None,
             if hidden else row.name, notes="" if hidden else row.notes, seed=row.seed,
             n_blocks=row.n_blocks, draw=row.draw, initial_conditions=list(row.initial_conditions),
             counterbalancing=row.counterbalancing, campaign_ids=ids, hidden=hidden,
-            slots=[_slot(s, camps[s.campaign_id]) for s in mine], created_at=row.created_at))
+            slots=[_slot(s, camps[s.campaign_id]) for s in mine], created_at=row.created_at,
+            block_graders={b: sorted(g) for b, g in sorted(running.items())}))
     return out
 
 

@@ -353,6 +353,10 @@ def test_only_the_blocks_grader_or_a_researcher_skips_its_slots(client, research
     r = client.post(f"{API}/schedules/slots/{third['id']}/rerun", headers=researcher,
                     json={"reason": "a researcher may"})
     assert r.status_code == 201
+    # who runs each block is shown: the first grader to take it (the re-run was a researcher's)
+    shown = client.get(f"{API}/schedules/{sched['id']}", headers=bob).json()["block_graders"]
+    assert shown[str(first["block"])] == ["ann"]
+    assert "bob" in shown[str(third["block"])]
 
 
 def test_an_import_into_a_driven_campaign_needs_the_reason_a_trial_would(client, researcher,
