@@ -82,7 +82,7 @@ def test_chart_pages_are_usable_within_a_second_first_visit_and_after(browser, l
             figures.append((path, visit, t))
         assert first["transfer"] > 0  # fetched on the first visit ...
         assert second["transfer"] == 0  # ... and not a byte again on the second
-    cached = httpx.get(live_server.url + figures[0][2]["url"], timeout=30).headers
+    cached = httpx.get(figures[0][2]["url"], timeout=30).headers  # the entry names the full URL
     assert "immutable" in cached["cache-control"] and "max-age=31536000" in cached["cache-control"]
 
     busy = max(1.0, os.getloadavg()[0] / (os.cpu_count() or 1))
