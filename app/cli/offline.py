@@ -13,7 +13,7 @@ from typing import Annotated, Any
 import typer
 
 from app.cli._common import REFUSED, fail, write_json
-from app.cli.official import predict, summary
+from app.cli.official import DEVICE_OPTION, predict, summary
 
 
 class PolicyName(StrEnum):
@@ -122,32 +122,35 @@ def evaluate(
         int | None,
         typer.Option(min=1, help="Official checkpoints: every N-th frame (default 10 on CPU; 1 = all)."),
     ] = None,
+    device: Annotated[str, DEVICE_OPTION] = "auto",
 ) -> None:
     """Evaluate a checkpoint offline on held-out episodes, next to a trivial predictor.
 
     A lerobot policy folder runs in the lerobot worker environment (``vitaceval env create lerobot``).
     """
     chosen = parse_episodes(episodes)
+    from app.offline.device import check_device
     from app.offline.errors import OfflineError
     from app.offline.evaluate import run_evaluation
     from app.offline.lerobot_checkpoint import is_lerobot_folder
     from app.offline.official.evaluate import evaluate_official
 
     try:
+        check_device(device)
         if is_lerobot_folder(checkpoint):
             from app.offline.lerobot_eval import evaluate_lerobot
 
-            report = evaluate_lerobot(checkpoint, dataset, chosen, allow_training_episodes)
+            report = evaluate_lerobot(checkpoint, dataset, chosen, allow_training_episodes, device=device)
             write_json(json_out, report)
             typer.echo(summary_line(report), err=json_out == "-")
             return
-        official = evaluate_official(checkpoint, dataset, chosen, stride, batch_size)
+        official = evaluate_official(checkpoint, dataset, chosen, stride, batch_size, device)
         if official is not None:
             write_json(json_out, official)
             typer.echo(summary(official), err=json_out == "-")
             return
         report = run_evaluation(
-            checkpoint, dataset, chosen, allow_training_episodes, batch_size=batch_size
+            checkpoint, dataset, chosen, allow_training_episodes, batch_size=batch_size, device=device
         )
     except OfflineError as error:
         raise fail(error, code=REFUSED) from None

@@ -16,7 +16,7 @@ from typing import Any
 
 from app.envs.manage import runner_command
 from app.envs.runner import protocol
-from app.offline.errors import RunnerError
+from app.offline.errors import DeviceError, RunnerError
 
 _STDERR_LINES = 40
 
@@ -55,6 +55,8 @@ class RunnerClient:
         if reply.get("id") != message_id:
             raise RunnerError(f"the runner answered message {reply.get('id')} to {op} #{message_id}")
         if not reply.pop("ok", False):
+            if reply.get("error_type") == "DeviceUnavailable":  # the caller's choice, not a fault
+                raise DeviceError(str(reply.get("error")).removeprefix("DeviceUnavailable: "))
             raise RunnerError(f"the runner refused {op}: {reply.get('error')}")
         reply.pop("id", None)
         return reply

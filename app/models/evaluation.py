@@ -11,6 +11,7 @@ from app.models._types import MAX_ID, FreeText, Name, ShortText, Slug, UTCDateTi
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 JobKind = Literal["evaluate", "inspect"]
 FINISHED: tuple[str, ...] = ("succeeded", "failed", "cancelled")
+DEVICE_PATTERN = r"^(auto|cpu|mps|cuda(:[0-9]{1,3})?)$"
 
 
 class CheckpointArtifact(SQLModel, table=True):
@@ -134,6 +135,10 @@ class EvaluationCreate(SQLModel):
     episodes: list[int] | None = Field(default=None, max_length=100_000)
     allow_training_episodes: bool = False
     timeout_s: int = Field(default=3600, ge=5, le=7 * 24 * 3600)
+    # The runner's rule (app/envs/runner/devices.py) decides on the node; this only spells it.
+    device: str = Field(default="auto", regex=DEVICE_PATTERN, max_length=8,
+                        description="auto (CUDA where the job runs has a GPU, else the CPU), cpu, "
+                                    "cuda, cuda:N or mps; a device the node lacks fails the job")
 
 
 class JobPublic(SQLModel):

@@ -12,7 +12,8 @@
     └── EvaluationError               a valid checkpoint and dataset that cannot be evaluated
         ├── IncompatibleDatasetError  shapes of the data differ from the checkpoint's I/O spec
         ├── TrainingEpisodesError     the chosen episodes were used to train the checkpoint
-        └── RunnerError               a worker environment's runner failed or broke the protocol
+        ├── RunnerError               a worker environment's runner failed or broke the protocol
+        └── DeviceError               a device name that is none, or one the machine lacks
     WorkerEnvironmentError            a worker environment that is missing, stale or broken
 
 The messages say what to do; callers (CLI, job runner) print ``str(error)`` as one line.
@@ -71,6 +72,10 @@ class TrainingEpisodesError(EvaluationError):
 
 class RunnerError(EvaluationError):
     """A worker environment's runner failed, died, or broke the protocol."""
+
+
+class DeviceError(EvaluationError):
+    """``--device`` names no device, or one this machine (or Ray node) lacks."""
 
 
 class WorkerEnvironmentError(OfflineError):

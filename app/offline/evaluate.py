@@ -27,6 +27,7 @@ import torch
 
 from app.offline.checkpoints import LoadedCheckpoint, load_checkpoint
 from app.offline.datasets import open_dataset
+from app.offline.device import torch_device
 from app.offline.errors import IncompatibleDatasetError
 from app.offline.heldout import Selection, choose_episodes
 from app.offline.metrics import ErrorTotals, percentile_summary
@@ -68,12 +69,12 @@ def run_evaluation(
     """Evaluate ``checkpoint`` on ``dataset``; returns the JSON-ready report."""
     started = time.perf_counter()
     report = progress or (lambda fraction: None)
+    target = torch_device(device)  # auto: CUDA, else MPS, else the CPU; one this host lacks is refused
     loaded = load_checkpoint(checkpoint)
     source = open_dataset(dataset)
     spec, warnings = bind_spec(loaded.spec, source.record)
     selection = choose_episodes(source, loaded.provenance, episodes, allow_training_episodes)
     report(0.05)
-    target = _device(device)
     model = loaded.model.to(target)
     touch = spec.uses_touch or spec.tactile_future > 0
     require(source.record, cameras=spec.camera_names, tactile=touch)
@@ -195,11 +196,6 @@ def episode_groups(episodes: list[int], lengths: dict[int, int], limit: int) -> 
     return groups
 
 
-def _device(name: str) -> torch.device:
-    """``auto`` picks CUDA when present, else the CPU."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 def bind_spec(spec: IOSpec, record: DatasetRecord) -> tuple[IOSpec, list[str]]:

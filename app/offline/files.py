@@ -6,10 +6,8 @@ unpickling (refused, with how to convert it), or a file we cannot read at all.
 
 from __future__ import annotations
 
-import json
 import pickle
 import re
-import struct
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,7 @@ from app.offline.errors import (
     UnknownLayoutError,
     UnsafeCheckpointError,
 )
+from app.offline.safetensors_header import read_header
 
 TORCH_SUFFIXES = (".ckpt", ".pth", ".pt")
 _ZIP_MAGIC = b"PK\x03\x04"
@@ -47,36 +46,11 @@ def refuse_pickle(path: Path) -> UnsafeCheckpointError:
 
 def load_safetensors(path: Path) -> dict[str, torch.Tensor]:
     """Tensors of a safetensors file, after checking that its header and data are complete."""
-    check_safetensors(path)
+    read_header(path)  # complete, or refused as truncated
     try:
         return load_file(str(path), device="cpu")
     except Exception as error:  # safetensors raises its own SafetensorError
         raise CheckpointError(f"cannot read {path.name}: {error}") from error
-
-
-def check_safetensors(path: Path) -> None:
-    """Raise TruncatedCheckpointError unless the header parses and every tensor is in the file."""
-    size = path.stat().st_size
-    with open(path, "rb") as handle:
-        prefix = handle.read(8)
-        if len(prefix) < 8:
-            raise TruncatedCheckpointError(f"{path.name} is truncated: {size} bytes, no header")
-        (header_size,) = struct.unpack("<Q", prefix)
-        if 8 + header_size > size:
-            raise TruncatedCheckpointError(
-                f"{path.name} is truncated: header claims {header_size} bytes, file has {size}"
-            )
-        try:
-            header = json.loads(handle.read(header_size))
-        except ValueError as error:
-            raise TruncatedCheckpointError(f"{path.name} has a corrupt header: {error}") from error
-    ends = [v["data_offsets"][1] for k, v in header.items() if k != "__metadata__"]
-    available = size - 8 - header_size
-    if ends and max(ends) > available:
-        raise TruncatedCheckpointError(
-            f"{path.name} is truncated: its tensors need {max(ends)} bytes, "
-            f"the file has {available}"
-        )
 
 
 def load_torch_file(path: Path) -> Any:

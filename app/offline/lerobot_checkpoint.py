@@ -15,12 +15,12 @@ The policy itself runs in the ``lerobot`` worker environment (``app.envs``).
 from __future__ import annotations
 
 import json
-import struct
 from pathlib import Path
 from typing import Any
 
 from app.core.storage import sha256_file
-from app.offline.errors import CheckpointError, TruncatedCheckpointError, UnsafeCheckpointError
+from app.offline.errors import CheckpointError, UnsafeCheckpointError
+from app.offline.safetensors_header import read_header
 
 SOURCE_FORMAT = "lerobot"
 CONFIG, WEIGHTS, TRAIN_CONFIG = "config.json", "model.safetensors", "train_config.json"
@@ -61,7 +61,7 @@ def inspect_lerobot(path: str | Path) -> dict[str, Any] | None:
     if not is_lerobot_folder(folder):
         return None
     refuse_pickles(folder)
-    _header(folder / WEIGHTS)  # complete, or refused as truncated
+    read_header(folder / WEIGHTS)  # complete, or refused as truncated
     config = _json(folder / CONFIG)
     train = _json(folder / TRAIN_CONFIG) if (folder / TRAIN_CONFIG).is_file() else {}
     files = {p.name: sha256_file(p) for p in sorted(folder.iterdir()) if p.is_file()}
@@ -135,42 +135,17 @@ def normalization_stats(folder: Path) -> dict[str, list[str]]:
     """Features the saved processors hold statistics for, with which ones (mean, std, min…)."""
     found: dict[str, set[str]] = {}
     for path in sorted(folder.glob("policy_*processor*.safetensors")):
-        for key in _header(path):
+        for key in read_header(path):
             feature, _, stat = key.rpartition(".")
             if feature:
                 found.setdefault(feature, set()).add(stat)
     return {feature: sorted(stats) for feature, stats in sorted(found.items())}
 
 
-def _header(path: Path) -> dict[str, Any]:
-    """A safetensors file's header (tensor names, dtypes, shapes), checked to be complete.
-
-    Read without torch: the 8-byte header length, the JSON header, and every tensor's end
-    offset against the file's size.
-    """
-    size = path.stat().st_size
-    with open(path, "rb") as handle:
-        prefix = handle.read(8)
-        length = struct.unpack("<Q", prefix)[0] if len(prefix) == 8 else size
-        try:
-            header = json.loads(handle.read(length)) if 8 + length <= size else None
-        except ValueError:
-            header = None
-    if not isinstance(header, dict):
-        raise TruncatedCheckpointError(f"{path.name} is truncated or not safetensors: its header "
-                                       "does not parse")
-    header.pop("__metadata__", None)
-    ends = [entry["data_offsets"][1] for entry in header.values()]
-    if ends and max(ends) > size - 8 - length:
-        raise TruncatedCheckpointError(f"{path.name} is truncated: its tensors need {max(ends)} bytes, "
-                                       f"the file has {size - 8 - length}")
-    return header
-
-
 def _parameters(path: Path) -> int:
     """Values in the weights file, from its header."""
     total = 0
-    for entry in _header(path).values():
+    for entry in read_header(path).values():
         count = 1
         for size in entry.get("shape", []):
             count *= int(size)

@@ -19,8 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from app.envs.runner.protocol import PROTOCOL
 from app.offline.datasets import open_dataset
-from app.offline.errors import IncompatibleDatasetError, MissingColumnsError
+from app.offline.device import check_device
+from app.offline.errors import IncompatibleDatasetError, MissingColumnsError, RunnerError
 from app.offline.lerobot_checkpoint import inspect_lerobot
 from app.offline.lerobot_reader import camera_name
 from app.offline.records import ACTION, STATE, TACTILE, DatasetRecord, Episode
@@ -98,7 +100,8 @@ class PolicyRun:
     """A checkpoint, a dataset, and the runner that runs the policy."""
 
     def __init__(self, checkpoint: str | Path, dataset: str | Path, *, seed: int | None = 0,
-                 device: str = "cpu") -> None:
+                 device: str = "auto") -> None:
+        check_device(device)
         meta = inspect_lerobot(checkpoint)
         if meta is None:
             raise IncompatibleDatasetError(f"{checkpoint} is not a lerobot pretrained-policy folder")
@@ -111,6 +114,9 @@ class PolicyRun:
         self.runner = RunnerClient(require_ready(BACKEND))
         try:
             self.hello = self.runner.request("hello")
+            if self.hello.get("protocol") != PROTOCOL:
+                raise RunnerError(f"the runner speaks protocol {self.hello.get('protocol')}, this "
+                                  f"vitaceval {PROTOCOL}")
             self.loaded = self.runner.request("load", checkpoint=meta["path"], device=device, seed=seed)
         except BaseException:
             self.runner.close()
@@ -159,9 +165,9 @@ def episode_tasks(root: Path) -> dict[int, str]:
 
 
 def predict_lerobot(checkpoint: Path, dataset: Path, episode: int, frame: int,
-                    *, seed: int = 0) -> dict[str, Any]:
+                    *, seed: int = 0, device: str = "auto") -> dict[str, Any]:
     """The chunk lerobot predicts at one frame: ``{"actions": [[…]…], "checkpoint": {…}}``."""
-    with PolicyRun(checkpoint, dataset, seed=seed) as session:
+    with PolicyRun(checkpoint, dataset, seed=seed, device=device) as session:
         if episode not in session.source.record.lengths:
             raise IncompatibleDatasetError(f"the dataset has no episode {episode} "
                                            f"(it has {session.source.record.episodes})")
@@ -178,6 +184,7 @@ def predict_lerobot(checkpoint: Path, dataset: Path, episode: int, frame: int,
                 "checkpoint": {"format": meta["source_format"], "sha256": meta["sha256"],
                                "policy": meta["policy"], "path": meta["path"]},
                 "episode": episode, "frame": frame, "seed": seed, "backend": _backend(session),
+                "device": session.loaded["policy"]["device"],
                 "latency_ms": {"runner": reply["ms"], "round_trip": reply["round_trip_ms"]}}
 
 
@@ -201,13 +208,13 @@ def action_stats(folder: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def evaluate_lerobot(checkpoint: Path, dataset: Path, episodes: list[int] | None,
                      allow_training_episodes: bool = False, progress: Progress | None = None,
-                     *, seed: int = 0, trace_points: int = 100) -> dict[str, Any]:
+                     *, seed: int = 0, trace_points: int = 100, device: str = "auto") -> dict[str, Any]:
     """Every frame of the held-out episodes through lerobot; the native path's report."""
     from app.offline.heldout import choose_episodes
 
     started = time.perf_counter()
     report = progress or (lambda fraction: None)
-    with PolicyRun(checkpoint, dataset, seed=seed) as session:
+    with PolicyRun(checkpoint, dataset, seed=seed, device=device) as session:
         selection = choose_episodes(session.source, session.meta["provenance"], episodes,
                                     allow_training_episodes)
         report(0.05)

@@ -1,7 +1,8 @@
 """``python -m app.offline.run_job SPEC.json RESULT.json``: one offline job in its own process.
 
 SPEC: ``{"kind": "evaluate", "checkpoint": PATH, "dataset": PATH, "episodes": [int] | null,
-"allow_training_episodes": bool}``, or ``{"kind": "inspect", "checkpoint": PATH}`` (load the
+"allow_training_episodes": bool, "device": "auto"|"cpu"|"cuda[:N]"|"mps"}``, or
+``{"kind": "inspect", "checkpoint": PATH}`` (load the
 checkpoint, check it against its own metadata, and report format, I/O spec and provenance).
 While it runs, stdout carries one JSON object per line, ``{"progress": 0.4}``. RESULT
 receives the report, or ``{"error": "...", "error_type": ...}``; it is written whole
@@ -45,6 +46,8 @@ def read_spec(path: str | Path) -> dict[str, Any]:
         isinstance(episodes, list) and all(isinstance(e, int) for e in episodes)
     ):
         raise SpecError("'episodes' must be a list of integers or null")
+    if not isinstance(spec.setdefault("device", "auto"), str):
+        raise SpecError("'device' must be a device name (auto, cpu, cuda, cuda:N, mps)")
     return spec
 
 
@@ -84,12 +87,15 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
         from app.offline.lerobot_eval import evaluate_lerobot  # runs lerobot in its environment
 
         return evaluate_lerobot(Path(spec["checkpoint"]), Path(spec["dataset"]), spec.get("episodes"),
-                                bool(spec.get("allow_training_episodes", False)), _progress_printer())
+                                bool(spec.get("allow_training_episodes", False)), _progress_printer(),
+                                device=spec.get("device", "auto"))
     from app.offline.evaluate import run_evaluation
     from app.offline.official.evaluate import evaluate_official
 
     episodes = spec.get("episodes")
-    official = evaluate_official(Path(spec["checkpoint"]), Path(spec["dataset"]), episodes, spec.get("stride"), 8)
+    device = spec.get("device", "auto")
+    official = evaluate_official(Path(spec["checkpoint"]), Path(spec["dataset"]), episodes, spec.get("stride"), 8,
+                                 device)
     if official is not None:
         return official
 
@@ -99,6 +105,7 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
         episodes=spec.get("episodes"),
         allow_training_episodes=bool(spec.get("allow_training_episodes", False)),
         progress=_progress_printer(),
+        device=device,
     )
 
 

@@ -40,18 +40,21 @@ def enqueue_evaluation(session: Session, *, settings: Settings, data: Evaluation
                               f"{', '.join(map(str, unknown[:10]))}", code="unknown_episodes")
     spec = {"kind": "evaluate", "checkpoint": art.path, "dataset": dataset.path,
             "episodes": data.episodes, "allow_training_episodes": data.allow_training_episodes,
-            "files": art.files, "roots": [str(r) for r in settings.allowed_roots()]}
+            "device": data.device, "files": art.files, "roots": [str(r) for r in settings.allowed_roots()]}
     job = Job(kind="evaluate", spec=spec, checkpoint_id=data.checkpoint_id,
               dataset_id=data.dataset_id, backend=settings.job_backend,
-              wants_gpu=wants_gpu(art.io_spec, art.provenance), timeout_s=data.timeout_s,
+              wants_gpu=wants_gpu(art.io_spec, art.provenance, data.device), timeout_s=data.timeout_s,
               created_by_id=actor.id if actor else None)
     session.add(job)
     commit(session)
     return public(job)
 
 
-def wants_gpu(io_spec: dict, provenance: dict) -> bool:
-    """Whether a checkpoint asks for a GPU: its spec says so, or it was trained on CUDA."""
+def wants_gpu(io_spec: dict, provenance: dict, device: str = "auto") -> bool:
+    """Whether a job asks for a GPU: its device is CUDA, or (auto) the checkpoint's spec says so
+    or it was trained on CUDA. A CPU or MPS device asks for none."""
+    if device != "auto":
+        return device.startswith("cuda")
     if io_spec.get("wants_gpu") is not None:
         return bool(io_spec["wants_gpu"])
     return str(provenance.get("device", "")).startswith("cuda")

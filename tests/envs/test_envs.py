@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -17,10 +18,10 @@ from app.envs import manage
 from app.envs.backends import backend
 from app.envs.client import RunnerClient
 from app.envs.runner import protocol
-from app.offline.errors import RunnerError, WorkerEnvironmentError
+from app.offline.errors import DeviceError, RunnerError, WorkerEnvironmentError
 
 ROOT = Path(__file__).resolve().parents[2]
-RUNNER_STDLIB_OK = {"protocol", "lerobot_policy", "numpy", "torch", "lerobot"}
+RUNNER_STDLIB_OK = {"protocol", "devices", "lerobot_policy", "numpy", "torch", "lerobot"}
 
 
 def _cli(*args: str, envs: Path) -> subprocess.CompletedProcess:
@@ -47,13 +48,33 @@ def test_arrays_cross_the_protocol_bit_for_bit(tmp_path):
 def test_runner_answers_in_a_plain_python_and_reports_failures_without_dying():
     with RunnerClient(Path(sys.executable)) as runner:
         hello = runner.request("hello")
-        assert hello["protocol"] == protocol.PROTOCOL == 1 and hello["runner"] == "vitaceval-runner"
+        assert hello["protocol"] == protocol.PROTOCOL == 2 and hello["runner"] == "vitaceval-runner"
         assert hello["web_app_modules"] == []  # -I: vitaceval's app is not even importable
         with pytest.raises(RunnerError, match="no policy loaded"):
             runner.request("step", observation={})
         with pytest.raises(RunnerError, match="unknown op 'train'"):
             runner.request("train")
-        assert runner.request("hello")["protocol"] == 1  # still serving
+        assert runner.request("hello")["protocol"] == 2  # still serving
+
+
+def test_the_runner_says_which_devices_it_has_and_refuses_one_it_lacks_before_loading(tmp_path):
+    # This machine's Python has a CPU build of torch and no GPU: the runner's own rule, in it.
+    with RunnerClient(Path(sys.executable)) as runner:
+        devices = runner.request("devices")
+        assert (devices["auto"], devices["cuda"], devices["cpu"]) == ("cpu", [], True)
+        assert devices["host"] == socket.gethostname() and devices["torch"]
+        nothing = tmp_path / "not-even-a-folder"  # the device is refused before the checkpoint is read
+        with pytest.raises(DeviceError) as caught:
+            runner.request("load", checkpoint=str(nothing), device="cuda")
+        assert str(caught.value).startswith(f"device 'cuda' was asked for, but {socket.gethostname()} "
+                                            "has no CUDA device")
+        assert "use cpu, or auto" in str(caught.value)
+        with pytest.raises(DeviceError, match=r"device 'cuda:1' was asked for.*no CUDA device"):
+            runner.request("load", checkpoint=str(nothing), device="cuda:1")
+        with pytest.raises(DeviceError, match="device 'gpu' is none of auto, cpu, cuda, cuda:N, mps"):
+            runner.request("load", checkpoint=str(nothing), device="gpu")
+        with pytest.raises(RunnerError, match="No module named 'lerobot'"):  # auto passed: on to lerobot
+            runner.request("load", checkpoint=str(nothing), device="auto")
 
 
 def test_a_runner_that_dies_is_an_error_with_its_last_words(tmp_path):

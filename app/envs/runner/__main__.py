@@ -13,10 +13,12 @@ import sys
 import traceback
 from typing import Any
 
+import devices
 import protocol
 
 RUNNER = "vitaceval-runner"
 PACKAGES = ("lerobot", "torch", "torchvision", "numpy")
+OPS = ("hello", "devices", "load", "reset", "step")
 
 
 def _version(name: str) -> str | None:
@@ -40,12 +42,18 @@ class Runner:
                 "executable": sys.executable, "packages": {p: _version(p) for p in PACKAGES},
                 "web_app_modules": web_app}
 
+    def devices(self, request: dict[str, Any]) -> dict[str, Any]:
+        """The devices this machine's torch offers, and what ``auto`` takes."""
+        return devices.describe()
+
     def load(self, request: dict[str, Any]) -> dict[str, Any]:
-        """Load a lerobot pretrained-policy folder with lerobot's own factory."""
+        """Load a lerobot pretrained-policy folder with lerobot's own factory, on the device asked
+        for (``auto`` by default; one this machine lacks is refused before anything loads)."""
+        device = devices.resolve(request.get("device") or "auto")
         import lerobot_policy
 
-        self.policy = lerobot_policy.LoadedPolicy.load(
-            request["checkpoint"], device=request.get("device", "cpu"), seed=request.get("seed"))
+        self.policy = lerobot_policy.LoadedPolicy.load(request["checkpoint"], device=device,
+                                                       seed=request.get("seed"))
         return {"policy": self.policy.describe(), "ms": self.policy.load_ms}
 
     def reset(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -81,7 +89,7 @@ def serve(stdin: Any = None, stdout: Any = None) -> int:
             return 0
         reply: dict[str, Any] = {"id": request.get("id")}
         handler = getattr(runner, str(request.get("op")), None)
-        if request.get("op") not in ("hello", "load", "reset", "step") or handler is None:
+        if request.get("op") not in OPS or handler is None:
             reply.update(ok=False, error=f"unknown op {request.get('op')!r}", error_type="ProtocolError")
         else:
             try:

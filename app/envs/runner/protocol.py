@@ -1,19 +1,23 @@
-"""The runner protocol, version 1: JSON lines over the runner's stdin and stdout.
+"""The runner protocol, version 2: JSON lines over the runner's stdin and stdout.
 
 The host writes one request per line, ``{"id": N, "op": NAME, ...}``; the runner answers
 each with one line, ``{"id": N, "ok": true, ...}`` or ``{"id": N, "ok": false, "error":
 TEXT, "error_type": NAME}``. Logs go to stderr, never stdout. Operations:
 
     hello                                  -> protocol, runner, python, packages
-    load   checkpoint, device, seed        -> policy (what lerobot's config declares), ms
+    devices                                -> host, cuda [names], mps, torch, torch_cuda, auto
+    load   checkpoint, device, seed        -> policy (what lerobot's config declares, and the
+           device: auto|cpu|cuda[:N]|mps      device it runs on), ms; a device the machine lacks:
+                                              ok false, error_type DeviceUnavailable
     reset                                  -> (start of an episode: the policy's queues empty)
     step   observation {key: array}, task  -> actions (chunk, action_dim) raw units, ms
            predict: false                  -> (the frame only joins the observation history)
     exit                                   -> (the runner ends)
 
 Arrays travel as ``{"__array__": {"dtype", "shape", "b64"}}`` (raw C-order bytes, base64),
-so a float32 arrives bit for bit. This module imports the standard library only: the host
-(vitaceval) and the runner (inside a worker environment) both import it.
+so a float32 arrives bit for bit. Version 2 added ``devices`` and ``load``'s ``auto`` (version 1
+loaded on the CPU unless told otherwise). This module imports the standard library only: the
+host (vitaceval) and the runner (inside a worker environment) both import it.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import base64
 import json
 from typing import IO, Any
 
-PROTOCOL = 1
+PROTOCOL = 2
 ARRAY = "__array__"
 
 

@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
+from app.offline.device import torch_device
 from app.offline.files import load_torch_file
 from app.offline.official import episodes as ep
 from app.offline.official.formats import OfficialCheckpoint, load_official, recognise
@@ -30,19 +30,19 @@ ENSEMBLE_K = 0.01
 CPU_STRIDE = 10
 
 
-def open_official(path: Path) -> OfficialCheckpoint | None:
+def open_official(path: Path, device: str = "auto") -> OfficialCheckpoint | None:
     """The official checkpoint at ``path`` (a file, or a run directory's policy_best.ckpt), or None."""
     if path.is_dir():
         candidates = [path / "policy_best.ckpt"] + sorted(path.glob("*.ckpt"))
         path = next((p for p in candidates if p.is_file()), path)
     if not path.is_file() or path.suffix not in (".ckpt", ".pth", ".pt"):
         return None
+    target = torch_device(device)  # auto: a Ray job that asked for a GPU got one
     obj = load_torch_file(path)
     if not recognise(obj):
         return None
     ckpt = load_official(path, obj)
-    if torch.cuda.is_available():  # a Ray job that asked for a GPU got one
-        ckpt.policy.cuda()
+    ckpt.policy.to(target)
     return ckpt
 
 
@@ -161,7 +161,7 @@ def evaluate(
         "latency_ms": {
             "p50": float(np.percentile(seconds, 50) * 1000),
             "p95": float(np.percentile(seconds, 95) * 1000),
-            "device": "cpu",
+            "device": str(next(ckpt.policy.parameters()).device),
             "batch_size": batch_size,
         },
         "throughput": {
@@ -174,11 +174,12 @@ def evaluate(
 
 
 def evaluate_official(
-    checkpoint: Path, dataset: Path, episodes: list[int] | None, stride: int | None, batch_size: int
+    checkpoint: Path, dataset: Path, episodes: list[int] | None, stride: int | None, batch_size: int,
+    device: str = "auto",
 ) -> dict[str, Any] | None:
     """The evaluation report when the checkpoint is an official one, else None (every episode
     when none are named: the official files do not record a split)."""
-    ckpt = open_official(checkpoint)
+    ckpt = open_official(checkpoint, device)
     if ckpt is None:
         return None
     if episodes is None:

@@ -110,13 +110,14 @@ def set_aliases(request: Request, checkpoint_id: int, session: SessionDep,
 def launch_evaluation(request: Request, checkpoint_id: int, session: SessionDep,
                             user: ResearcherUser, form: PageForm):
     """Queue an offline evaluation on a dataset; the page follows its progress."""
-    values = form_values(form, "dataset_id", "episodes")
+    values = form_values(form, "dataset_id", "episodes", "device")
     values["allow_training_episodes"] = bool(form.get("allow_training_episodes"))
     try:
         data = EvaluationCreate(checkpoint_id=checked_id(checkpoint_id),
                                 dataset_id=_int(values["dataset_id"], "dataset") or 0,
                                 episodes=_episodes(values["episodes"]),
-                                allow_training_episodes=values["allow_training_episodes"])
+                                allow_training_episodes=values["allow_training_episodes"],
+                                device=values["device"] or "auto")
         checkpoints.refuse_training_episodes(session, data=data)
         job = jobs.enqueue_evaluation(session, settings=request.app.state.settings, data=data,
                                       actor=user)
