@@ -8,6 +8,7 @@ import json
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -53,8 +54,9 @@ class LocalBackend:
     name = "local"
 
     def run(self, spec: dict[str, Any], *, timeout_s: float, heartbeat: Heartbeat,
-            wants_gpu: bool = False) -> Outcome:
-        """Run one job spec to its end, enforcing the timeout and honouring cancellation."""
+            wants_gpu: bool = False, env: dict[str, str] | None = None) -> Outcome:
+        """Run one job spec to its end, enforcing the timeout and honouring cancellation
+        (``env``: variables the job's process gets on top of this one's)."""
         missing = missing_offline_packages()
         if missing:
             return Outcome(error=offline_install_hint(missing))
@@ -66,7 +68,7 @@ class LocalBackend:
                 proc = subprocess.Popen(
                     [sys.executable, "-m", "app.offline.run_job", str(spec_path), str(result_path)],
                     stdout=subprocess.PIPE, stderr=err, start_new_session=True,
-                    cwd=_project_root(), env=_child_env())
+                    cwd=_project_root(), env=_child_env(env))
                 stopped = _supervise(proc, timeout_s, heartbeat)
             if stopped:
                 return stopped
@@ -141,8 +143,8 @@ def _project_root() -> str:
     return str(Path(__file__).resolve().parents[2])
 
 
-def _child_env() -> dict[str, str]:
-    env = dict(os.environ)
+def _child_env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = {**os.environ, **(extra or {})}
     root = _project_root()
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
@@ -152,14 +154,21 @@ class RayBackend:
     """Each job as a Ray task on a cluster (``RAY_ADDRESS``); asks for a GPU when wanted.
 
     Checkpoint and dataset paths must be visible to the cluster's nodes (shared storage),
-    and vitaceval must be installed there. Progress arrives when the task ends.
+    and vitaceval must be installed there. A job that runs in a worker environment (a lerobot
+    policy) finds it on the node at the worker's own path (``VITACEVAL_ENVS_DIR``, else
+    ``DATA_DIR/envs``): the task checks it there before anything starts and fails the job,
+    naming the node and the command that builds it, when it is not ready. Ray itself cannot
+    run the task in that environment (``runtime_env.py_executable``): Ray would have to be
+    installed in it, in the cluster's Python version. Progress arrives when the task ends.
     """
 
     name = "ray"
 
-    def __init__(self, address: str | None, *, token_file: Path | None = None) -> None:
+    def __init__(self, address: str | None, *, token_file: Path | None = None,
+                 envs_dir: Path | None = None) -> None:
         ray = _import_ray()
         self._ray = ray
+        self.envs_dir = envs_dir
         if token_file is not None:
             os.environ["RAY_AUTH_TOKEN_PATH"] = str(token_file)
         if not ray.is_initialized():
@@ -174,8 +183,15 @@ class RayBackend:
             wants_gpu: bool = False) -> Outcome:
         """Submit the job to Ray and wait for it, honouring timeout and cancellation."""
         ray = self._ray
-        ref = self._task.options(num_cpus=1, num_gpus=1 if wants_gpu else 0).remote(spec,
-                                                                                    timeout_s)
+        if wants_gpu and not ray.cluster_resources().get("GPU"):
+            if spec.get("device", "auto") != "auto":
+                return Outcome(error=f"the job asks for device {spec['device']!r} and the Ray cluster has "
+                                     "no GPU (ray.cluster_resources()); queue it with device cpu or auto, "
+                                     "or add a GPU node")
+            wants_gpu = False  # auto: a GPU where there is one, and this cluster has none
+        envs = str(self.envs_dir) if self.envs_dir is not None else None
+        ref = self._task.options(num_cpus=1, num_gpus=1 if wants_gpu else 0).remote(spec, timeout_s,
+                                                                                    envs)
         deadline = time.monotonic() + timeout_s + 30
         while True:
             ready, _ = ray.wait([ref], timeout=1.0)
@@ -191,13 +207,41 @@ class RayBackend:
             returned = ray.get(ref)
         except Exception as exc:  # noqa: BLE001 - a dead Ray worker is a failed job, not a crash
             return Outcome(error=f"the Ray task failed: {type(exc).__name__}: {exc}"[:_TAIL])
+        node = returned.pop("node", "?")
+        if returned["error"] and not returned["cancelled"]:
+            returned["error"] = f"on Ray node {node}: {returned['error']}"
         return Outcome(**returned)
 
 
-def _run_in_ray(spec: dict[str, Any], timeout_s: float) -> dict[str, Any]:
-    """Inside a Ray worker: run the job like the local backend does, return the outcome."""
-    outcome = LocalBackend().run(spec, timeout_s=timeout_s, heartbeat=lambda _p: True)
-    return {"result": outcome.result, "error": outcome.error, "cancelled": outcome.cancelled}
+def _run_in_ray(spec: dict[str, Any], timeout_s: float, envs_dir: str | None = None) -> dict[str, Any]:
+    """Inside a Ray worker: check the job's worker environment on this node, then run the job
+    like the local backend does; returns the outcome and the node's name."""
+    node = socket.gethostname()
+    refused = environment_refusal(spec, Path(envs_dir) if envs_dir else None)
+    if refused:
+        return {"result": None, "error": refused, "cancelled": False, "node": node}
+    extra = {"VITACEVAL_ENVS_DIR": envs_dir} if envs_dir else None
+    outcome = LocalBackend().run(spec, timeout_s=timeout_s, heartbeat=lambda _p: True, env=extra)
+    return {"result": outcome.result, "error": outcome.error, "cancelled": outcome.cancelled,
+            "node": node}
+
+
+def environment_refusal(spec: dict[str, Any], envs_dir: Path | None) -> str:
+    """Why this machine cannot run the job's worker environment (``""`` when it can, or the job
+    needs none): its state there and the command that builds it on this machine."""
+    from app.envs.manage import envs_root, status
+    from app.offline.run_job import environment_of
+
+    name = environment_of(spec)
+    if name is None:
+        return ""
+    root = envs_dir or envs_root()
+    found = status(name, root=root)
+    if found.ready:
+        return ""
+    return (f"the {name} worker environment at {found.path} is {found.state} ({found.detail}) "
+            f"on this node; build it there (`VITACEVAL_ENVS_DIR={root} {found.repair}`), or set the "
+            "worker's VITACEVAL_ENVS_DIR to a folder every node shares")
 
 
 class RayConnectError(RuntimeError):
@@ -223,11 +267,11 @@ def _ray_connect_message(address: str | None, exc: Exception) -> str:
     return f"cannot connect to the Ray cluster at {where}: {type(exc).__name__}: {exc}"[:_TAIL]
 
 
-def make_backend(name: str, *, ray_address: str | None = None,
-                 ray_token_file: Path | None = None) -> LocalBackend | RayBackend:
-    """The backend called ``name``."""
+def make_backend(name: str, *, ray_address: str | None = None, ray_token_file: Path | None = None,
+                 envs_dir: Path | None = None) -> LocalBackend | RayBackend:
+    """The backend called ``name`` (``envs_dir``: where Ray nodes find worker environments)."""
     if name == "local":
         return LocalBackend()
     if name == "ray":
-        return RayBackend(ray_address, token_file=ray_token_file)
+        return RayBackend(ray_address, token_file=ray_token_file, envs_dir=envs_dir)
     raise ValueError(f"unknown job backend {name!r}; use 'local' or 'ray'")

@@ -35,8 +35,11 @@ class Worker:
     def backend(self) -> LocalBackend | RayBackend:
         """The backend, created on first use (Ray connects only when a job needs it)."""
         if self._backend is None:
+            from app.envs.manage import envs_root
+
             self._backend = make_backend(self.backend_name, ray_address=self.settings.ray_address,
-                                         ray_token_file=self.settings.ray_auth_token_file)
+                                         ray_token_file=self.settings.ray_auth_token_file,
+                                         envs_dir=envs_root(self.settings.data_dir))
         return self._backend
 
     def stop(self) -> None:

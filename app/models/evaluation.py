@@ -1,9 +1,10 @@
 """Checkpoint files in the registry, held-out datasets, and durable offline-evaluation jobs."""
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import sqlalchemy as sa
+from pydantic import StringConstraints
 from sqlmodel import JSON, Field, SQLModel
 
 from app.models._types import MAX_ID, FreeText, Name, ShortText, Slug, UTCDateTime, utcnow
@@ -136,8 +137,8 @@ class EvaluationCreate(SQLModel):
     allow_training_episodes: bool = False
     timeout_s: int = Field(default=3600, ge=5, le=7 * 24 * 3600)
     # The runner's rule (app/envs/runner/devices.py) decides on the node; this only spells it.
-    device: str = Field(default="auto", regex=DEVICE_PATTERN, max_length=8,
-                        description="auto (CUDA where the job runs has a GPU, else the CPU), cpu, "
+    device: Annotated[str, StringConstraints(pattern=DEVICE_PATTERN, max_length=8)] = Field(
+        default="auto", description="auto (CUDA where the job runs has a GPU, else the CPU), cpu, "
                                     "cuda, cuda:N or mps; a device the node lacks fails the job")
 
 

@@ -51,6 +51,15 @@ def read_spec(path: str | Path) -> dict[str, Any]:
     return spec
 
 
+def environment_of(spec: dict[str, Any]) -> str | None:
+    """The worker environment a job runs its policy in (``lerobot``), or None (vitaceval's torch)."""
+    from app.offline.lerobot_checkpoint import is_lerobot_folder
+
+    if spec.get("kind") == "evaluate" and is_lerobot_folder(spec.get("checkpoint") or ""):
+        return "lerobot"
+    return None
+
+
 def write_result(path: str | Path, data: dict[str, Any]) -> None:
     """Write the result file whole."""
     target = Path(path)
@@ -75,7 +84,7 @@ def _progress_printer() -> Any:
 def run(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one job spec; returns its result."""
     _check_files(spec)
-    from app.offline.lerobot_checkpoint import inspect_lerobot, is_lerobot_folder
+    from app.offline.lerobot_checkpoint import inspect_lerobot
 
     if spec["kind"] == "inspect":
         from app.offline.checkpoints import load_checkpoint
@@ -83,7 +92,7 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
 
         return (inspect_lerobot(spec["checkpoint"]) or inspect_official(spec["checkpoint"])
                 or load_checkpoint(spec["checkpoint"]).metadata())
-    if is_lerobot_folder(spec["checkpoint"]):
+    if environment_of(spec) == "lerobot":
         from app.offline.lerobot_eval import evaluate_lerobot  # runs lerobot in its environment
 
         return evaluate_lerobot(Path(spec["checkpoint"]), Path(spec["dataset"]), spec.get("episodes"),

@@ -283,3 +283,33 @@ def live_server(settings, tmp_path) -> Iterator[Callable[..., LiveServer]]:
     yield start
     for server in started:
         server.stop()
+
+
+@pytest.fixture
+def ray_head(tmp_path, monkeypatch):
+    """A local Ray head started with token authentication and a freshly generated token:
+    (address, token file). Its node inherits this process's environment as it is now."""
+    import secrets
+    import tempfile
+
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.ray/auth_token of the machine's
+    for name in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH", "RAY_ADDRESS"):
+        monkeypatch.delenv(name, raising=False)
+    token_file = tmp_path / "ray_token"
+    token_file.write_text(secrets.token_hex(32))
+    temp = tempfile.mkdtemp(prefix="vr", dir="/tmp")  # Ray's socket paths must stay short
+    env = dict(os.environ, RAY_AUTH_MODE="token", RAY_AUTH_TOKEN_PATH=str(token_file))
+    head = subprocess.run(["ray", "start", "--head", "--port=0", "--num-cpus=1",
+                           "--include-dashboard=false", f"--temp-dir={temp}"],
+                          capture_output=True, text=True, timeout=180, env=env)
+    if head.returncode != 0:
+        pytest.fail(f"could not start a local Ray head: {head.stderr[-1000:]}")
+    address = next(line.split("'")[1] for line in head.stdout.splitlines()
+                   if "ray start --address=" in line)
+    try:
+        yield address, token_file
+    finally:
+        import ray
+
+        ray.shutdown()
+        subprocess.run(["ray", "stop", "--force"], capture_output=True, timeout=120, env=env)

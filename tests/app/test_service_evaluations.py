@@ -113,6 +113,32 @@ def test_training_episodes_are_refused_unless_allowed(registry_client, rubric, r
     assert job["status"] == "failed" and "train" in job["error"].lower()
 
 
+def test_a_device_the_worker_lacks_fails_the_job_saying_what_it_has(registry_client, rubric, researcher,
+                                                                    storage_settings, trained):
+    import socket
+
+    client = registry_client
+    ckpt_id, dataset_id = _register(client, researcher, trained)
+    _worker_run(storage_settings)
+    r = client.post("/api/v1/evaluations", headers=researcher, json={
+        "checkpoint_id": ckpt_id, "dataset_id": dataset_id, "device": "gpu"})
+    assert r.status_code == 422 and "device" in r.text  # not a device name: refused at the door
+    r = client.post("/api/v1/evaluations", headers=researcher, json={
+        "checkpoint_id": ckpt_id, "dataset_id": dataset_id, "device": "cuda:1"})
+    assert r.status_code == 202, r.text
+    assert r.json()["spec"]["device"] == "cuda:1"
+    auto = client.post("/api/v1/evaluations", headers=researcher, json={
+        "checkpoint_id": ckpt_id, "dataset_id": dataset_id}).json()
+    _worker_run(storage_settings)
+    job = client.get(f"/api/v1/evaluations/{r.json()['id']}", headers=researcher).json()
+    assert job["status"] == "failed" and job["result"] is None
+    assert job["error"].startswith(f"device 'cuda:1' was asked for, but {socket.gethostname()} has no "
+                                   "CUDA device")  # this machine: no GPU
+    job = client.get(f"/api/v1/evaluations/{auto['id']}", headers=researcher).json()
+    assert job["status"] == "succeeded", job["error"]
+    assert job["result"]["latency_ms"]["device"] == "cpu"  # auto, here
+
+
 def test_upload_streams_hashes_and_dedupes(registry_client, rubric, researcher, trained,
                                            storage_settings):
     client = registry_client
@@ -247,35 +273,6 @@ def _ray_has_token_auth() -> bool:
     return importlib.util.find_spec("ray._private.authentication") is not None
 
 
-@pytest.fixture
-def ray_head(tmp_path, monkeypatch):
-    """A local Ray head started with token authentication and a freshly generated token."""
-    import secrets
-    import tempfile
-
-    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.ray/auth_token of the machine's
-    for name in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH", "RAY_ADDRESS"):
-        monkeypatch.delenv(name, raising=False)
-    token_file = tmp_path / "ray_token"
-    token_file.write_text(secrets.token_hex(32))
-    temp = tempfile.mkdtemp(prefix="vr", dir="/tmp")  # Ray's socket paths must stay short
-    env = dict(os.environ, RAY_AUTH_MODE="token", RAY_AUTH_TOKEN_PATH=str(token_file))
-    head = subprocess.run(["ray", "start", "--head", "--port=0", "--num-cpus=1",
-                           "--include-dashboard=false", f"--temp-dir={temp}"],
-                          capture_output=True, text=True, timeout=180, env=env)
-    if head.returncode != 0:
-        pytest.fail(f"could not start a local Ray head: {head.stderr[-1000:]}")
-    address = next(line.split("'")[1] for line in head.stdout.splitlines()
-                   if "ray start --address=" in line)
-    try:
-        yield address, token_file
-    finally:
-        import ray
-
-        ray.shutdown()
-        subprocess.run(["ray", "stop", "--force"], capture_output=True, timeout=120, env=env)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_ray_backend_runs_an_inspection_on_a_token_cluster(db, storage_settings, trained, ray_head):
@@ -301,6 +298,7 @@ def test_ray_backend_runs_an_inspection_on_a_token_cluster(db, storage_settings,
 
 
 def test_a_checkpoint_trained_on_cuda_asks_ray_for_a_gpu():
+    assert job_service.wants_gpu({}, {}, "cuda") and not job_service.wants_gpu({}, {"device": "cuda"}, "cpu")
     assert job_service.wants_gpu({}, {"device": "cuda:0"})
     assert not job_service.wants_gpu({}, {"device": "cpu"}) and not job_service.wants_gpu({}, {})
     assert not job_service.wants_gpu({"wants_gpu": False}, {"device": "cuda"})
