@@ -30,6 +30,9 @@ def create(
     name: Annotated[str, typer.Argument(help="The backend: lerobot.")],
     python: Annotated[Path | None, typer.Option(help="The Python to build it with (default: found).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Rebuild even if it is ready.")] = False,
+    extra: Annotated[list[str] | None, typer.Option(
+        "--extra", help="Add an opt-in extra (lerobot: pi for π0/π0.5/π0-FAST, smolvla), pinned; "
+                        "into a ready environment without rebuilding it. Repeatable.")] = None,
     root: Root = None,
 ) -> None:
     """Build a backend's environment (pinned; minutes, several GB for lerobot's torch)."""
@@ -37,11 +40,13 @@ def create(
     from app.offline.errors import WorkerEnvironmentError
 
     try:
-        found = build(name, root=_root(root), python=python, force=force, log=typer.echo)
+        found = build(name, root=_root(root), python=python, force=force, extras=tuple(extra or ()),
+                      log=typer.echo)
     except (WorkerEnvironmentError, ValueError) as error:
         raise fail(error, code=REFUSED) from None
+    extras = f", extras: {', '.join(found.extras)}" if found.extras else ""
     typer.echo(f"{found.name}: {found.state} ({found.manifest.get('build_seconds', 0):.0f} s to build, "
-               f"{found.manifest.get('size_bytes', 0) / 1e9:.1f} GB)")
+               f"{found.manifest.get('size_bytes', 0) / 1e9:.1f} GB{extras})")
 
 
 @app.command("list")
@@ -57,7 +62,8 @@ def list_(root: Root = None,
     for env in found:
         packages = ", ".join(f"{k} {v}" for k, v in (env.manifest.get("packages") or {}).items() if v)
         line = f"{env.name}\t{env.state}\t{env.path}"
-        line += f"\t{packages}" if env.ready else f"\t{env.detail}; repair: {env.repair}"
+        extras = f"\textras: {', '.join(env.extras)}" if env.extras else ""
+        line += f"\t{packages}{extras}" if env.ready else f"\t{env.detail}; repair: {env.repair}"
         typer.echo(line)
 
 

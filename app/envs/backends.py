@@ -17,6 +17,17 @@ CONSTRAINTS_DIR = Path(__file__).resolve().parent / "constraints"
 
 
 @dataclass(frozen=True)
+class Extra:
+    """An opt-in addition to an environment (``env create NAME --extra E``): what it installs,
+    pinned by ``<backend>-extras.txt`` on top of the backend's pins, and the policies that need it."""
+
+    name: str
+    requirements: tuple[str, ...]
+    policies: tuple[str, ...]  # policy types (config.json "type") that cannot load without it
+    probe: str  # a module that imports once it is installed
+
+
+@dataclass(frozen=True)
 class Backend:
     """One kind of worker environment."""
 
@@ -24,6 +35,7 @@ class Backend:
     python: tuple[int, int]  # the oldest minor version that works
     requirements: tuple[str, ...]
     probe: str  # a module the runner must be able to import
+    extras: tuple[Extra, ...] = ()
 
     @property
     def constraints(self) -> Path:
@@ -33,6 +45,23 @@ class Backend:
     def constraints_sha256(self) -> str:
         """The constraints file's hash, recorded in each environment built from it."""
         return sha256_file(self.constraints)
+
+    @property
+    def extras_constraints(self) -> Path:
+        """The shipped pins of the extras (layered on ``constraints``, never changing them)."""
+        return CONSTRAINTS_DIR / f"{self.name}-extras.txt"
+
+    def extra(self, name: str) -> Extra:
+        """The extra called ``name``, or a ValueError listing this backend's extras."""
+        for extra in self.extras:
+            if extra.name == name:
+                return extra
+        known = ", ".join(e.name for e in self.extras) or "none"
+        raise ValueError(f"the {self.name} environment has no extra {name!r}; its extras: {known}")
+
+    def extra_for(self, policy_type: str) -> Extra | None:
+        """The extra a policy type needs, if any."""
+        return next((e for e in self.extras if policy_type in e.policies), None)
 
     @property
     def python_label(self) -> str:
@@ -47,6 +76,12 @@ BACKENDS: dict[str, Backend] = {
         # dataset: LeRobotDataset; diffusion: diffusers; accelerate-dep: what lerobot-train needs.
         requirements=("torch", "torchvision", "lerobot[dataset,diffusion,accelerate-dep]"),
         probe="lerobot.policies.factory",
+        # lerobot's own extras: pi (transformers, scipy) for the π0 family, smolvla (transformers,
+        # num2words); their weights come with the policy folder, never from a hub.
+        extras=(Extra("pi", ("lerobot[pi]",), ("pi0", "pi05", "pi0_fast"),
+                      "lerobot.policies.pi0.modeling_pi0"),
+                Extra("smolvla", ("lerobot[smolvla]",), ("smolvla",),
+                      "lerobot.policies.smolvla.modeling_smolvla")),
     ),
 }
 

@@ -21,6 +21,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from app.core.storage import sha256_file
 from app.envs.backends import Backend, backend
 from app.offline.errors import WorkerEnvironmentError
 
@@ -45,9 +46,9 @@ def env_python(folder: Path) -> Path:
     return folder / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
 
 
-def create_command(name: str, force: bool = False) -> str:
-    """The command that (re)builds an environment, as a message shows it."""
-    return f"vitaceval env create {name}" + (" --force" if force else "")
+def create_command(name: str, force: bool = False, extra: str | None = None) -> str:
+    """The command that (re)builds an environment (or adds an extra), as a message shows it."""
+    return f"vitaceval env create {name}" + (" --force" if force else "") + (f" --extra {extra}" if extra else "")
 
 
 @dataclass
@@ -60,6 +61,7 @@ class EnvStatus:
     detail: str = ""
     repair: str = ""
     manifest: dict[str, Any] = field(default_factory=dict)
+    extras: list[str] = field(default_factory=list)  # installed from the shipped extras pins
 
     @property
     def ready(self) -> bool:
@@ -126,14 +128,20 @@ def find_python(spec: Backend, explicit: Path | None = None) -> Path:
 
 
 def create(name: str, *, root: Path, python: Path | None = None, force: bool = False,
-           log: Log = print) -> EnvStatus:
-    """Build the environment ``name`` under ``root`` (again, with ``force``); returns its status."""
+           extras: tuple[str, ...] = (), log: Log = print) -> EnvStatus:
+    """Build the environment ``name`` under ``root`` (again, with ``force``) and add ``extras``
+    to it; returns its status. Extras go into a ready environment without rebuilding it."""
     spec = backend(name)
+    wanted = [spec.extra(e).name for e in extras]  # an unknown extra is refused before anything
     folder = root / name
     current = status(name, root=root)
     if current.ready and not force:
-        log(f"{name}: ready at {folder} (use --force to rebuild)")
-        return current
+        missing = [e for e in wanted if e not in current.extras]
+        if not missing:
+            log(f"{name}: ready at {folder}" + (f" with {', '.join(current.extras)}" if current.extras else "")
+                + " (use --force to rebuild)")
+            return current
+        return _add_extras(spec, folder, current.manifest, missing, log)
     interpreter = find_python(spec, python)
     started = time.perf_counter()
     if folder.exists():
@@ -154,13 +162,49 @@ def create(name: str, *, root: Path, python: Path | None = None, force: bool = F
         "constraints_sha256": spec.constraints_sha256(),
         "requirements": list(spec.requirements),
         "packages": _versions(folder, ("lerobot", "torch", "torchvision")),
+        "extras": [],
         "build_seconds": round(time.perf_counter() - started, 1),
         "size_bytes": _size(folder),
         "created_at": datetime.now(UTC).isoformat(),
     }
-    (folder / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    _write_manifest(folder, manifest)
     log(f"{name}: ready at {folder} in {manifest['build_seconds']:.0f} s")
+    if wanted:
+        return _add_extras(spec, folder, manifest, wanted, log)
     return status(name, root=root)
+
+
+def _add_extras(spec: Backend, folder: Path, manifest: dict[str, Any], extras: list[str],
+                log: Log) -> EnvStatus:
+    """Install extras into a ready environment, pinned by both constraints files; the manifest
+    names them only once they import (a failed install leaves the environment as it was ready)."""
+    started = time.perf_counter()
+    chosen = [spec.extra(e) for e in extras]
+    requirements = [r for extra in chosen for r in extra.requirements]
+    log(f"{spec.name}: adding {', '.join(extras)} ({' '.join(requirements)}) pinned by "
+        f"{spec.constraints.name} and {spec.extras_constraints.name}")
+    _run([str(env_python(folder)), "-m", "pip", "install", "--disable-pip-version-check",
+          "-c", str(spec.constraints), "-c", str(spec.extras_constraints), *requirements],
+         "pip install", stream=log)
+    for extra in chosen:
+        _run([str(env_python(folder)), "-I", "-c", f"import {extra.probe}"], f"import {extra.probe}")
+    recorded = manifest.get("extras") if manifest.get("extras_sha256") == sha256_file(spec.extras_constraints) else []
+    manifest = {**manifest,
+                "extras": sorted(set(recorded or []) | set(extras)),
+                "extras_constraints": spec.extras_constraints.name,
+                "extras_sha256": sha256_file(spec.extras_constraints),
+                "packages": _versions(folder, ("lerobot", "torch", "torchvision", "transformers")),
+                "extras_seconds": round(time.perf_counter() - started, 1)}
+    _write_manifest(folder, manifest)
+    log(f"{spec.name}: {', '.join(extras)} added in {manifest['extras_seconds']:.0f} s")
+    return status(spec.name, root=folder.parent)
+
+
+def _write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
+    """The manifest, whole or not at all (a temporary file renamed over it)."""
+    temporary = folder / f".{MANIFEST}.tmp"
+    temporary.write_text(json.dumps(manifest, indent=2) + "\n")
+    os.replace(temporary, folder / MANIFEST)
 
 
 def _run(command: list[str], what: str, stream: Log | None = None) -> None:
@@ -213,12 +257,15 @@ def status(name: str, *, root: Path, deep: bool = False) -> EnvStatus:
                     create_command(name, True))
     if not env_python(folder).exists() or python_version(env_python(folder)) is None:
         return _bad(found, "broken", "its Python does not run", create_command(name, True))
+    if spec.extras and found.manifest.get("extras_sha256") == sha256_file(spec.extras_constraints):
+        found.extras = [e for e in found.manifest.get("extras") or [] if e in {x.name for x in spec.extras}]
     if deep:
-        probe = subprocess.run([str(env_python(folder)), "-I", "-c", f"import {spec.probe}"],
-                               capture_output=True, text=True, timeout=300)
-        if probe.returncode != 0:
-            last = (probe.stderr.strip().splitlines() or ["no output"])[-1]
-            return _bad(found, "broken", f"import {spec.probe} fails: {last}", create_command(name, True))
+        for module in (spec.probe, *(spec.extra(e).probe for e in found.extras)):
+            probe = subprocess.run([str(env_python(folder)), "-I", "-c", f"import {module}"],
+                                   capture_output=True, text=True, timeout=300)
+            if probe.returncode != 0:
+                last = (probe.stderr.strip().splitlines() or ["no output"])[-1]
+                return _bad(found, "broken", f"import {module} fails: {last}", create_command(name, True))
     return found
 
 
@@ -227,13 +274,20 @@ def _bad(found: EnvStatus, state: str, detail: str, repair: str) -> EnvStatus:
     return found
 
 
-def require_ready(name: str, *, root: Path | None = None) -> Path:
-    """The interpreter of a ready environment, or an error naming the command that repairs it."""
+def require_ready(name: str, *, root: Path | None = None, policy_type: str | None = None) -> Path:
+    """The interpreter of a ready environment that holds the extra ``policy_type`` needs, or an
+    error naming the command that repairs it (or adds the extra)."""
     found = status(name, root=root or envs_root())
     if not found.ready:
         raise WorkerEnvironmentError(
             f"the {name} worker environment at {found.path} is {found.state} ({found.detail}); "
             f"repair it with `{found.repair}`")
+    extra = backend(name).extra_for(policy_type) if policy_type else None
+    if extra is not None and extra.name not in found.extras:
+        raise WorkerEnvironmentError(
+            f"{policy_type} policies need the {extra.name} extra ({', '.join(extra.requirements)}), "
+            f"which the {name} worker environment at {found.path} lacks; add it with "
+            f"`{create_command(name, extra=extra.name)}` (pinned, minutes; the environment stays as it is)")
     return env_python(Path(found.path))
 
 

@@ -111,7 +111,7 @@ class PolicyRun:
         from app.envs.client import RunnerClient
         from app.envs.manage import require_ready
 
-        self.runner = RunnerClient(require_ready(BACKEND))
+        self.runner = RunnerClient(require_ready(BACKEND, policy_type=meta["policy"]))
         try:
             self.hello = self.runner.request("hello")
             if self.hello.get("protocol") != PROTOCOL:

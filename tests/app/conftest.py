@@ -297,11 +297,15 @@ def ray_head(tmp_path, monkeypatch):
         monkeypatch.delenv(name, raising=False)
     token_file = tmp_path / "ray_token"
     token_file.write_text(secrets.token_hex(32))
-    temp = tempfile.mkdtemp(prefix="vr", dir="/tmp")  # Ray's socket paths must stay short
     env = dict(os.environ, RAY_AUTH_MODE="token", RAY_AUTH_TOKEN_PATH=str(token_file))
-    head = subprocess.run(["ray", "start", "--head", "--port=0", "--num-cpus=1",
-                           "--include-dashboard=false", f"--temp-dir={temp}"],
-                          capture_output=True, text=True, timeout=180, env=env)
+    for attempt in range(3):  # Ray gives its raylet 30 s to register: a loaded machine can miss that
+        temp = tempfile.mkdtemp(prefix="vr", dir="/tmp")  # Ray's socket paths must stay short
+        head = subprocess.run(["ray", "start", "--head", "--port=0", "--num-cpus=1",
+                               "--include-dashboard=false", f"--temp-dir={temp}"],
+                              capture_output=True, text=True, timeout=180, env=env)
+        if head.returncode == 0 or "timed out during startup" not in head.stderr or attempt == 2:
+            break
+        subprocess.run(["ray", "stop", "--force"], capture_output=True, timeout=120, env=env)
     if head.returncode != 0:
         pytest.fail(f"could not start a local Ray head: {head.stderr[-1000:]}")
     address = next(line.split("'")[1] for line in head.stdout.splitlines()

@@ -4,6 +4,7 @@ trains tiny ACT and Diffusion Policy checkpoints, and computes lerobot's own pre
     python lerobot_tools.py dataset OUT
     python lerobot_tools.py train POLICY DATASET OUT
     python lerobot_tools.py reference CHECKPOINT DATASET EPISODE FRAME SEED OUT.json
+    python lerobot_tools.py config TYPE OUT        (config.json only, saved by lerobot's config class)
 
 Nothing of vitaceval is imported here.
 """
@@ -111,12 +112,28 @@ def reference(checkpoint: Path, dataset: Path, episode: int, frame_index: int, s
     out.write_text(json.dumps({"actions": actions[0].float().numpy().tolist()}))
 
 
+def config(policy_type: str, out: Path) -> None:
+    """A policy's config.json as lerobot saves it (π0, SmolVLA: their weights cannot be had here)."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.factory import make_policy_config
+
+    made = make_policy_config(
+        policy_type, device="cpu", push_to_hub=False,
+        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (4,)),
+                        "observation.images.top": PolicyFeature(FeatureType.VISUAL, (3, HEIGHT, WIDTH))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (4,))})
+    out.mkdir(parents=True, exist_ok=True)
+    made._save_pretrained(out)
+
+
 if __name__ == "__main__":
     verb, *args = sys.argv[1:]
     if verb == "dataset":
         make_dataset(Path(args[0]))
     elif verb == "train":
         train(args[0], Path(args[1]), Path(args[2]))
+    elif verb == "config":
+        config(args[0], Path(args[1]))
     elif verb == "reference":
         reference(Path(args[0]), Path(args[1]), int(args[2]), int(args[3]), int(args[4]), Path(args[5]))
     else:

@@ -8,6 +8,7 @@ import hashlib
 import json
 import os
 import shutil
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -140,3 +141,132 @@ def test_a_runner_killed_halfway_fails_the_job_with_no_result(lerobot_made, envs
     assert killed, "the evaluation ended before the test could kill its runner"
     assert outcome.result is None and not outcome.cancelled
     assert "the runner stopped during" in outcome.error and "exit -9" in outcome.error
+
+
+def _act_hdf5(folder: Path, camera: str = "top") -> Path:
+    """The tiny dataset's frames again, as ACT ``episode_N.hdf5`` files (the same uint8 pixels)."""
+    import h5py
+
+    from tests.envs.lerobot_tools import LENGTHS, frame
+
+    folder.mkdir()
+    for episode, length in enumerate(LENGTHS):
+        frames = [frame(episode, t) for t in range(length)]
+        with h5py.File(folder / f"episode_{episode}.hdf5", "w") as handle:
+            handle.attrs["fps"] = 10
+            handle["action"] = np.stack([f["action"] for f in frames])
+            handle["observations/qpos"] = np.stack([f["observation.state"] for f in frames])
+            handle[f"observations/images/{camera}"] = np.stack([f["observation.images.top"] for f in frames])
+    return folder
+
+
+@pytest.mark.parametrize("policy", ["act", "diffusion"])
+def test_an_act_hdf5_dataset_feeds_a_lerobot_policy_as_lerobot_feeds_it(lerobot_made, envs_dir, lerobot_python,
+                                                                         tmp_path, policy):
+    hdf5 = _act_hdf5(tmp_path / "act-hdf5")
+    out = tmp_path / "pred.json"
+    done = _cli(envs_dir, "predict", "--checkpoint", lerobot_made[policy], "--dataset", hdf5,
+                "--episode", 2, "--frame", 5, "--seed", 3, "--json", out)
+    assert done.returncode == 0, done.stderr
+    # lerobot's own call on the LeRobot v3 copy of the same frames: qpos is observation.state,
+    # /observations/images/top is observation.images.top.
+    tool(lerobot_python, "reference", lerobot_made[policy], lerobot_made["dataset"], 2, 5, 3, tmp_path / "ref.json")
+    reference = np.array(json.loads((tmp_path / "ref.json").read_text())["actions"])
+    np.testing.assert_allclose(np.array(json.loads(out.read_text())["actions"]), reference, atol=1e-5, rtol=0)
+
+    report_path = tmp_path / "report.json"
+    done = _cli(envs_dir, "evaluate", "--checkpoint", lerobot_made[policy], "--dataset", hdf5, "--json",
+                report_path, "--device", "auto")
+    assert done.returncode == 0, done.stderr
+    report = json.loads(report_path.read_text())
+    assert report["dataset"]["format"] == "act-hdf5"
+    assert report["episodes"] == [2] and report["excluded_training_episodes"] == [0, 1]
+    assert report["throughput"]["windows"] == 14
+    assert report["features"] == {"observation.state": "state", "observation.images.top": "camera:top"}
+    assert report["latency_ms"]["device"] == "cpu"  # auto, on this machine
+
+
+def test_an_act_hdf5_dataset_without_the_policys_camera_is_refused_naming_it(lerobot_made, tmp_path):
+    from app.offline.errors import MissingColumnsError
+    from app.offline.lerobot_eval import predict_lerobot
+
+    hdf5 = _act_hdf5(tmp_path / "act-hdf5", camera="front")
+    os.environ["VITACEVAL_ENVS_DIR"] = str(tmp_path / "no-envs")  # refused before a runner starts
+    try:
+        with pytest.raises(MissingColumnsError) as caught:
+            predict_lerobot(lerobot_made["act"], hdf5, 0, 3)
+    finally:
+        del os.environ["VITACEVAL_ENVS_DIR"]
+    message = str(caught.value)
+    assert "lacks what the policy reads: observation.images.top" in message
+    assert "/observations/images/front" in message and "/observations/qpos" in message
+
+
+def test_a_device_the_machine_lacks_is_refused_naming_it_and_nothing_is_written(lerobot_made, envs_dir,
+                                                                               tmp_path):
+    out = tmp_path / "pred.json"
+    done = _cli(envs_dir, "predict", "--checkpoint", lerobot_made["act"], "--dataset", lerobot_made["dataset"],
+                "--episode", 2, "--frame", 5, "--device", "cuda", "--json", out)
+    assert done.returncode == 1 and not out.exists()
+    assert f"error: device 'cuda' was asked for, but {socket.gethostname()} has no CUDA device" in done.stderr
+    done = _cli(envs_dir, "evaluate", "--checkpoint", lerobot_made["act"], "--dataset", lerobot_made["dataset"],
+                "--device", "tpu", "--json", out)
+    assert done.returncode == 1 and not out.exists()
+    assert "device 'tpu' is none of auto, cpu, cuda, cuda:N, mps" in done.stderr
+
+
+def _config_only(lerobot_python: Path, policy: str, folder: Path) -> Path:
+    """A π0 or SmolVLA folder: config.json saved by lerobot's own config class; their weights cannot
+    be had here, so a small safetensors file stands where the weights go (recognition reads headers)."""
+    from safetensors.numpy import save_file
+
+    tool(lerobot_python, "config", policy, folder)
+    save_file({"placeholder": np.zeros(3, np.float32)}, str(folder / "model.safetensors"))
+    return folder
+
+
+@pytest.mark.parametrize("policy, extra", [("pi0", "pi"), ("smolvla", "smolvla")])
+def test_pi0_and_smolvla_folders_are_recognised_and_refused_naming_the_extra_they_need(
+        lerobot_made, lerobot_python, envs_dir, tmp_path, policy, extra):
+    folder = _config_only(lerobot_python, policy, tmp_path / policy)
+    meta = inspect_lerobot(folder)
+    io = meta["io_spec"]
+    assert (meta["policy"], io["policy_type"], io["chunk_size"], io["action_dim"]) == (policy, policy, 50, 4)
+    assert io["input_features"] == {"observation.state": {"type": "STATE", "shape": [4]},
+                                    "observation.images.top": {"type": "VISUAL", "shape": [3, 24, 32]}}
+    out = tmp_path / "pred.json"
+    done = _cli(envs_dir, "predict", "--checkpoint", folder, "--dataset", lerobot_made["dataset"],
+                "--episode", 2, "--frame", 5, "--json", out)
+    assert done.returncode == 1 and not out.exists()
+    assert f"{policy} policies need the {extra} extra (lerobot[{extra}])" in done.stderr
+    assert f"add it with `vitaceval env create lerobot --extra {extra}`" in done.stderr
+
+
+def test_an_extra_goes_into_a_ready_environment_without_rebuilding_it(lerobot_made, lerobot_python, envs_dir,
+                                                                      tmp_path):
+    from app.envs.manage import MANIFEST, require_ready
+
+    copy = tmp_path / "envs"
+    copy.mkdir()
+    # Hard links: a copy in seconds, and the shared environment is never written (pip adds files,
+    # the manifest is replaced, not rewritten in place).
+    subprocess.run(["cp", "-al", str(envs_dir / "lerobot"), str(copy / "lerobot")], check=True)
+    shared = (envs_dir / "lerobot" / MANIFEST).read_text()
+    assert _cli(copy, "env", "create", "lerobot", "--extra", "pie").returncode == 1  # no such extra
+    done = _cli(copy, "env", "create", "lerobot", "--extra", "pi")
+    assert done.returncode == 0, done.stderr
+    assert "adding pi (lerobot[pi])" in done.stdout and "creating a venv" not in done.stdout
+    manifest = json.loads((copy / "lerobot" / MANIFEST).read_text())
+    assert manifest["extras"] == ["pi"] and manifest["packages"]["transformers"] == "5.5.4"
+    assert manifest["build_seconds"] == json.loads(shared)["build_seconds"]  # not rebuilt
+    assert (envs_dir / "lerobot" / MANIFEST).read_text() == shared
+    listed = _cli(copy, "env", "list")
+    assert listed.returncode == 0 and "extras: pi" in listed.stdout
+    checked = _cli(copy, "env", "check", "lerobot")  # imports lerobot's π0 modelling code too
+    assert checked.returncode == 0, checked.stderr
+    # π0 folders now pass; SmolVLA still needs its own extra.
+    assert require_ready("lerobot", root=copy, policy_type="pi0") == copy / "lerobot/bin/python"
+    from app.offline.errors import WorkerEnvironmentError
+
+    with pytest.raises(WorkerEnvironmentError, match="--extra smolvla"):
+        require_ready("lerobot", root=copy, policy_type="smolvla")
