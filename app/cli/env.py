@@ -88,8 +88,9 @@ def check(name: Annotated[str, typer.Argument(help="The backend: lerobot.")], ro
         raise fail(f"{name}: the runner does not answer: {error}; repair it with "
                    f"`vitaceval env create {name} --force`", code=REFUSED) from None
     packages = ", ".join(f"{k} {v}" for k, v in hello["packages"].items() if v)
+    extras = f", extras: {', '.join(found.extras)}" if found.extras else ""
     typer.echo(f"{name}: ready at {found.path} (Python {hello['python']}, {packages}, "
-               f"protocol {hello['protocol']})")
+               f"protocol {hello['protocol']}{extras})")
 
 
 def register(root: typer.Typer) -> None:

@@ -71,6 +71,8 @@ def test_the_runner_says_which_devices_it_has_and_refuses_one_it_lacks_before_lo
         assert "use cpu, or auto" in str(caught.value)
         with pytest.raises(DeviceError, match=r"device 'cuda:1' was asked for.*no CUDA device"):
             runner.request("load", checkpoint=str(nothing), device="cuda:1")
+        with pytest.raises(DeviceError, match=r"device 'mps' was asked for, but .* has no MPS"):
+            runner.request("load", checkpoint=str(nothing), device="mps")
         with pytest.raises(DeviceError, match="device 'gpu' is none of auto, cpu, cuda, cuda:N, mps"):
             runner.request("load", checkpoint=str(nothing), device="gpu")
         with pytest.raises(RunnerError, match="No module named 'lerobot'"):  # auto passed: on to lerobot
