@@ -25,10 +25,10 @@ ROOT = Path(__file__).resolve().parents[2]
 FIXTURE_14 = ROOT / "tests/offline/fixtures/lerobot-0.6.1-images"  # 14-dim state, a 96x128 camera
 
 
-def _cli(envs: Path, *args: str | Path) -> subprocess.CompletedProcess:
+def _cli(envs: Path, *args: str | Path, timeout: float = 600) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(ROOT), VITACEVAL_ENVS_DIR=str(envs))
     return subprocess.run([sys.executable, "-m", "app", *map(str, args)], capture_output=True,
-                          text=True, cwd=ROOT, env=env, timeout=600)
+                          text=True, cwd=ROOT, env=env, timeout=timeout)
 
 
 @pytest.mark.parametrize("policy, chunk, history", [("act", 5, 1), ("diffusion", 4, 2)])
@@ -253,7 +253,7 @@ def test_an_extra_goes_into_a_ready_environment_without_rebuilding_it(lerobot_ma
     subprocess.run(["cp", "-al", str(envs_dir / "lerobot"), str(copy / "lerobot")], check=True)
     shared = (envs_dir / "lerobot" / MANIFEST).read_text()
     assert _cli(copy, "env", "create", "lerobot", "--extra", "pie").returncode == 1  # no such extra
-    done = _cli(copy, "env", "create", "lerobot", "--extra", "pi")
+    done = _cli(copy, "env", "create", "lerobot", "--extra", "pi", timeout=1800)  # ~60 MB from PyPI
     assert done.returncode == 0, done.stderr
     assert "adding pi (lerobot[pi])" in done.stdout and "creating a venv" not in done.stdout
     manifest = json.loads((copy / "lerobot" / MANIFEST).read_text())
