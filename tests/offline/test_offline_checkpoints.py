@@ -275,6 +275,29 @@ def test_truncated_safetensors_is_reported(tmp_path: Path) -> None:
         load_checkpoint(tmp_path)
 
 
+def test_a_truncated_lerobot_folder_is_refused_in_the_same_words_as_a_native_one(tmp_path: Path) -> None:
+    import json
+
+    from safetensors.numpy import save_file
+
+    from app.offline.files import load_safetensors
+    from app.offline.lerobot_checkpoint import inspect_lerobot
+
+    folder = tmp_path / "lerobot"
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps({"type": "act", "output_features": {
+        "action": {"type": "ACTION", "shape": [4]}}}))
+    save_file({"w": np.zeros(1000, np.float32)}, str(folder / "model.safetensors"))
+    weights = folder / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:-100])  # the header says 4000 bytes of tensors
+    with pytest.raises(TruncatedCheckpointError) as lerobot:
+        inspect_lerobot(folder)  # no torch: the registry's inspection
+    with pytest.raises(TruncatedCheckpointError) as native:
+        load_safetensors(weights)  # the torch worker's loader
+    assert str(lerobot.value) == str(native.value) == (
+        "model.safetensors is truncated: its tensors need 4000 bytes, the file has 3900")
+
+
 @pytest.mark.parametrize("zip_format", [True, False])
 def test_truncated_torch_file_is_reported(tmp_path: Path, zip_format: bool) -> None:
     model, _ = _policy("act")
