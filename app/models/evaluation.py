@@ -1,9 +1,10 @@
 """Checkpoint files in the registry, held-out datasets, and durable offline-evaluation jobs."""
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import sqlalchemy as sa
+from pydantic import StringConstraints
 from sqlmodel import JSON, Field, SQLModel
 
 from app.models._types import MAX_ID, FreeText, Name, ShortText, Slug, UTCDateTime, utcnow
@@ -11,6 +12,7 @@ from app.models._types import MAX_ID, FreeText, Name, ShortText, Slug, UTCDateTi
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 JobKind = Literal["evaluate", "inspect"]
 FINISHED: tuple[str, ...] = ("succeeded", "failed", "cancelled")
+DEVICE_PATTERN = r"^(auto|cpu|mps|cuda(:[0-9]{1,3})?)$"
 
 
 class CheckpointArtifact(SQLModel, table=True):
@@ -134,6 +136,10 @@ class EvaluationCreate(SQLModel):
     episodes: list[int] | None = Field(default=None, max_length=100_000)
     allow_training_episodes: bool = False
     timeout_s: int = Field(default=3600, ge=5, le=7 * 24 * 3600)
+    # The runner's rule (app/envs/runner/devices.py) decides on the node; this only spells it.
+    device: Annotated[str, StringConstraints(pattern=DEVICE_PATTERN, max_length=8)] = Field(
+        default="auto", description="auto (CUDA where the job runs has a GPU, else the CPU), cpu, "
+                                    "cuda, cuda:N or mps; a device the node lacks fails the job")
 
 
 class JobPublic(SQLModel):

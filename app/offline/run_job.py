@@ -1,7 +1,8 @@
 """``python -m app.offline.run_job SPEC.json RESULT.json``: one offline job in its own process.
 
 SPEC: ``{"kind": "evaluate", "checkpoint": PATH, "dataset": PATH, "episodes": [int] | null,
-"allow_training_episodes": bool}``, or ``{"kind": "inspect", "checkpoint": PATH}`` (load the
+"allow_training_episodes": bool, "device": "auto"|"cpu"|"cuda[:N]"|"mps"}``, or
+``{"kind": "inspect", "checkpoint": PATH}`` (load the
 checkpoint, check it against its own metadata, and report format, I/O spec and provenance).
 While it runs, stdout carries one JSON object per line, ``{"progress": 0.4}``. RESULT
 receives the report, or ``{"error": "...", "error_type": ...}``; it is written whole
@@ -45,7 +46,18 @@ def read_spec(path: str | Path) -> dict[str, Any]:
         isinstance(episodes, list) and all(isinstance(e, int) for e in episodes)
     ):
         raise SpecError("'episodes' must be a list of integers or null")
+    if not isinstance(spec.setdefault("device", "auto"), str):
+        raise SpecError("'device' must be a device name (auto, cpu, cuda, cuda:N, mps)")
     return spec
+
+
+def environment_of(spec: dict[str, Any]) -> str | None:
+    """The worker environment a job runs its policy in (``lerobot``), or None (vitaceval's torch)."""
+    from app.offline.lerobot_checkpoint import is_lerobot_folder
+
+    if spec.get("kind") == "evaluate" and is_lerobot_folder(spec.get("checkpoint") or ""):
+        return "lerobot"
+    return None
 
 
 def write_result(path: str | Path, data: dict[str, Any]) -> None:
@@ -72,7 +84,7 @@ def _progress_printer() -> Any:
 def run(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one job spec; returns its result."""
     _check_files(spec)
-    from app.offline.lerobot_checkpoint import inspect_lerobot, is_lerobot_folder
+    from app.offline.lerobot_checkpoint import inspect_lerobot
 
     if spec["kind"] == "inspect":
         from app.offline.checkpoints import load_checkpoint
@@ -80,16 +92,19 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
 
         return (inspect_lerobot(spec["checkpoint"]) or inspect_official(spec["checkpoint"])
                 or load_checkpoint(spec["checkpoint"]).metadata())
-    if is_lerobot_folder(spec["checkpoint"]):
+    if environment_of(spec) == "lerobot":
         from app.offline.lerobot_eval import evaluate_lerobot  # runs lerobot in its environment
 
         return evaluate_lerobot(Path(spec["checkpoint"]), Path(spec["dataset"]), spec.get("episodes"),
-                                bool(spec.get("allow_training_episodes", False)), _progress_printer())
+                                bool(spec.get("allow_training_episodes", False)), _progress_printer(),
+                                device=spec.get("device", "auto"))
     from app.offline.evaluate import run_evaluation
     from app.offline.official.evaluate import evaluate_official
 
     episodes = spec.get("episodes")
-    official = evaluate_official(Path(spec["checkpoint"]), Path(spec["dataset"]), episodes, spec.get("stride"), 8)
+    device = spec.get("device", "auto")
+    official = evaluate_official(Path(spec["checkpoint"]), Path(spec["dataset"]), episodes, spec.get("stride"), 8,
+                                 device)
     if official is not None:
         return official
 
@@ -99,6 +114,7 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
         episodes=spec.get("episodes"),
         allow_training_episodes=bool(spec.get("allow_training_episodes", False)),
         progress=_progress_printer(),
+        device=device,
     )
 
 
