@@ -42,7 +42,7 @@ def submit_grade(request: Request, trial_id: int, session: SessionDep, user: Gra
     if errors:
         return _page(request, ctx, trial, values=values, errors=errors, status_code=422)
     row = campaigns.campaign_row(session, campaign_id=trial.campaign_id, viewer=user,
-                                 secret=secret(request), cache=cache(request))
+                                 secret=secret(request))
     step = queue.next_step(session, viewer=user, secret=secret(request), rows=[row])
     more = step is not None and step.kind == "grade"
     return redirect(request, step.url if more else "/grade",

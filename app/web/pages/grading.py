@@ -142,7 +142,7 @@ def _save_edit(session, trial, values: dict, version: int | None, user) -> None:
 def _after_slot(session, request: Request, schedule_id: int, user, trial_id: int) -> str:
     """Where a trial recorded for a slot leads: the schedule's next slot, or the schedule."""
     view = schedules.schedule_view(session, schedule_id=schedule_id, viewer=user,
-                                   secret=secret(request), cache=cache(request))
+                                   secret=secret(request))
     nxt = view.next_slot
     if nxt is None:
         return f"/schedules/{schedule_id}"

@@ -3,6 +3,8 @@ disagreement goes through the adjudication queue, the tables count it."""
 
 from __future__ import annotations
 
+import re
+
 import httpx
 import pytest
 
@@ -58,7 +60,8 @@ def test_two_graders_grade_blind_and_a_disagreement_is_adjudicated(page_for, liv
     _sign_in(hana, *HANA)
     hana.goto(f"/campaigns/{double}")
     assert hana.locator("[data-hidden-scores]").count() == 2
-    assert "3 3" not in hana.inner_text("#trials") and "3 2" not in hana.inner_text("#trials")
+    rows = re.sub(r"\d{4}-\d{2}-\d{2} \d{2}:\d{2}", "", hana.inner_text("#trials"))  # not the times
+    assert "3 3" not in rows and "3 2" not in rows
     hana.goto(f"/campaigns/{double}/grade")
     waiting = hana.locator("#awaiting li")
     assert waiting.count() == 2
