@@ -35,7 +35,7 @@ def test_public_api_is_sorted_and_complete():
 
 # Named by issue 14 (grader agreement): the only third-party packages beyond numpy, pandas,
 # scipy and statsmodels that scoring may use.
-ALLOWED_EXTRA = ("krippendorff", "sklearn")
+ALLOWED_EXTRA = ("krippendorff",)  # quadratic κ is our own formula now (tests compare it with scikit-learn)
 
 
 def test_grader_agreement_uses_only_the_allowed_extra_packages():
