@@ -159,10 +159,12 @@ def _wait_until_up(url: str, proc: subprocess.Popen) -> None:
     raise RuntimeError("the server did not come up within 180 s")
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser() -> Iterator:
     """Headless Debian Chromium through Playwright (skipped where there is none): one per
-    worker; every test gets fresh contexts (``page_for``), so no cookie or storage is shared."""
+    module, because Playwright's sync API keeps an event loop running in the worker's main
+    thread while it is open, and later tests there call ``asyncio.run``; every test gets fresh
+    contexts (``page_for``), so no cookie or storage is shared."""
     sync_api = pytest.importorskip("playwright.sync_api")
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no Chromium at {CHROMIUM} (.ci/run installs it with apt-get)")
