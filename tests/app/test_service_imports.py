@@ -149,7 +149,7 @@ def test_a_one_trial_import_sends_few_statements(app, client, grader, rubric):
     finally:
         event.remove(app.state.engine, "before_cursor_execute", note)
     assert r.status_code == 201, r.text
-    assert len(sent) <= 14, "\n".join(sent)
+    assert len(sent) <= 15, "\n".join(sent)  # 15: the off-schedule check
 
 
 def test_export_with_no_trials_is_just_the_header(client, grader, rubric):
