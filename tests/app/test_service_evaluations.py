@@ -274,6 +274,7 @@ def _ray_has_token_auth() -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("lerobot-env")  # the other Ray tests' worker: `ray stop --force` stops every cluster
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_ray_backend_runs_an_inspection_on_a_token_cluster(db, storage_settings, trained, ray_head):
     from app.jobs.backends import RayBackend, RayConnectError
