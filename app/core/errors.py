@@ -22,7 +22,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi.exceptions import RequestValidationError
-from sqlalchemy.exc import IntegrityError, OperationalError
+from sqlalchemy.exc import DBAPIError, IntegrityError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
@@ -153,6 +153,12 @@ def to_app_error(exc: Exception) -> AppError:
         return error
     if isinstance(exc, OperationalError) and "locked" in str(exc.orig).lower():
         error = AppError("the database is busy; retry in a moment", code="busy")
+        error.status_code = 503
+        return error
+    if isinstance(exc, DBAPIError) and exc.connection_invalidated:
+        error = AppError("the connection to the database was lost during this request (the "
+                         "database server stopped or restarted; the server log has the details): "
+                         "check the database server, then retry", code="database_unavailable")
         error.status_code = 503
         return error
     error = AppError("internal error; the server log has the details", code="internal")

@@ -150,6 +150,19 @@ def _child_env(extra: dict[str, str] | None = None) -> dict[str, str]:
     return env
 
 
+def _forget_cached_token() -> None:
+    """Make Ray read its token again (RAY_AUTH_TOKEN[_PATH]) at the next ``ray.init``.
+
+    Ray's token loader reads the token once per process and keeps it, so a worker that first
+    failed without a token, or connected to another cluster, would present the old one.
+    """
+    try:
+        from ray._raylet import AuthenticationTokenLoader
+    except ImportError:  # a Ray without token authentication
+        return
+    AuthenticationTokenLoader.instance().reset_cache()
+
+
 class RayBackend:
     """Each job as a Ray task on a cluster (``RAY_ADDRESS``); asks for a GPU when wanted.
 
@@ -172,6 +185,7 @@ class RayBackend:
         if token_file is not None:
             os.environ["RAY_AUTH_TOKEN_PATH"] = str(token_file)
         if not ray.is_initialized():
+            _forget_cached_token()  # Ray keeps the first token it read for the life of the process
             try:
                 ray.init(address=address or "auto", include_dashboard=False, log_to_driver=False,
                          ignore_reinit_error=True)

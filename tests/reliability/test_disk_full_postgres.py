@@ -1,8 +1,8 @@
-"""A full disk under a PostgreSQL server: a throwaway cluster (initdb, pg_ctl) whose data and WAL
-live on a small tmpfs, filled up to a few MB, and a bulk import through a real `vitaceval serve`
-that runs out of space. The API answers 507 storage_full saying nothing was stored; the database
-holds no trace of the import, passes the key sweep and the count checks, and takes the same
-import once space is freed.
+"""A full disk under a PostgreSQL server: a throwaway cluster (initdb, pg_ctl) whose data live
+on a small tmpfs (its WAL on a disk of its own), filled up to a few MB, and a bulk import
+through a real `vitaceval serve` that runs out of space. The API answers 507 storage_full
+saying nothing was stored; the database holds no trace of the import, passes the key sweep and
+the count checks, and takes the same import once space is freed.
 
 Needs root (to mount the tmpfs and run the cluster as the ``postgres`` user) and PostgreSQL's
 server binaries; skipped, saying which is missing, otherwise."""
@@ -53,16 +53,24 @@ def small_disk_postgres() -> Iterator[tuple[str, Path]]:
     bindir = Path(binaries[-1]).parent
     mount = Path(tempfile.mkdtemp(prefix="vitaceval-small-disk-"))  # postgres may enter /tmp
     os.chmod(mount, 0o755)
+    wal = Path(tempfile.mkdtemp(prefix="vitaceval-wal-"))
+    os.chmod(wal, 0o755)
+    shutil.chown(wal, "postgres", "postgres")
     done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={DISK_MB}M,mode=0755", "tmpfs",
                            str(mount)], capture_output=True, text=True)
     if done.returncode != 0:
         mount.rmdir()
+        wal.rmdir()
         pytest.skip(f"cannot mount a small tmpfs here: {done.stderr.strip()}")
     try:
         shutil.chown(mount, "postgres", "postgres")
         data = mount / "data"
+        # The WAL on a disk of its own that stays free: a full data disk gives every write the
+        # disk_full error (53100). A WAL that cannot grow makes the server PANIC and restart
+        # instead, which a busy machine reaches or not depending on when checkpoints run.
         # 1 MB WAL segments: the cluster fits the small disk with room for the test's database.
-        made = _as_postgres(f"{bindir}/initdb -D {data} -U postgres -A trust --wal-segsize=1")
+        made = _as_postgres(f"{bindir}/initdb -D {data} --waldir={wal}/pg_wal -U postgres "
+                            "-A trust --wal-segsize=1")
         assert made.returncode == 0, made.stdout + made.stderr
         with socket.socket() as sock:
             sock.bind(("127.0.0.1", 0))
@@ -84,6 +92,7 @@ def small_disk_postgres() -> Iterator[tuple[str, Path]]:
     finally:
         subprocess.run(["umount", "-l", str(mount)], capture_output=True)
         shutil.rmtree(mount, ignore_errors=True)
+        shutil.rmtree(wal, ignore_errors=True)
 
 
 def _fill_disk(mount: Path, leave_mb: int) -> Path:
@@ -138,3 +147,24 @@ def test_a_full_disk_under_postgresql_during_an_import_gives_507_and_an_intact_d
         server.stop()
     assert scalar(url, "SELECT count(*) FROM trial") == 20_001
     assert_intact(settings)
+
+
+def test_a_database_server_that_goes_away_mid_request_gives_503_not_an_internal_error(
+        small_disk_postgres):
+    from app.core.errors import to_app_error
+
+    url, _ = small_disk_postgres
+    engine, admin = create_engine(url), create_engine(url, isolation_level="AUTOCOMMIT")
+    try:
+        with engine.connect() as conn:
+            pid = conn.execute(text("SELECT pg_backend_pid()")).scalar_one()
+            with admin.connect() as other:  # what a restart does to every open connection
+                other.execute(text("SELECT pg_terminate_backend(:pid)"), {"pid": pid})
+            with pytest.raises(Exception) as lost:
+                conn.execute(text("SELECT 1"))
+        error = to_app_error(lost.value)
+        assert (error.status_code, error.code) == (503, "database_unavailable")
+        assert "connection to the database was lost" in error.message
+    finally:
+        engine.dispose()
+        admin.dispose()

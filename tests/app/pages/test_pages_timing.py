@@ -19,6 +19,7 @@ one-minute load average over the cores, at least 1) times a margin (``VITACEVAL_
 
 from __future__ import annotations
 
+import gc
 import os
 import re
 
@@ -41,7 +42,15 @@ def test_every_page_answers_within_budget_after_each_grade(settings, capsys):
     # started as serve starts it (the lifespan), then filled with the lab's data
     with TestClient(app), Session(app.state.engine, expire_on_commit=False) as db:
         lab = pages_budget.build_lab(app, db)
-        times = pages_budget.measure(db, lab, ROUNDS)
+        # What earlier tests left in this worker's heap is frozen out of the collector: a full
+        # collection over it would land in some request's CPU time (a served process starts
+        # with a small heap).
+        gc.collect()
+        gc.freeze()
+        try:
+            times = pages_budget.measure(db, lab, ROUNDS)
+        finally:
+            gc.unfreeze()
         hana_campaign = lab.clients["hana"].get(f"/campaigns/{lab.double}").text
     app.state.engine.dispose()
     busy = max(1.0, os.getloadavg()[0] / (os.cpu_count() or 1))
