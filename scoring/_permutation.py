@@ -58,7 +58,8 @@ _POINTS = 16  # evenly spaced points per narrowing round
 _FIRST = (0.05, 0.15, 0.3, 0.5, 1.0, 2.0)  # round 1: the floor's end + se·f
 MODEL = "location shift model (arm a = arm b + δ)"
 FLOOR = ("p-value never below Welch's t against Student's t with min(n_a, n_b) − 1 degrees of "
-         "freedom (Hsu 1938)")
+         "freedom (Hsu 1938), an arm of no spread given the variance of its trials with a "
+         "pseudo-trial at 0 and one at 1 added (Agresti & Caffo 2000)")
 TEST = "studentized permutation test of Δ mean HNS (Welch t; Janssen 1997, Chung & Romano 2013)"
 
 
@@ -148,8 +149,13 @@ class _Null:
             var_b = float(cb @ (vb - vb @ cb / nb) ** 2) / (nb - 1)
             self.se = math.sqrt(var_a / na + var_b / nb)
             self.df = min(na, nb) - 1
+            # Hsu's floor takes each arm's variance, or the pseudo-observation floor where the
+            # arm shows no spread at all (:func:`variance_floor`)
+            floored = [variance_floor(v, n) if len(v) == 1 else var
+                       for v, n, var in ((va, na, var_a), (vb, nb, var_b))]
+            self.se_floor = math.sqrt(floored[0] / na + floored[1] / nb)
         else:
-            self.se, self.df = 1.0, None
+            self.se, self.df, self.se_floor = 1.0, None, 1.0
 
     def _coefficients(self, sums, values, from_a, m) -> tuple[np.ndarray, ...]:
         """(A, B, C0, C1, C2) per split, from its sums (trials from arm a, Σ value, Σ value²,
@@ -208,10 +214,12 @@ class _Null:
                 fixed[1] + np.einsum("ds,s->d", le, weight))
 
     def floor(self, delta: np.ndarray) -> np.ndarray:
-        """Welch's t against Student's t with min(n_a, n_b) − 1 df, two-sided (Hsu's bound)."""
+        """Welch's t against Student's t with min(n_a, n_b) − 1 df, two-sided (Hsu's bound),
+        an arm of no spread taking the pseudo-observation variance (:func:`variance_floor`)."""
         if self.df is None:
             return np.zeros(len(delta))
-        return 2 * stdtr(self.df, -np.abs(self.observed_t(delta)))
+        gap = self.diff - np.asarray(delta, dtype=np.float64)
+        return 2 * stdtr(self.df, -np.abs(gap) / self.se_floor)
 
     def pvalue(self, delta, keep=None, fixed=(0.0, 0.0)) -> np.ndarray:
         """The printed two-sided p-value of H0: mean(a) − mean(b) = δ, for each δ."""
@@ -247,11 +255,11 @@ class _Null:
             zero_here = p0 <= alpha and self.diff * side < 0  # 0 on this side, and rejected
             accepted = self.diff if zero_here or self.diff * side >= 0 else 0.0
             rejected = 0.0 if zero_here else 1.5 * side
-            if crit is not None and self.se > _FLAT_SE:  # the floor accepts diff ± crit·se
-                floor_end = self.diff + side * crit * self.se * (1 - 1e-12)
+            if crit is not None:  # the floor accepts diff ± crit·se (its se: se_floor)
+                floor_end = self.diff + side * crit * self.se_floor * (1 - 1e-12)
                 if (floor_end - accepted) * side > 0:
                     accepted = min(floor_end, rejected) if side > 0 else max(floor_end, rejected)
-                scale = self.se
+                scale = self.se if self.se > _FLAT_SE else self.se_floor
             else:
                 scale = abs(rejected - accepted) / 8
             starts[side] = (accepted, rejected, zero_here, scale)
@@ -348,6 +356,22 @@ def _draws(na: int, nb: int, seed: int, resamples: int) -> np.ndarray:
     running = np.cumsum(chosen, axis=1, dtype=np.int32)  # trials 0…i−1 of each draw in arm a
     running.setflags(write=False)
     return running
+
+
+def variance_floor(values: np.ndarray, n: int) -> float:
+    """The variance Hsu's floor takes for an arm of ``n`` trials that all scored ``values[0]``
+    (no spread): that of the arm with one pseudo-trial at 0 and one at 1 added, as Agresti &
+    Caffo (2000) add a success and a failure to each arm of a difference of proportions.
+
+    An outcome in [0, 1] of mean μ has a variance up to μ(1 − μ), and n equal trials rule out
+    little of it (n trials all at 1 have probability μⁿ); the pseudo-trials give 1/(n + 2) at
+    an end of the range and 1/(2(n + 1)) at ½, and leave the floor of an arm with any spread
+    untouched. Without it Welch's t of such an arm is infinite, or as large as the other arm's
+    spread is small, and the test rejects whatever the truth (README, "Comparisons").
+    """
+    v = float(values[0])
+    mean = (n * v + 1) / (n + 2)
+    return (n * (v - mean) ** 2 + mean**2 + (1 - mean) ** 2) / (n + 1)
 
 
 def _log_comb(n: int, k) -> np.ndarray:
