@@ -6,15 +6,16 @@
   test of Δ HNS (with its Hsu floor) by simulation under nulls with equal distributions (the
   paper's cells and the bench's synthetic ones) and with **equal means and unequal spreads** (0.5 for sure against 0
   or 1; a narrow lattice against a wide one of the same mean), beside the plain (not
-  studentized) permutation test, which the unequal-spread nulls break; "0.5 for sure against 0
-  or 1" also exactly (every outcome of arm b).
+  studentized) permutation test, which the unequal-spread nulls break; both unequal-spread
+  nulls also exactly, in both orders (every pair of sample histograms; narrow vs wide up to 20
+  trials in arm b).
 - **Coverage** of both Δ intervals: Δ success exactly (every outcome) at small n, Δ HNS by
   simulation over the paper's pairs (ViTacFormer against each other policy of a task).
 - **Power** (n per arm × true Δ) beside the Bonferroni intervals the tables printed before
   (difference of two one-sample intervals at 1 − α/2: Clopper–Pearson, betting).
 - **The paper's 30 comparisons**: how many each method finds at 5%.
 
-    python bench/comparisons.py [--reps 400 --ns 2,3,5,10,20,50]
+    python bench/comparisons.py [--reps 400 --ns 2,3,5,10,20,50 --exact-spread-max 20]
 """
 
 from __future__ import annotations
@@ -96,14 +97,34 @@ def hns_size(pair, n1, n2, reps, rng, *, plain: bool = False) -> float:
 def half_vs_coin_size(n1: int, n2: int) -> tuple[float, float]:
     """Exact size of the Δ HNS test under "0.5 for sure against 0 or 1" (arm b's successes
     enumerated): (printed test, permutation test alone). Arm b shows no spread (all 0 or all 1)
-    with probability 2^(1 − n2), and every Welch-type test rejects those samples."""
-    a = (np.array([0.5]), np.array([float(n1)]))
+    with probability 2^(1 − n2); so does arm a, always: Welch's t is then infinite, and only the
+    floor's pseudo-trials (``_permutation.variance_floor``) keep the test from rejecting."""
+    pair = ((np.array([0.5]), np.array([1.0])), (np.array([0.0, 1.0]), np.array([0.5, 0.5])))
+    return exact_size(pair, n1, n2)
+
+
+def _outcomes(n: int, k: int):
+    """Every histogram of n trials over k values (compositions of n into k parts)."""
+    if k == 1:
+        yield (n,)
+        return
+    for i in range(n + 1):
+        for rest in _outcomes(n - i, k - 1):
+            yield (i, *rest)
+
+
+def exact_size(pair, n1: int, n2: int) -> tuple[float, float]:
+    """(printed test, permutation test alone): the exact size under populations ``pair``, every
+    pair of sample histograms enumerated and weighted by its multinomial probability."""
+    (va, pa), (vb, pb) = pair
+    arms = [[(np.array(c, dtype=float), float(stats.multinomial.pmf(c, n, p)))
+             for c in _outcomes(n, len(p))] for n, p in ((n1, pa), (n2, pb))]
     size = perm = 0.0
-    for k in range(n2 + 1):
-        r = scoring.compare_hns(a, (np.array([0.0, 1.0]), np.array([n2 - k, k], dtype=float)))
-        w = float(stats.binom.pmf(k, n2, 0.5))
-        size += w * (r.p_value <= ALPHA)
-        perm += w * (r.p_permutation <= ALPHA)
+    for ca, wa in arms[0]:
+        for cb, wb in arms[1]:
+            r = scoring.compare_hns((va, ca), (vb, cb))
+            size += wa * wb * (r.p_value <= ALPHA)
+            perm += wa * wb * (r.p_permutation <= ALPHA)
     return size, perm
 
 
@@ -175,7 +196,8 @@ def paper_counts(trials) -> dict[str, int]:
     return found
 
 
-def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, print_=print) -> dict:
+def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, exact_spread_max=20,
+           print_=print) -> dict:
     """Every table of the module docstring; returns the numbers (the CI test reads them)."""
     rng = np.random.default_rng(seed)
     out: dict = {"size": [], "coverage": [], "power": [], "paper": paper_counts(trials)}
@@ -183,8 +205,9 @@ def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, print_=print) -> 
     print_(f"size at α = {ALPHA} (Boschloo exact; Δ HNS simulated, {reps} samples each; "
            "largest over the nulls)")
     print_("| n1 | n2 | Boschloo | Δ HNS | Δ HNS, unequal spreads | 0.5 vs {0, 1} exact: Δ HNS "
-           "(permutation alone) | plain permutation, unequal spreads |")
-    print_("|---:|---:|---:|---:|---:|---:|---:|")
+           "(permutation alone), larger of both orders | narrow vs wide exact, larger of both "
+           f"orders (n2 ≤ {exact_spread_max}) | plain permutation, unequal spreads |")
+    print_("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in ns:
         for n1, n2 in ((n, n), (n, 2 * n)):
             same = max(hns_size(p, n1, n2, reps, rng) for k, p in nulls.items()
@@ -193,13 +216,18 @@ def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, print_=print) -> 
                          if k.startswith("spread"))
             plain = max(hns_size(p, n1, n2, reps, rng, plain=True) for k, p in nulls.items()
                         if k.startswith("spread"))
-            exact, exact_perm = half_vs_coin_size(n1, n2)
+            orders = [half_vs_coin_size(n1, n2), half_vs_coin_size(n2, n1)]
+            exact, exact_perm = (max(o[i] for o in orders) for i in (0, 1))
+            narrow = float("nan")
+            if n2 <= exact_spread_max:
+                wide = nulls["spread: narrow vs wide, mean 0.7"]
+                narrow = max(exact_size(wide, n1, n2)[0], exact_size(wide[::-1], n1, n2)[0])
             row = dict(n1=n1, n2=n2, boschloo=boschloo_size(n1, n2), hns=same,
                        hns_spread=spread, plain_spread=plain, hns_half_coin=exact,
-                       perm_half_coin=exact_perm)
+                       perm_half_coin=exact_perm, hns_narrow_wide=narrow)
             out["size"].append(row)
             print_(f"| {n1} | {n2} | {row['boschloo']:.4f} | {same:.3f} | {spread:.3f} "
-                   f"| {exact:.4f} ({exact_perm:.4f}) | {plain:.3f} |")
+                   f"| {exact:.4f} ({exact_perm:.4f}) | {narrow:.4f} | {plain:.3f} |")
     grid = [(a, b) for a in (0.05, 0.3, 0.5, 0.7, 0.95) for b in (0.05, 0.3, 0.5, 0.7, 0.95)]
     pops = {}
     for c in scoring.summarize(trials, intervals=False):
@@ -239,12 +267,15 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=400)
     ap.add_argument("--ns", default="2,3,5,10,20,50")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--exact-spread-max", type=int, default=20,
+                    help="enumerate the narrow-vs-wide null up to this many trials in arm b")
     args = ap.parse_args()
     bm = scoring.load_benchmark()
     trials = scoring.read_trials_csv(
         Path(scoring.__file__).parent / "data" / "vitacformer_trials.csv", bm)
     t0 = time.perf_counter()
-    report(trials, [int(x) for x in args.ns.split(",")], args.reps, args.seed)
+    report(trials, [int(x) for x in args.ns.split(",")], args.reps, args.seed,
+           exact_spread_max=args.exact_spread_max)
     print(f"({time.perf_counter() - t0:.0f} s; permutation tests exact up to "
           f"{_permutation.EXACT_MAX_SPLITS:,} splits, else {_permutation.RESAMPLES:,} draws)")
 

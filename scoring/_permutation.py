@@ -14,8 +14,15 @@ referred to Student's t with min(n_a, n_b) − 1 degrees of freedom (Hsu 1938; M
 1966: under normality that test keeps its level whatever the ratio of the spreads, the
 Behrens–Fisher problem's conservative answer). With few trials and unequal spreads the
 permutation distribution of t is too narrow (the test is liberal there); the floor takes over
-exactly there and fades as n grows (t₉ at 10 trials, t₄₉ at 50). It cannot help where an arm
-shows no spread at all (t is infinite), the case README's size table names.
+exactly there and fades as n grows (t₉ at 10 trials, t₄₉ at 50). An arm whose trials all
+scored the same shows no spread, and then Welch's t is infinite (or huge, the other arm's spread
+alone): the permutation test rejects whatever the truth, an arm of [0, 1] outcomes all at 1 being
+what a mean of 0.6 gives 0.6ⁿ of the time. There the floor's t takes, for that arm, the variance
+of its trials with one pseudo-trial at 0 and one at 1 added (:func:`variance_floor`, Agresti &
+Caffo 2000): 1/(n + 2) at an end of the range. The floor's t is the printed test's only change
+(the permutation statistic is untouched, so the test stays exact under exchangeability, and the
+p-value is the larger of two), and arms with any spread keep their own variance, so no power is
+lost where both arms vary. Exact sizes: README's "Comparisons", ``bench/comparisons.py``.
 
 Counting, not resampling: a split is fixed by how many trials of each distinct outcome go to
 arm a. Outcomes are coloured by value *and* arm (2d colours for d distinct values per arm), a

@@ -349,3 +349,67 @@ def test_hsu_floor_keeps_the_size_where_the_permutation_test_alone_is_liberal(n1
     assert size <= ALPHA
     if n1 != n2:
         assert perm > 0.1  # what the tables printed before the floor
+
+
+def _compositions(n, k):
+    if k == 1:
+        yield (n,)
+        return
+    for i in range(n + 1):
+        for rest in _compositions(n - i, k - 1):
+            yield (i, *rest)
+
+
+def _exact_size(pop_a, pop_b, n1, n2):
+    """P(the printed test rejects at α), every pair of sample histograms enumerated; also checks
+    that each one's interval excludes 0 exactly when the test rejects."""
+    (va, pa), (vb, pb) = pop_a, pop_b
+    size = 0.0
+    for ca in _compositions(n1, len(va)):
+        for cb in _compositions(n2, len(vb)):
+            r = scoring.compare_hns((va, np.array(ca, float)), (vb, np.array(cb, float)))
+            assert (r.ci_low > 0 or r.ci_high < 0) == (r.p_value <= ALPHA), (ca, cb)
+            size += (stats.multinomial.pmf(ca, n1, pa) * stats.multinomial.pmf(cb, n2, pb)
+                     * (r.p_value <= ALPHA))
+    return size
+
+
+HALF = (np.array([0.5]), np.array([1.0]))
+COIN = (np.array([0.0, 1.0]), np.array([0.5, 0.5]))
+NARROW = (np.array([2 / 3, 3 / 4]), np.array([0.6, 0.4]))  # mean 0.7
+WIDE = (np.array([0.0, 1 / 3, 1.0]), np.array([0.1, 0.3, 0.6]))  # mean 0.7
+
+
+@pytest.mark.parametrize("pop_a,pop_b,n1,n2,before", [
+    (HALF, COIN, 5, 5, 0.0625),  # both arms flat with probability 1/16: t was infinite
+    (COIN, HALF, 5, 10, 0.0625),  # the coin arm flat with probability 1/16
+    (NARROW, WIDE, 5, 5, 0.088),  # the wide arm all at 1 with probability 0.6⁵
+    (WIDE, NARROW, 5, 5, 0.088),
+    (WIDE, NARROW, 6, 3, 0.265),  # the narrow arm flat with probability 0.6³ + 0.4³
+    (NARROW, WIDE, 10, 5, 0.088),
+])
+def test_an_arm_of_no_spread_keeps_the_size_exactly(pop_a, pop_b, n1, n2, before):
+    """Equal means, unequal spreads, where an arm can show no spread at all: the exact size of
+    the printed test is at most α (README's "Comparisons"; before the pseudo-trial floor it was
+    ``before``), and each interval agrees with its test."""
+    assert _exact_size(pop_a, pop_b, n1, n2) <= ALPHA
+
+
+@pytest.mark.parametrize("v", [0.0, 0.5, 2 / 3, 1.0])
+@pytest.mark.parametrize("n", [2, 5, 10, 50])
+def test_the_variance_floor_is_that_of_the_arm_with_a_pseudo_trial_at_each_end(v, n):
+    want = np.var(np.r_[np.full(n, v), 0.0, 1.0], ddof=1)
+    assert _permutation.variance_floor(np.array([v]), n) == pytest.approx(want, rel=1e-12)
+
+
+def test_two_flat_arms_are_compared_through_their_pseudo_trial_variances():
+    """All 1 against all 0 (5 vs 5) is still found; 0.5 for sure against all 0 no longer."""
+    floor = _permutation.variance_floor
+    r = scoring.compare_hns((np.array([1.0]), np.array([5.0])), (np.array([0.0]), np.array([5.0])))
+    se = np.sqrt((floor(np.array([1.0]), 5) + floor(np.array([0.0]), 5)) / 5)
+    assert r.p_value == pytest.approx(2 * stats.t.sf(1 / se, 4), rel=1e-9) and r.p_value < ALPHA
+    assert 0 < r.ci_low < 1 == r.ci_high and r.p_permutation == pytest.approx(2 / 252)
+    r = scoring.compare_hns((np.array([0.5]), np.array([5.0])), (np.array([0.0]), np.array([5.0])))
+    se = np.sqrt((floor(np.array([0.5]), 5) + floor(np.array([0.0]), 5)) / 5)
+    assert r.p_value == pytest.approx(2 * stats.t.sf(0.5 / se, 4), rel=1e-9) and r.p_value > ALPHA
+    assert r.ci_low < 0 < r.ci_high and "Agresti" in r.method
