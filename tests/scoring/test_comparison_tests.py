@@ -413,3 +413,25 @@ def test_two_flat_arms_are_compared_through_their_pseudo_trial_variances():
     se = np.sqrt((floor(np.array([0.5]), 5) + floor(np.array([0.0]), 5)) / 5)
     assert r.p_value == pytest.approx(2 * stats.t.sf(0.5 / se, 4), rel=1e-9) and r.p_value > ALPHA
     assert r.ci_low < 0 < r.ci_high and "Agresti" in r.method
+
+
+def test_hns_interval_agrees_with_its_test_where_an_arm_shows_no_spread():
+    """A flat arm (every trial the same value) against flat and varied arms, every pair of
+    designs from 2 to 20 trials: the interval excludes 0 exactly when the test rejects, and it
+    holds the observed difference."""
+    rng = np.random.default_rng(31)
+    levels = np.arange(13) / 12
+    decisions = set()
+    for n1, n2 in itertools.product((2, 3, 5, 10, 20), repeat=2):
+        for v in (0.0, 1 / 3, 0.5, 1.0):
+            flat = (np.array([v]), np.array([float(n1)]))
+            others = [(np.array([w]), np.array([float(n2)])) for w in (0.0, 0.5, 1.0)]
+            others += [histogram(rng.choice(levels, n2, p=rng.dirichlet(np.ones(13))))
+                       for _ in range(3)]
+            for other in others:
+                for a, b in ((flat, other), (other, flat)):
+                    r = scoring.compare_hns(a, b)
+                    assert (r.ci_low > 0 or r.ci_high < 0) == (r.p_value <= ALPHA), (a, b)
+                    assert r.ci_low <= r.diff <= r.ci_high
+                    decisions.add(r.p_value <= ALPHA)
+    assert decisions == {True, False}

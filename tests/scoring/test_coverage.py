@@ -58,6 +58,9 @@ def test_the_comparison_bench_runs_small(paper_trials):
     assert all(row["success"] >= 0.95 - 1e-9 for row in out["coverage"])
     floor = 0.05 + 3 * np.sqrt(0.05 * 0.95 / 30)  # α plus Monte Carlo noise
     assert all(row["hns"] <= floor for row in out["size"])
+    # the unequal-spread nulls counted exactly (an arm of no spread at 5 vs 5 used to reject)
+    assert all(row["hns_half_coin"] <= 0.05 and row["hns_narrow_wide"] <= 0.05
+               for row in out["size"])
     paper = out["paper"]
     assert paper["comparisons"] == 30
     assert paper["Δ HNS permutation"] >= 16 > paper["Δ HNS betting (Bonferroni)"]
