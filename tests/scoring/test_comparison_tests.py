@@ -387,6 +387,11 @@ WIDE = (np.array([0.0, 1 / 3, 1.0]), np.array([0.1, 0.3, 0.6]))  # mean 0.7
     (WIDE, NARROW, 5, 5, 0.088),
     (WIDE, NARROW, 6, 3, 0.265),  # the narrow arm flat with probability 0.6³ + 0.4³
     (NARROW, WIDE, 10, 5, 0.088),
+    # c for sure against a coin of c: the coin arm all at 1 with probability cⁿ
+    ((np.array([0.95]), np.array([1.0])), (np.array([0.0, 1.0]), np.array([0.05, 0.95])), 5, 5,
+     0.774),
+    ((np.array([0.9]), np.array([1.0])), (np.array([0.0, 1.0]), np.array([0.1, 0.9])), 10, 10,
+     0.350),
 ])
 def test_an_arm_of_no_spread_keeps_the_size_exactly(pop_a, pop_b, n1, n2, before):
     """Equal means, unequal spreads, where an arm can show no spread at all: the exact size of
