@@ -14,13 +14,21 @@ expected penalised log-likelihood in (θ, τ, ψ) with ``scipy.optimize.minimize
 analytic gradient), warm-started, a few steps per M-step (generalised EM: each M-step
 only has to improve). The start is seeded; open tasks named once each make one-pair tasks.
 
-Intervals (:func:`task_aware_ranking`) resample pairs (seeded multinomial draws over the
-observed (task, two policies, outcome) cells, as for Davidson) and move the full fit by one
-Newton step per resample: x* = x̂ + H⁻¹·Uᵀ(w − w₀), with w the resample's counts, w₀ the
-observed ones, U each cell's gradient of the expected log-likelihood and H the Hessian of the
-penalised objective at x̂, the task buckets' responsibilities held at the full fit's (the
-linear bootstrap of Davison & Hinkley 1997, §2.7; a full EM refit per resample costs seconds).
-Abilities are centred in each resample; ranks come from the same resamples.
+Intervals (:func:`task_aware_ranking`) treat the offsets as what the penalty says they are, random
+effects ψ ~ N(0, 1/λ), and the task buckets as missing data. The covariance of the centred
+abilities is the θ block of the inverse of the penalised objective's observed information at
+the fit, in all of (θ, τ, ψ, η) with η the bucket prior's logits: the Hessian of the observed
+log-likelihood, Louis's (1982) correction for the unknown buckets included (central differences
+of its Fisher-identity gradient, responsibilities re-computed at each point). With the offsets
+random this is the prediction-error variance of Henderson's mixed-model equations: it holds the
+sampling error and what the pairs cannot tell apart (a policy's level from its offsets in only a
+few buckets), so the intervals keep a floor of about σ_ψ/√buckets however many pairs are run.
+Seeded Gaussian draws of the abilities (``resamples`` of them) give percentile intervals on the
+abilities and, from the same draws, on the ranks. In simulated arenas (8 policies, 2,000 pairs,
+40 tasks in 3 buckets, offsets drawn with sd 1/√λ) they cover the true centred abilities 95%
+of the time (bench/arena.py --coverage); with smaller offsets than λ assumes, more often. The
+linear bootstrap of the pairs used before (buckets held at the fit) covered 52–78%: it
+resamples only the pairs, never the offsets' draw.
 """
 
 from __future__ import annotations
@@ -188,61 +196,66 @@ class TaskAwareRanking:
                 for n, b in enumerate(order)]
 
 
-def _unit_gradients(x: np.ndarray, design: _Design, resp_cells: np.ndarray, n: int, buckets: int) -> np.ndarray:
-    """(cells·3, parameters): the expected log-likelihood's gradient of one pair in each (cell, outcome)."""
-    cells = design.lo.size
-    rows = []
-    for k in range(3):
-        one = np.zeros((cells, 3))
-        one[:, k] = 1.0
-        _, ga, gb = _cell_terms(x, _Design(design.lo, design.hi, design.task, one), n, buckets, grad=True)
-        ra, rb = resp_cells * ga, resp_cells * gb  # (cells, buckets)
-        g = np.zeros((cells, n + buckets + n * buckets))
-        idx = np.arange(cells)
-        np.add.at(g, (idx, design.lo), ra.sum(axis=1))
-        np.add.at(g, (idx, design.hi), rb.sum(axis=1))
-        g[:, n:n + buckets] = -(ra + rb)
-        cols = n + buckets + np.arange(buckets)
-        np.add.at(g, (idx[:, None], design.lo[:, None] * buckets + cols[None, :]), ra)
-        np.add.at(g, (idx[:, None], design.hi[:, None] * buckets + cols[None, :]), rb)
-        rows.append(g)
-    return np.stack(rows, axis=1).reshape(cells * 3, -1)
+def _observed_gradient(z: np.ndarray, design: _Design, n: int, buckets: int, penalty: float) -> np.ndarray:
+    """The gradient of the penalised observed-data objective in (θ, τ, ψ, η), η the bucket prior's
+    logits against the first bucket; by Fisher's identity it is the M-step's gradient with the
+    task responsibilities re-computed at ``z`` (so its derivative carries Louis's correction)."""
+    x, eta = z[:z.size - (buckets - 1)], z[z.size - (buckets - 1):]
+    log_prior = np.concatenate([[0.0], eta])
+    log_prior = log_prior - logsumexp(log_prior)
+    logp, ga, gb = _cell_terms(x, design, n, buckets, grad=True)
+    joint = log_prior[None, :] + design.task @ logp
+    resp = np.exp(joint - logsumexp(joint, axis=1, keepdims=True))
+    resp_cells = design.task.T @ resp
+    theta, _, psi = _unpack(x, n, buckets)
+    g_logit = _per_policy(design.lo, resp_cells * ga, n) + _per_policy(design.hi, resp_cells * gb, n)
+    g_eta = -(resp - np.exp(log_prior)[None, :]).sum(axis=0)[1:]
+    return np.concatenate([-g_logit.sum(axis=1) + theta.sum(), g_logit.sum(axis=0),
+                           (-g_logit + penalty * psi).ravel(), g_eta])
 
 
-def _objective_hessian(x: np.ndarray, design: _Design, resp_cells: np.ndarray, n: int, buckets: int,
-                       penalty: float) -> np.ndarray:
-    """The penalised objective's Hessian at ``x`` (central differences of its analytic gradient)."""
-
-    def grad(z: np.ndarray) -> np.ndarray:
-        _, ga, gb = _cell_terms(z, design, n, buckets, grad=True)
-        theta, _, psi = _unpack(z, n, buckets)
-        g_logit = _per_policy(design.lo, resp_cells * ga, n) + _per_policy(design.hi, resp_cells * gb, n)
-        return np.concatenate([-g_logit.sum(axis=1) + theta.sum(), g_logit.sum(axis=0),
-                               (-g_logit + penalty * psi).ravel()])
-
+def _ability_covariance(fit: TaskAwareFit, design: _Design, penalty: float) -> np.ndarray:
+    """The centred abilities' covariance: the θ block of the inverse observed information (module docstring)."""
+    n, buckets = fit.ability.size, fit.difficulty.size
+    log_prior = np.log(fit.bucket_prior)
+    z = np.concatenate([fit.ability, fit.difficulty, fit.offsets.ravel(), log_prior[1:] - log_prior[0]])
     step = 1e-5
-    eye = np.eye(x.size) * step
-    hess = np.stack([(grad(x + e) - grad(x - e)) / (2 * step) for e in eye])
-    return (hess + hess.T) / 2
+    hess = np.stack([(_observed_gradient(z + e, design, n, buckets, penalty)
+                      - _observed_gradient(z - e, design, n, buckets, penalty)) / (2 * step)
+                     for e in np.eye(z.size) * step])
+    hess = (hess + hess.T) / 2
+    # a bucket no task is in tells nothing of its difficulty or prior: those are held at the fit
+    empty = fit.bucket_prior * max(len(fit.tasks), 1) < 1e-3
+    keep = np.ones(z.size, dtype=bool)
+    keep[n:n + buckets] = ~empty
+    keep[z.size - (buckets - 1):] = ~empty[1:]
+    if empty[0] and buckets > 1:  # the logits' reference bucket: measure them against a filled one
+        keep[z.size - (buckets - 1):] = False
+    hess = hess[np.ix_(keep, keep)]
+    try:
+        np.linalg.cholesky(hess)
+    except np.linalg.LinAlgError:
+        raise ArenaError("the task-aware fit is not at a maximum of the likelihood (its observed information "
+                         "is not positive definite): no intervals; try fewer buckets") from None
+    centre = np.eye(n) - 1.0 / n
+    unit = np.zeros((hess.shape[0], n))
+    unit[:n] = centre
+    cov = centre @ np.linalg.solve(hess, unit)[:n]
+    return (cov + cov.T) / 2
 
 
 @one_blas_thread
 def task_aware_ranking(pairs: ArenaPairs, *, buckets: int = 3, seed: int = 0, penalty: float = 1.0,
                        resamples: int = DEFAULT_RESAMPLES, confidence: float = 0.95) -> TaskAwareRanking:
-    """:func:`fit_task_aware` with intervals from seeded resamples of the pairs (module docstring)."""
+    """:func:`fit_task_aware` with intervals from seeded draws of the abilities (module docstring)."""
     if resamples < 2:
         raise ArenaError(f"intervals need at least 2 resamples, not {resamples}")
     fit = fit_task_aware.__wrapped__(pairs, buckets=buckets, seed=seed, penalty=penalty)
-    n, design = len(pairs.policies), _design(pairs)
-    x = np.concatenate([fit.ability, fit.difficulty, fit.offsets.ravel()])
-    resp_cells = design.task.T @ fit.task_buckets
-    units = _unit_gradients(x, design, resp_cells, n, buckets)
-    hess = _objective_hessian(x, design, resp_cells, n, buckets, penalty)
-    observed = design.counts.ravel()
-    total = int(observed.sum())
-    drawn = np.random.default_rng(seed).multinomial(total, observed / total, size=resamples)
-    moved = x[None, :] + np.linalg.solve(hess, ((drawn - observed) @ units).T).T
-    theta = moved[:, :n] - moved[:, :n].mean(axis=1, keepdims=True)
+    n = len(pairs.policies)
+    cov = _ability_covariance(fit, _design(pairs), penalty)
+    values, vectors = np.linalg.eigh(cov)
+    root = vectors * np.sqrt(np.clip(values, 0.0, None))
+    theta = fit.ability[None, :] + np.random.default_rng(seed).standard_normal((resamples, n)) @ root.T
     alpha = (1 - confidence) / 2
     ability_ci = np.quantile(theta, [alpha, 1 - alpha], axis=0).T
     ranks = _ranks(theta)

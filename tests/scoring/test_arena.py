@@ -68,6 +68,21 @@ def test_task_aware_model_ranks_arenas_with_task_buckets(seed):
     np.testing.assert_allclose(fit.task_buckets.sum(axis=1), 1.0)
 
 
+@pytest.mark.parametrize("offset_sd", [0.5, 0.3])
+def test_task_aware_intervals_cover_the_true_abilities_over_repeated_arenas(offset_sd):
+    """8 policies, 2,000 pairs over 40 tasks in 3 buckets, offsets drawn afresh in each arena (sd
+    1/sqrt(penalty), and smaller): the 95% intervals cover the true centred abilities at least 90%."""
+    covered = []
+    for seed in range(20):
+        pairs, _ = scoring.simulate_task_arena(EIGHT, difficulty=np.array([-1.5, 0.0, 1.5]), n_tasks=40,
+                                               n_pairs=2000, seed=500 + seed, offset_sd=offset_sd)
+        ranked = scoring.task_aware_ranking(pairs, buckets=3, seed=seed, penalty=4.0, resamples=400)
+        lo, hi = ranked.ability_ci.T
+        covered.append((lo <= EIGHT) & (hi >= EIGHT))
+    assert (pairs.outcome == 0).mean() > 0.3
+    assert np.mean(covered) >= 0.90
+
+
 def test_rank_intervals_hold_the_fitted_rank_and_resampling_is_seeded():
     pairs = scoring.simulate_pairs(EIGHT, n_pairs=1500, seed=5, tie=0.3)
     one = scoring.fit_ranking(pairs, resamples=200, seed=9)
@@ -181,7 +196,11 @@ def test_task_aware_intervals_are_seeded_hold_the_fit_and_narrow_with_more_pairs
     wide = np.ptp(one.ability_ci, axis=1).mean()
     narrow = np.ptp(scoring.task_aware_ranking(many, buckets=2, seed=3, penalty=4.0, resamples=300).ability_ci,
                     axis=1).mean()
-    assert narrow < 0.6 * wide  # 8 times the pairs: about a third of the width
+    # the offsets' share (sd 1/sqrt(penalty * buckets) = 0.35) stays however many pairs are run
+    assert 2 * 1.96 * 0.35 * 0.9 < narrow < 0.9 * wide
+    width = {n: np.ptp(scoring.task_aware_ranking(p, buckets=2, seed=3, penalty=1e4, resamples=300).ability_ci,
+                       axis=1).mean() for n, p in (("few", few), ("many", many))}
+    assert width["many"] < 0.6 * width["few"]  # offsets pinned at 0: 8 times the pairs, about a third of the width
     rows = one.rows()
     assert [r["policy"] for r in rows][0] == "policy 5" and sum(r["pairs"] for r in rows) == 600
     buckets = one.buckets()
