@@ -1,12 +1,15 @@
-"""Arena ranking speed: Davidson fits with bootstrap intervals, the task-aware EM, choix as baseline.
+"""Arena ranking speed and coverage: Davidson fits with bootstrap intervals, the task-aware EM, choix as baseline.
 
 Prints, median of ``--repeat`` runs: the fit alone, the fit with ``--resamples`` bootstrap
 resamples (abilities and ranks), and choix's plain Bradley–Terry fit of the same pairs
 (``ilsr_pairwise``, the same data without ties) as the baseline ratio; then the task-aware EM fit,
-alone and with its resampled intervals (the ratio of the two).
+alone and with its intervals (the ratio of the two). Then, over ``--coverage`` simulated arenas
+(8 policies, 2,000 pairs, 40 tasks in 3 buckets, fresh policy–task offsets in each, sd 0.5 = 1/√λ
+and 0.3), how often the task-aware 95% intervals cover the true centred abilities, their mean
+width and the median time per ranking; the Davidson intervals on Davidson arenas beside them.
 The 2-core machine is shared: the load average is printed beside the figures.
 
-    python bench/arena.py [--policies 20 --pairs 10000 --resamples 1000 --repeat 5]
+    python bench/arena.py [--policies 20 --pairs 10000 --resamples 1000 --repeat 5 --coverage 50]
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=10_000)
     ap.add_argument("--resamples", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--coverage", type=int, default=50, help="simulated arenas per coverage figure (0: none)")
     args = ap.parse_args()
     truth = np.linspace(-1.5, 1.5, args.policies)
     pairs = scoring.simulate_pairs(truth, n_pairs=args.pairs, seed=1, tie=0.5)
@@ -63,6 +67,38 @@ def main() -> None:
                                                       resamples=args.resamples), max(1, args.repeat // 2))
     print(f"task-aware fit + {args.resamples} resamples   {ranked * 1e3:8.1f} ms   "
           f"{ranked / em:.2f} x the fit alone")
+    if args.coverage:
+        coverage(args.coverage, args.resamples)
+
+
+def coverage(arenas: int, resamples: int) -> None:
+    """How often the 95% intervals cover the true centred abilities over repeated simulated arenas."""
+    truth = np.linspace(-1.0, 1.0, 8)
+    print(f"coverage over {arenas} arenas (8 policies, 2,000 pairs, {resamples} resamples), "
+          f"load average {os.getloadavg()[0]:.1f}")
+    for sd in (0.5, 0.3):
+        covered, width, times = [], [], []
+        for seed in range(arenas):
+            pairs, _ = scoring.simulate_task_arena(truth, difficulty=np.array([-1.5, 0.0, 1.5]), n_tasks=40,
+                                                   n_pairs=2000, seed=10_000 + seed, offset_sd=sd)
+            start = time.perf_counter()
+            ranked = scoring.task_aware_ranking(pairs, buckets=3, seed=seed, penalty=4.0, resamples=resamples)
+            times.append(time.perf_counter() - start)
+            lo, hi = ranked.ability_ci.T
+            covered.append((lo <= truth) & (hi >= truth))
+            width.append(np.mean(hi - lo))
+        print(f"task-aware, offsets sd {sd}, λ = 4    coverage {np.mean(covered):6.1%}   width {np.mean(width):.2f}"
+              f"   {statistics.median(times) * 1e3:7.1f} ms per ranking")
+    covered, times = [], []
+    for seed in range(arenas):
+        pairs = scoring.simulate_pairs(truth, n_pairs=2000, seed=10_000 + seed, tie=0.5)
+        start = time.perf_counter()
+        fit = scoring.fit_ranking(pairs, resamples=resamples, seed=seed)
+        times.append(time.perf_counter() - start)
+        lo, hi = fit.ability_ci.T
+        covered.append((lo <= truth) & (hi >= truth))
+    print(f"Davidson on Davidson arenas (ties)   coverage {np.mean(covered):6.1%}"
+          f"               {statistics.median(times) * 1e3:7.1f} ms per ranking")
 
 
 if __name__ == "__main__":

@@ -3,8 +3,9 @@ rates, pairs still needed, and the HNS ranking of the same policies where rubric
 
 Beside it, on request (``fit="task-aware"``), RoboArena's task-aware ranking
 (``scoring.task_aware_ranking``: task buckets, policy–task offsets, EM) with intervals from
-the same number of seeded resamples; it takes seconds where Davidson takes milliseconds, so
-it is fitted only when asked for.
+the same number of seeded draws of the abilities from the fit's observed information (bucket
+uncertainty and offsets included); the EM takes tenths of a second where Davidson takes
+milliseconds, so it is fitted only when asked for.
 
 Withheld below researcher until the arena is revealed (``campaigns.arena_hidden``). Every fit is
 cached per arena data version (every pair written bumps it), site and task cut.
@@ -63,8 +64,9 @@ def ranking_export(session: Session, *, arena_id: int, viewer: User | None, cach
     cut = "".join(f", {k} {v}" for k, v in (("site", site), ("task", task)) if v)
     model = ("Bradley–Terry with ties (Davidson)" if fit == "davidson" else
              f"task-aware Bradley–Terry ({board['buckets_fitted']} task buckets, policy–task offsets, EM)")
+    source = "resamples" if fit == "davidson" else "draws from the observed information"
     caption = (f"{arena.name}{cut}: {model}, {board['n_pairs']} pairs, "
-               f"{round(board['confidence'] * 100)}% intervals from {board['resamples']} resamples (seed {arena.seed})")
+               f"{round(board['confidence'] * 100)}% intervals from {board['resamples']} {source} (seed {arena.seed})")
     text = scoring.export_ranking(board["rows"], spec.name, caption=caption)
     suffix = "" if fit == "davidson" else "-task-aware"
     return text, spec.media_type, f"arena-{arena.id}-ranking{suffix}.{spec.extension}"

@@ -198,9 +198,11 @@ def test_the_task_aware_ranking_with_intervals_beside_davidson(client, arena, gr
     assert plain["model"] == "davidson" and plain["rows"] != board["rows"]
     csv = client.get(f"{API}/arenas/{arena['id']}/ranking.csv", headers=grader, params={"fit": "task-aware"})
     assert csv.status_code == 200 and "task-aware Bradley–Terry (2 task buckets" in csv.text.splitlines()[0]
+    assert "95% intervals from 1000 draws from the observed information" in csv.text.splitlines()[0]
     assert csv.headers["content-disposition"].endswith('ranking-task-aware.csv"')
     page = client.get(f"/arenas/{arena['id']}?fit=task-aware", headers=grader).text
     assert 'id="task-aware-leaderboard"' in page and 'id="task-buckets"' in page
+    assert "1000 seeded draws of the abilities" in page and "Newton" not in page
     assert client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader,
                       params={"fit": "elo"}).status_code == 422
 
