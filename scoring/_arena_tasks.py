@@ -25,10 +25,11 @@ sampling error and what the pairs cannot tell apart (a policy's level from its o
 few buckets), so the intervals keep a floor of about σ_ψ/√buckets however many pairs are run.
 Seeded Gaussian draws of the abilities (``resamples`` of them) give percentile intervals on the
 abilities and, from the same draws, on the ranks. In simulated arenas (8 policies, 2,000 pairs,
-40 tasks in 3 buckets, offsets drawn with sd 1/√λ) they cover the true centred abilities 95%
-of the time (bench/arena.py --coverage); with smaller offsets than λ assumes, more often. The
-linear bootstrap of the pairs used before (buckets held at the fit) covered 52–78%: it
-resamples only the pairs, never the offsets' draw.
+40 tasks in 3 buckets, offsets drawn afresh with sd 1/√λ) they cover the true centred abilities
+94% of the time over 50 arenas, 99% with offsets smaller than λ assumes (sd 0.3; bench/arena.py).
+The linear bootstrap of the pairs used before (buckets held at the fit) covered 53% and 70%, and
+a full EM refit per resample (100 of them, 15–30 s) 63% and 80%: resampling the pairs never
+redraws the offsets.
 """
 
 from __future__ import annotations
