@@ -20,8 +20,9 @@ from sqlmodel import Session, select
 
 import scoring
 from app.core.errors import Conflict, Forbidden, InvalidData
-from app.models import ArenaPair, ArenaTrial, User
+from app.models import Arena, ArenaPair, ArenaTask, ArenaTrial, User
 from app.services._cache import ResultCache
+from app.services._rubric import scoring_benchmark
 from app.services.arenas import get_arena, hidden, pairs_of, pool
 
 RESAMPLES = 1000
@@ -43,7 +44,7 @@ def arena_ranking(session: Session, *, arena_id: int, viewer: User | None, cache
     found = cache.get(key) if cache is not None else None
     if found is None:
         compute = _compute if fit == "davidson" else _compute_task_aware
-        found = compute(session, arena.id, arena.seed, site=site, task=task)
+        found = compute(session, arena, site=site, task=task)
         if cache is not None:
             cache.put(key, found)
     return found
@@ -81,13 +82,14 @@ def _played(pairs: scoring.ArenaPairs) -> scoring.ArenaPairs:
                               pairs.outcome, pairs.tasks, pairs.task)
 
 
-def _compute(session: Session, arena_id: int, seed: int, *, site: str | None, task: str | None) -> dict[str, Any]:
+def _compute(session: Session, arena: Arena, *, site: str | None, task: str | None) -> dict[str, Any]:
     """Fit and tabulate (no cache)."""
+    arena_id, seed = arena.id, arena.seed
     pairs = pairs_of(session, arena_id, site=site, task=task)
     out: dict[str, Any] = {"arena_id": arena_id, "site": site, "task": task, "n_pairs": len(pairs),
                            "policies": list(pairs.policies), "meetings": scoring.meetings(pairs).tolist(),
                            "win_rates": _nan_to_none(scoring.win_rates(pairs)), "ready": False, "rows": [],
-                           "plan": [], "hns": _hns_ranking(session, arena_id, pairs.policies)}
+                           "plan": [], "hns": _hns_ranking(session, arena, site=site, task=task)}
     if len(pairs) == 0:
         out["message"] = "no pairs yet: run some A/B pairs"
         return out
@@ -103,9 +105,10 @@ def _compute(session: Session, arena_id: int, seed: int, *, site: str | None, ta
     return out
 
 
-def _compute_task_aware(session: Session, arena_id: int, seed: int, *, site: str | None,
+def _compute_task_aware(session: Session, arena: Arena, *, site: str | None,
                         task: str | None) -> dict[str, Any]:
     """The task-aware fit with intervals (no cache)."""
+    arena_id, seed = arena.id, arena.seed
     pairs = pairs_of(session, arena_id, site=site, task=task)
     out: dict[str, Any] = {"arena_id": arena_id, "site": site, "task": task, "n_pairs": len(pairs),
                            "model": "task-aware", "ready": False, "rows": [], "buckets": []}
@@ -131,19 +134,47 @@ def _nan_to_none(matrix: np.ndarray) -> list[list[float | None]]:
     return [[None if np.isnan(v) else float(v) for v in row] for row in matrix]
 
 
-def _hns_ranking(session: Session, arena_id: int, names: tuple[str, ...]) -> dict[str, Any]:
-    """Mean HNS per policy over the arena's rubric-task trials, best first."""
-    labels = {m.id: m.label for m in pool(session, arena_id)}
-    rows = session.execute(
-        select(ArenaTrial.side, ArenaTrial.hns, ArenaPair.policy_a_id, ArenaPair.policy_b_id)
-        .join(ArenaPair, ArenaPair.id == ArenaTrial.pair_id)
-        .where(ArenaPair.arena_id == arena_id, ArenaTrial.hns.is_not(None))).all()
-    by_policy: dict[str, list[float]] = {}
-    for side, hns, a, b in rows:
-        by_policy.setdefault(labels[a if side == "A" else b], []).append(hns)
-    table = sorted(({"policy": p, "mean_hns": float(np.mean(v)), "trials": len(v)} for p, v in by_policy.items()),
-                   key=lambda r: -r["mean_hns"])
-    return {"rows": table, "kendall_tau": None}
+def _hns_ranking(session: Session, arena: Arena, *, site: str | None, task: str | None) -> dict[str, Any]:
+    """Mean HNS and success per criterion for each policy over the arena's rubric-task trials (the
+    same site and task cut as the ranking), best HNS first.
+
+    A trial's success follows the task's criteria from its stage scores. Arena pairs record no
+    interventions, so a criterion that needs "no intervention" is not counted (``unscored``).
+    """
+    labels = {m.id: m.label for m in pool(session, arena.id)}
+    stmt = (select(ArenaTrial.side, ArenaTrial.hns, ArenaTrial.scores, ArenaPair.policy_a_id,
+                   ArenaPair.policy_b_id, ArenaTask.label)
+            .join(ArenaPair, ArenaPair.id == ArenaTrial.pair_id)
+            .join(ArenaTask, ArenaTask.id == ArenaPair.arena_task_id)
+            .where(ArenaPair.arena_id == arena.id, ArenaTrial.hns.is_not(None)))
+    if site:
+        stmt = stmt.where(ArenaPair.site == site)
+    if task:
+        stmt = stmt.where(ArenaTask.label == task)
+    rows = session.execute(stmt).all()
+    rubrics = scoring_benchmark(session, benchmark_id=arena.benchmark_id)[0] if rows else None
+    hns: dict[str, list[float]] = {}
+    success: dict[str, dict[str, list[int]]] = {}
+    unscored: set[str] = set()
+    for side, value, scores, a, b, label in rows:
+        policy = labels[a if side == "A" else b]
+        hns.setdefault(policy, []).append(value)
+        rubric = rubrics.task(label)
+        for criterion in rubric.criteria:
+            if criterion.no_intervention:
+                unscored.add(criterion.name)
+                continue
+            tally = success.setdefault(policy, {}).setdefault(criterion.name, [0, 0])
+            tally[0] += criterion.passes(rubric.effective_scores(scores, [False] * len(scores)),
+                                         [False] * len(scores))
+            tally[1] += 1
+    criteria = sorted({name for by in success.values() for name in by})
+    table = sorted(({"policy": p, "mean_hns": float(np.mean(v)), "trials": len(v),
+                     "success": {c: {"successes": k, "trials": n}
+                                 for c, (k, n) in sorted(success.get(p, {}).items())}}
+                    for p, v in hns.items()), key=lambda r: -r["mean_hns"])
+    return {"rows": table, "criteria": criteria, "unscored": sorted(unscored - set(criteria)),
+            "kendall_tau": None}
 
 
 def _kendall(fit: scoring.Ranking, hns_rows: list[dict]) -> float | None:

@@ -252,3 +252,34 @@ def test_a_pool_names_real_checkpoints_of_its_benchmark(client, rubric, research
     ckpt = _checkpoint(client, researcher, "ACT", "final")
     r = client.post(f"{API}/arenas", headers=researcher, json={**body, "checkpoints": [ckpt, ckpt]})
     assert r.status_code == 422 and "named twice" in r.json()["error"]["message"]
+
+
+def test_the_hns_ranking_counts_success_per_criterion_and_follows_the_cut(client, arena, grader,
+                                                                         researcher):
+    pairs = []
+    for k in range(6):
+        draw = client.post(f"{API}/arenas/{arena['id']}/draws", headers=grader).json()
+        r = client.post(f"{API}/arenas/{arena['id']}/pairs", headers=grader, json={
+            "draw_id": draw["id"], "task": "peg_insertion", "a": {"scores": [3, 3]},
+            "b": {"scores": [3, k % 2]}, "preference": "A"})
+        assert r.status_code == 201, r.text
+        pairs.append(r.json())
+    _run(client, arena["id"], grader, task="put the red cup on the plate")
+    client.post(f"{API}/arenas/{arena['id']}/reveal", headers=researcher)
+    named = [client.get(f"{API}/arenas/pairs/{p['id']}", headers=researcher).json() for p in pairs]
+    expected: dict[str, list[int]] = {}
+    for p in named:  # Peg Insertion succeeds at [3, ≥2]: every A side, no B side
+        expected.setdefault(p["a"], [0, 0])[0] += 1
+        expected[p["a"]][1] += 1
+        expected.setdefault(p["b"], [0, 0])[1] += 1
+    board = client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader).json()
+    assert board["hns"]["criteria"] == ["success"]
+    got = {r["policy"]: [r["success"]["success"]["successes"], r["success"]["success"]["trials"]]
+           for r in board["hns"]["rows"]}
+    assert got == expected
+    cut = client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader,
+                     params={"task": "put the red cup on the plate"}).json()
+    assert cut["n_pairs"] == 1 and cut["hns"]["rows"] == []  # an open task has no HNS
+    other = client.get(f"{API}/arenas/{arena['id']}/ranking", headers=grader,
+                       params={"site": "elsewhere"}).json()
+    assert other["hns"]["rows"] == []

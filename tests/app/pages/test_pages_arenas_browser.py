@@ -5,6 +5,8 @@ leaderboard, who-met-whom matrix and win-rate heatmap appear."""
 
 from __future__ import annotations
 
+import re
+
 import httpx
 import pytest
 
@@ -78,6 +80,9 @@ def test_an_operator_and_a_grader_run_an_ab_session(page_for, live_server, shot)
     vic.goto(url)
     board = vic.inner_text("#leaderboard")
     assert all(p in board for p in POOL)
+    hns = vic.inner_text("#hns-ranking")  # success per criterion beside mean HNS: 6 A sides, 3 B
+    cells = [tuple(map(int, m)) for m in re.findall(r"(\d+)/(\d+)", hns)]
+    assert "success" in hns and sum(k for k, _ in cells) == 9 and sum(n for _, n in cells) == 12
     met = _api(live_server, "GET", f"/arenas/{arena['id']}/ranking").json()["meetings"]
     assert [met[i][j] for i in range(3) for j in range(3) if i != j] == [2] * 6  # balanced
     vic.wait_for_selector("[data-figure=wins-fig] .main-svg")
