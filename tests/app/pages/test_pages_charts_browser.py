@@ -10,12 +10,11 @@ A first visit is a fresh browser context (an empty cache, so plotly.js is fetche
 compiled) on a server that has answered the page before; a second visit is the same context
 opening the page again (plotly.js from the cache, not a byte fetched).
 
-The budget is 1 s. It is asserted when ``VITACEVAL_CHART_PAGE_MS`` is set (run this file alone on
-a quiet machine: ``VITACEVAL_CHART_PAGE_MS=1000 pytest tests/app/pages/test_pages_charts_browser.py``).
-Inside the whole suite, where Chromium shares two cores with the other worker and its servers,
-the limit is a ceiling of 5 s that catches a page that hangs or stops drawing, not the budget;
-either limit grows by the load per core when the one-minute load average is above one process
-per core (the figures are printed with it).
+The budget is 1 s (``VITACEVAL_CHART_PAGE_MS``), asserted in every run. On a machine busier than
+one process per core a page waits for a core about that much longer, so the limit is the budget
+times the load per core (the one-minute load average over the cores, at least 1) times a margin
+of 1.5 (``VITACEVAL_CHART_PAGE_MARGIN``): on a quiet machine, 1 s flat. The figures are printed
+with the limit. Measured alone at load 1.7 per core: first visits 604–708 ms, second 142–222 ms.
 """
 
 from __future__ import annotations
@@ -28,7 +27,8 @@ import pytest
 from tests.app.pages.conftest import login
 
 pytestmark = pytest.mark.browser
-LIMIT_MS = float(os.environ.get("VITACEVAL_CHART_PAGE_MS", "5000"))
+LIMIT_MS = float(os.environ.get("VITACEVAL_CHART_PAGE_MS", "1000"))
+MARGIN = float(os.environ.get("VITACEVAL_CHART_PAGE_MARGIN", "1.5"))
 CHART_PAGES = ("/tasks/vase_wipe", "/tasks/make_hamburger", "/tables/long-horizon",
                "/tables/ablation")
 TIMING = """() => {
@@ -89,13 +89,14 @@ def test_chart_pages_are_usable_within_a_second_first_visit_and_after(browser, l
     assert "immutable" in cached["cache-control"] and "max-age=31536000" in cached["cache-control"]
 
     busy = max(1.0, os.getloadavg()[0] / (os.cpu_count() or 1))
-    limit = LIMIT_MS * busy
+    limit = LIMIT_MS * (MARGIN * busy if busy > 1.0 else 1.0)
     with capsys.disabled():
         print("\nchart pages in Chromium (ms since navigation start): DOMContentLoaded, "
               "charts drawn, usable")
         for path, visit, t in figures:
             print(f"  {t['dcl']:7.0f} {t['drawn']:7.0f} {t['usable']:7.0f}  {visit:6} {path}")
-        print(f"  limit {limit:.0f} ms = {LIMIT_MS:.0f} ms × load per core {busy:.1f}")
+        print(f"  limit {limit:.0f} ms = {LIMIT_MS:.0f} ms" +
+              (f" × margin {MARGIN} × load per core {busy:.1f}" if busy > 1.0 else ""))
     slow = {f"{visit} {path}": round(t["usable"]) for path, visit, t in figures
             if t["usable"] > limit}
     assert not slow, f"usable later than {limit:.0f} ms: {slow}"
