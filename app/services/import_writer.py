@@ -1,6 +1,7 @@
 """The bulk writer of an import: its rows into the database in one pass per table, with the
-raw SQL of each engine (SQLite: executemany; PostgreSQL: COPY into staging tables, then one
-set-based ``INSERT … SELECT`` under the declared keys). The rules are ``imports``' job."""
+raw SQL of each engine (SQLite: executemany; PostgreSQL: the trial ids taken from their
+sequence, then COPY straight into the trial and stage-score tables under the declared keys).
+The rules are ``imports``' job."""
 
 from __future__ import annotations
 
@@ -61,9 +62,9 @@ class TrialRows:
 
 def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int],
             batch: ImportBatch) -> tuple[int, int]:
-    """Insert trials then their scores through the driver (executemany on SQLite; on
-    PostgreSQL COPY into staging tables, then one set-based ``INSERT … SELECT``), in the
-    service's transaction; returns (trials, stage scores).
+    """Insert trials then their scores through the driver (executemany on SQLite; COPY on
+    PostgreSQL), in the service's transaction; returns (trials, stage scores) as the database
+    counted them.
 
     Timestamps go through the column's own bind processor, so rows are stored exactly as
     single-trial writes store them.
@@ -75,7 +76,7 @@ def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int]
     cursor = conn.connection.driver_connection.cursor()
     try:
         if conn.dialect.name == "postgresql":
-            return _insert_staged(cursor, rows, camp, batch.id, now)
+            return _insert_copied(cursor, rows, camp, batch.id, now)
         return _insert_rows(cursor, rows, camp, batch.id, now.isoformat(" "))
     finally:
         cursor.close()
@@ -84,41 +85,32 @@ def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int]
 # each trial's own cells first, then those every trial of the import shares
 _TRIAL_COLUMNS = ('campaign_id, "index", grader, initial_condition, block, import_id, '
                   "created_at, updated_at, version, station, video_url, notes")
-# Staging tables (no index, no key, no WAL; dropped at the end of the transaction) hold the
-# rows as sent. One statement then moves them: the trials, and the scores joined to the ids
-# the trials' insert returns, so no id travels back to the client and no stored trial is read.
-_STAGE_TRIALS = ('CREATE TEMP TABLE import_trial (campaign_id integer, "index" integer, '
-                 "grader text, initial_condition text, block integer) ON COMMIT DROP")
-_STAGE_SCORES = ('CREATE TEMP TABLE import_score (campaign_id integer, "index" integer, '
-                 "stage integer, score integer, intervention boolean, rationale text) "
-                 "ON COMMIT DROP")
-_MOVE = (f"WITH new AS (INSERT INTO trial ({_TRIAL_COLUMNS}) SELECT campaign_id, \"index\", "
-         "grader, initial_condition, block, %(batch)s, %(now)s, "
-         "%(now)s, 1, '', '', '' FROM import_trial RETURNING id, campaign_id, \"index\"), "
-         "scores AS (INSERT INTO stage_score (trial_id, stage, score, intervention, rationale) "
-         "SELECT new.id, s.stage, s.score, s.intervention, s.rationale FROM import_score s "
-         'JOIN new ON new.campaign_id = s.campaign_id AND new."index" = s."index" RETURNING 1) '
-         "SELECT (SELECT count(*) FROM new), (SELECT count(*) FROM scores)")
-# The join's sort or hash of 500k rows in memory, not on disk (the default is 4 MB).
-_MOVE_MEMORY = "SET LOCAL work_mem = '64MB'"
+# The trial ids, taken from the column's sequence in one statement, in the rows' order (as an
+# insert's defaults take them), so that trials and scores go straight into their own tables:
+# COPY there stores rows many at a time (an ``INSERT … SELECT`` from a staging table stores
+# one at a time, after a join that finds each score's trial id), and no id travels but these.
+# The keys are checked per row as for any insert (PostgreSQL 15 has no set-based check short
+# of adding the constraint): most of an import's server time.
+_TAKE_IDS = ("SELECT nextval((SELECT CAST(pg_get_serial_sequence('trial', 'id') AS regclass))) "
+             "FROM generate_series(1, %(n)s)")
+_COPY_TRIALS = f"COPY trial (id, {_TRIAL_COLUMNS}) FROM STDIN"
+_COPY_SCORES = "COPY stage_score (trial_id, stage, score, intervention, rationale) FROM STDIN"
 
 
-def _insert_staged(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
+def _insert_copied(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
                    now: Any) -> tuple[int, int]:
-    """PostgreSQL: the rows COPY'd into staging tables, then moved under the declared keys."""
-    cursor.execute(_STAGE_TRIALS)
-    _copy(cursor, "COPY import_trial FROM STDIN", [
-        camp.tolist(), rows.index.tolist(), _copy_cells(rows.graders),
-        _copy_cells(rows.conditions), _copy_cells(rows.blocks)])
-    cursor.execute(_STAGE_SCORES)
-    _copy(cursor, "COPY import_score FROM STDIN", [
-        np.repeat(camp, rows.sizes).tolist(), np.repeat(rows.index, rows.sizes).tolist(),
-        rows.stages, rows.scores, ["t" if i else "f" for i in rows.interventions],
-        _copy_cells(rows.notes)])
-    cursor.execute(_MOVE_MEMORY)
-    cursor.execute(_MOVE, {"batch": batch_id, "now": now})
-    n_trials, n_scores = cursor.fetchone()
-    return int(n_trials), int(n_scores)
+    """PostgreSQL: the trials' ids taken first, then trials and scores COPY'd into their own
+    tables; a score's id is its column's default, taken in the rows' (stage) order."""
+    cursor.execute(_TAKE_IDS, {"n": len(camp)})
+    ids = np.sort(np.array(cursor.fetchall(), dtype=np.int64).reshape(-1))
+    shared = f"\t{int(batch_id)}\t{now.isoformat()}\t{now.isoformat()}\t1\t\t\t"
+    n_trials = _copy(cursor, _COPY_TRIALS, [
+        ids.tolist(), camp.tolist(), rows.index.tolist(), _copy_cells(rows.graders),
+        _copy_cells(rows.conditions), _copy_cells(rows.blocks)], suffix=shared)
+    n_scores = _copy(cursor, _COPY_SCORES, [
+        np.repeat(ids, rows.sizes).tolist(), rows.stages, rows.scores,
+        ["t" if i else "f" for i in rows.interventions], _copy_cells(rows.notes)])
+    return n_trials, n_scores
 
 
 def _insert_rows(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
@@ -158,15 +150,18 @@ def _copy_cells(values: list) -> list[str]:
     return [shown[v] for v in values]
 
 
-def _copy(cursor: Any, statement: str, columns: list[list]) -> None:
-    """COPY rows given as columns of text cells, written in chunks so that PostgreSQL stores
-    one while the next is joined. Per row this is a join of strings; psycopg's ``write_row``
-    adapts each cell in turn, at about four times the cost."""
+def _copy(cursor: Any, statement: str, columns: list[list], suffix: str = "") -> int:
+    """COPY rows given as columns of text cells (``suffix``: the cells every row ends with),
+    written in chunks so that PostgreSQL stores one while the next is joined; the rows the
+    database stored. Per row this is a join of strings; psycopg's ``write_row`` adapts each
+    cell in turn, at about four times the cost."""
     n = len(columns[0])
     with cursor.copy(statement) as copy:
         for start in range(0, n, _COPY_CHUNK):
             part = [map(str, c[start:start + _COPY_CHUNK]) for c in columns]
-            copy.write("\n".join(map("\t".join, zip(*part, strict=True))) + "\n")
+            end = suffix + "\n"
+            copy.write(end.join(map("\t".join, zip(*part, strict=True))) + end)
+    return cursor.rowcount
 
 
 def insert_grades(session: Session, graded: pd.DataFrame, campaigns: dict[tuple, int],
