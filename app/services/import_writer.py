@@ -105,11 +105,11 @@ def _insert_copied(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int
     ids = np.sort(np.array(cursor.fetchall(), dtype=np.int64).reshape(-1))
     shared = f"\t{int(batch_id)}\t{now.isoformat()}\t{now.isoformat()}\t1\t\t\t"
     n_trials = _copy(cursor, _COPY_TRIALS, [
-        ids.tolist(), camp.tolist(), rows.index.tolist(), _copy_cells(rows.graders),
-        _copy_cells(rows.conditions), _copy_cells(rows.blocks)], suffix=shared)
+        ids, camp, rows.index, _copy_cells(rows.graders), _copy_cells(rows.conditions),
+        _copy_cells(rows.blocks)], suffix=shared)
     n_scores = _copy(cursor, _COPY_SCORES, [
-        np.repeat(ids, rows.sizes).tolist(), rows.stages, rows.scores,
-        ["t" if i else "f" for i in rows.interventions], _copy_cells(rows.notes)])
+        np.repeat(ids, rows.sizes), np.asarray(rows.stages), np.asarray(rows.scores),
+        np.asarray(rows.interventions, dtype=bool), _copy_cells(rows.notes)])
     return n_trials, n_scores
 
 
@@ -141,6 +141,7 @@ def _insert_rows(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
 
 _COPY_ESCAPES = str.maketrans({"\\": "\\\\", "\t": "\\t", "\n": "\\n", "\r": "\\r"})
 _COPY_CHUNK = 50_000
+_TAB, _NEWLINE = ord("\t"), ord("\n")
 
 
 def _copy_cells(values: list) -> list[str]:
@@ -150,18 +151,61 @@ def _copy_cells(values: list) -> list[str]:
     return [shown[v] for v in values]
 
 
-def _copy(cursor: Any, statement: str, columns: list[list], suffix: str = "") -> int:
-    """COPY rows given as columns of text cells (``suffix``: the cells every row ends with),
-    written in chunks so that PostgreSQL stores one while the next is joined; the rows the
-    database stored. Per row this is a join of strings; psycopg's ``write_row`` adapts each
-    cell in turn, at about four times the cost."""
+def _copy(cursor: Any, statement: str, columns: list[np.ndarray | list[str]],
+          suffix: str = "") -> int:
+    """COPY rows given as columns (arrays of integers ≥ 0, or lists of text cells) and the
+    cells every row ends with (``suffix``), written in chunks so that PostgreSQL stores one
+    while the next is built; the rows the database stored."""
     n = len(columns[0])
     with cursor.copy(statement) as copy:
         for start in range(0, n, _COPY_CHUNK):
-            part = [map(str, c[start:start + _COPY_CHUNK]) for c in columns]
-            end = suffix + "\n"
-            copy.write(end.join(map("\t".join, zip(*part, strict=True))) + end)
+            copy.write(_copy_text([c[start:start + _COPY_CHUNK] for c in columns], suffix))
     return cursor.rowcount
+
+
+def _copy_text(columns: list[np.ndarray | list[str]], suffix: str) -> bytes:
+    """Rows in COPY's text format. Where every text cell is the same in every row (an
+    import's scores, mostly: their notes are empty), each row has one length (integers
+    written with leading zeros, which PostgreSQL reads as written without), so numpy fills
+    the rows as one table of bytes; otherwise a string is joined per row, at about five times
+    the cost."""
+    n = len(columns[0])
+    fixed = [_fixed_cells(c) if isinstance(c, np.ndarray) else _same_cell(c) for c in columns]
+    if n == 0 or any(f is None for f in fixed):
+        cells = [c if isinstance(c, list) else ["t" if v else "f" for v in c.tolist()]
+                 if c.dtype == bool else map(str, c.tolist()) for c in columns]
+        end = suffix + "\n"
+        return (end.join(map("\t".join, zip(*cells, strict=True))) + end).encode(
+            "utf-8", "surrogatepass")
+    tail = np.frombuffer(suffix.encode("utf-8", "surrogatepass") + b"\n", dtype=np.uint8)
+    width = sum(f.shape[1] for f in fixed) + len(fixed) - 1 + len(tail)
+    out = np.full((n, width), _TAB, dtype=np.uint8)
+    at = 0
+    for f in fixed:
+        out[:, at:at + f.shape[1]] = f
+        at += f.shape[1] + 1
+    out[:, width - len(tail):] = tail
+    return out.tobytes()
+
+
+def _fixed_cells(values: np.ndarray) -> np.ndarray | None:
+    """Booleans as ``t``/``f``, integers ≥ 0 as decimal digits as wide as the largest: one row
+    of bytes per value (None if an integer is negative)."""
+    if values.dtype == bool:
+        return np.where(values, ord("t"), ord("f")).astype(np.uint8)[:, None]
+    values = values.astype(np.int64)
+    if not len(values) or values.min() < 0:
+        return None
+    powers = 10 ** np.arange(len(str(int(values.max()))) - 1, -1, -1, dtype=np.int64)
+    return (values[:, None] // powers % 10 + 48).astype(np.uint8)
+
+
+def _same_cell(cells: list[str]) -> np.ndarray | None:
+    """A text column whose cells are all one value, as rows of its bytes (None otherwise)."""
+    if not cells or cells.count(cells[0]) != len(cells):
+        return None
+    value = np.frombuffer(cells[0].encode("utf-8", "surrogatepass"), dtype=np.uint8)
+    return np.broadcast_to(value, (len(cells), len(value)))
 
 
 def insert_grades(session: Session, graded: pd.DataFrame, campaigns: dict[tuple, int],
