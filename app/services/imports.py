@@ -299,11 +299,13 @@ def _groups(columns: dict[str, np.ndarray],
             graded: pd.DataFrame | None) -> dict[tuple[str, str], _Group]:
     """Each (task, policy) of rows sorted by task, policy, trial and stage."""
     most = _grades_per_trial(graded)
-    pairs = list(zip(columns["task"].tolist(), columns["policy"].tolist(), strict=True))
-    trial = columns["trial"]
-    starts = [0] + [i for i in range(1, len(pairs)) if pairs[i] != pairs[i - 1]]
-    return {pairs[a]: _Group(np.unique(trial[a:z]), most.get(pairs[a], 1))
-            for a, z in zip(starts, starts[1:] + [len(pairs)], strict=True)}
+    task, policy, trial = columns["task"], columns["policy"], columns["trial"]
+    starts = np.flatnonzero(np.concatenate([[True], (task[1:] != task[:-1])
+                                            | (policy[1:] != policy[:-1])]))
+    pairs = zip(task[starts].tolist(), policy[starts].tolist(), strict=True)
+    ends = [*starts[1:].tolist(), len(task)]
+    return {pair: _Group(np.unique(trial[a:z]), most.get(pair, 1))
+            for pair, a, z in zip(pairs, starts.tolist(), ends, strict=True)}
 
 
 def _target_campaigns(session: Session, groups: dict[tuple[str, str], _Group], benchmark_id: int,
