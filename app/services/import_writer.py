@@ -1,7 +1,6 @@
 """The bulk writer of an import: its rows into the database in one pass per table, with the
-raw SQL of each engine (SQLite: executemany; PostgreSQL: the trial ids taken from their
-sequence, then COPY straight into the trial and stage-score tables under the declared keys).
-The rules are ``imports``' job."""
+raw SQL of each engine (SQLite: executemany; PostgreSQL: COPY into staging tables, then one
+set-based ``INSERT … SELECT`` under the declared keys). The rules are ``imports``' job."""
 
 from __future__ import annotations
 
@@ -62,9 +61,9 @@ class TrialRows:
 
 def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int],
             batch: ImportBatch) -> tuple[int, int]:
-    """Insert trials then their scores through the driver (executemany on SQLite; COPY on
-    PostgreSQL), in the service's transaction; returns (trials, stage scores) as the database
-    counted them.
+    """Insert trials then their scores through the driver (executemany on SQLite; on
+    PostgreSQL COPY into staging tables, then one set-based ``INSERT … SELECT``), in the
+    service's transaction; returns (trials, stage scores).
 
     Timestamps go through the column's own bind processor, so rows are stored exactly as
     single-trial writes store them.
@@ -76,7 +75,7 @@ def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int]
     cursor = conn.connection.driver_connection.cursor()
     try:
         if conn.dialect.name == "postgresql":
-            return _insert_copied(cursor, rows, camp, batch.id, now)
+            return _insert_staged(cursor, rows, camp, batch.id, now)
         return _insert_rows(cursor, rows, camp, batch.id, now.isoformat(" "))
     finally:
         cursor.close()
@@ -85,32 +84,41 @@ def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int]
 # each trial's own cells first, then those every trial of the import shares
 _TRIAL_COLUMNS = ('campaign_id, "index", grader, initial_condition, block, import_id, '
                   "created_at, updated_at, version, station, video_url, notes")
-# The trial ids, taken from the column's sequence in one statement, in the rows' order (as an
-# insert's defaults take them), so that trials and scores go straight into their own tables:
-# COPY there stores rows many at a time (an ``INSERT … SELECT`` from a staging table stores
-# one at a time, after a join that finds each score's trial id), and no id travels but these.
-# The keys are checked per row as for any insert (PostgreSQL 15 has no set-based check short
-# of adding the constraint): most of an import's server time.
-_TAKE_IDS = ("SELECT nextval((SELECT CAST(pg_get_serial_sequence('trial', 'id') AS regclass))) "
-             "FROM generate_series(1, %(n)s)")
-_COPY_TRIALS = f"COPY trial (id, {_TRIAL_COLUMNS}) FROM STDIN"
-_COPY_SCORES = "COPY stage_score (trial_id, stage, score, intervention, rationale) FROM STDIN"
+# Staging tables (no index, no key, no WAL; dropped at the end of the transaction) hold the
+# rows as sent. One statement then moves them: the trials, and the scores joined to the ids
+# the trials' insert returns, so no id travels back to the client and no stored trial is read.
+_STAGE_TRIALS = ('CREATE TEMP TABLE import_trial (campaign_id integer, "index" integer, '
+                 "grader text, initial_condition text, block integer) ON COMMIT DROP")
+_STAGE_SCORES = ('CREATE TEMP TABLE import_score (campaign_id integer, "index" integer, '
+                 "stage integer, score integer, intervention boolean, rationale text) "
+                 "ON COMMIT DROP")
+_MOVE = (f"WITH new AS (INSERT INTO trial ({_TRIAL_COLUMNS}) SELECT campaign_id, \"index\", "
+         "grader, initial_condition, block, %(batch)s, %(now)s, "
+         "%(now)s, 1, '', '', '' FROM import_trial RETURNING id, campaign_id, \"index\"), "
+         "scores AS (INSERT INTO stage_score (trial_id, stage, score, intervention, rationale) "
+         "SELECT new.id, s.stage, s.score, s.intervention, s.rationale FROM import_score s "
+         'JOIN new ON new.campaign_id = s.campaign_id AND new."index" = s."index" RETURNING 1) '
+         "SELECT (SELECT count(*) FROM new), (SELECT count(*) FROM scores)")
+# The join's sort or hash of 500k rows in memory, not on disk (the default is 4 MB).
+_MOVE_MEMORY = "SET LOCAL work_mem = '64MB'"
 
 
-def _insert_copied(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
+def _insert_staged(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
                    now: Any) -> tuple[int, int]:
-    """PostgreSQL: the trials' ids taken first, then trials and scores COPY'd into their own
-    tables; a score's id is its column's default, taken in the rows' (stage) order."""
-    cursor.execute(_TAKE_IDS, {"n": len(camp)})
-    ids = np.sort(np.array(cursor.fetchall(), dtype=np.int64).reshape(-1))
-    shared = f"\t{int(batch_id)}\t{now.isoformat()}\t{now.isoformat()}\t1\t\t\t"
-    n_trials = _copy(cursor, _COPY_TRIALS, [
-        ids, camp, rows.index, _copy_cells(rows.graders), _copy_cells(rows.conditions),
-        _copy_cells(rows.blocks)], suffix=shared)
-    n_scores = _copy(cursor, _COPY_SCORES, [
-        np.repeat(ids, rows.sizes), np.asarray(rows.stages), np.asarray(rows.scores),
-        np.asarray(rows.interventions, dtype=bool), _copy_cells(rows.notes)])
-    return n_trials, n_scores
+    """PostgreSQL: the rows COPY'd into staging tables, then moved under the declared keys."""
+    cursor.execute(_STAGE_TRIALS)
+    _copy(cursor, "COPY import_trial FROM STDIN", [
+        camp, rows.index, _copy_cells(rows.graders), _copy_cells(rows.conditions),
+        _copy_cells(rows.blocks)])
+    cursor.execute(_STAGE_SCORES)
+    _copy(cursor, "COPY import_score FROM STDIN", [
+        np.repeat(camp, rows.sizes), np.repeat(rows.index, rows.sizes), np.asarray(rows.stages),
+        np.asarray(rows.scores), np.asarray(rows.interventions, dtype=bool),
+        _copy_cells(rows.notes)])
+    cursor.execute(_MOVE_MEMORY)
+    cursor.execute(_MOVE, {"batch": batch_id, "now": now})
+    n_trials, n_scores = cursor.fetchone()
+    return int(n_trials), int(n_scores)
 
 
 def _insert_rows(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
@@ -151,40 +159,35 @@ def _copy_cells(values: list) -> list[str]:
     return [shown[v] for v in values]
 
 
-def _copy(cursor: Any, statement: str, columns: list[np.ndarray | list[str]],
-          suffix: str = "") -> int:
-    """COPY rows given as columns (arrays of integers ≥ 0, or lists of text cells) and the
-    cells every row ends with (``suffix``), written in chunks so that PostgreSQL stores one
-    while the next is built; the rows the database stored."""
+def _copy(cursor: Any, statement: str, columns: list[np.ndarray | list[str]]) -> None:
+    """COPY rows given as columns (arrays of booleans or of integers ≥ 0, or lists of text
+    cells), written in chunks so that PostgreSQL stores one while the next is built."""
     n = len(columns[0])
     with cursor.copy(statement) as copy:
         for start in range(0, n, _COPY_CHUNK):
-            copy.write(_copy_text([c[start:start + _COPY_CHUNK] for c in columns], suffix))
-    return cursor.rowcount
+            copy.write(_copy_text([c[start:start + _COPY_CHUNK] for c in columns]))
 
 
-def _copy_text(columns: list[np.ndarray | list[str]], suffix: str) -> bytes:
+def _copy_text(columns: list[np.ndarray | list[str]]) -> bytes:
     """Rows in COPY's text format. Where every text cell is the same in every row (an
     import's scores, mostly: their notes are empty), each row has one length (integers
     written with leading zeros, which PostgreSQL reads as written without), so numpy fills
-    the rows as one table of bytes; otherwise a string is joined per row, at about five times
-    the cost."""
+    the rows as one table of bytes; otherwise a string is joined per row, at about three times
+    the cost (psycopg's ``write_row``, adapting each cell in turn, costs four times more)."""
     n = len(columns[0])
     fixed = [_fixed_cells(c) if isinstance(c, np.ndarray) else _same_cell(c) for c in columns]
     if n == 0 or any(f is None for f in fixed):
         cells = [c if isinstance(c, list) else ["t" if v else "f" for v in c.tolist()]
                  if c.dtype == bool else map(str, c.tolist()) for c in columns]
-        end = suffix + "\n"
-        return (end.join(map("\t".join, zip(*cells, strict=True))) + end).encode(
+        return ("\n".join(map("\t".join, zip(*cells, strict=True))) + "\n").encode(
             "utf-8", "surrogatepass")
-    tail = np.frombuffer(suffix.encode("utf-8", "surrogatepass") + b"\n", dtype=np.uint8)
-    width = sum(f.shape[1] for f in fixed) + len(fixed) - 1 + len(tail)
+    width = sum(f.shape[1] + 1 for f in fixed)  # each cell and the tab (or line end) after it
     out = np.full((n, width), _TAB, dtype=np.uint8)
     at = 0
     for f in fixed:
         out[:, at:at + f.shape[1]] = f
         at += f.shape[1] + 1
-    out[:, width - len(tail):] = tail
+    out[:, -1] = _NEWLINE
     return out.tobytes()
 
 
