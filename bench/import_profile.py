@@ -146,17 +146,19 @@ def one_import(admin_url: str, n_trials: int, folder: Path, profile: cProfile.Pr
 
 def explain_move(engine, import_id: int) -> str:
     """The move statement's plan (EXPLAIN ANALYZE, rolled back) on a copy of what was
-    imported: its rows staged again under new trial numbers, so the keys are checked as in
-    the import and nothing stays."""
+    imported: its rows staged again under new trial numbers and ids, so that the keys are
+    checked as in the import and nothing stays."""
     with engine.connect() as conn:
         conn.execute(text(import_writer._STAGE_TRIALS))
         conn.execute(text(import_writer._STAGE_SCORES))
-        conn.execute(text('INSERT INTO import_trial SELECT campaign_id, "index" + 1000000, grader, '
-                          f"initial_condition, block FROM trial WHERE import_id = {import_id}"))
-        conn.execute(text('INSERT INTO import_score SELECT t.campaign_id, t."index" + 1000000, '
-                          "s.stage, s.score, s.intervention, s.rationale FROM stage_score s JOIN "
-                          f"trial t ON t.id = s.trial_id WHERE t.import_id = {import_id}"))
-        conn.execute(text(import_writer._MOVE_MEMORY))
+        conn.execute(text("INSERT INTO import_trial SELECT nextval('trial_id_seq'), campaign_id, "
+                          f'"index" + 1000000, grader, initial_condition, block FROM trial '
+                          f"WHERE import_id = {import_id} ORDER BY id"))
+        conn.execute(text("INSERT INTO import_score SELECT n.id, s.stage, s.score, s.intervention, "
+                          "s.rationale FROM stage_score s JOIN trial t ON t.id = s.trial_id JOIN "
+                          "import_trial n ON n.campaign_id = t.campaign_id AND "
+                          f'n."index" = t."index" + 1000000 WHERE t.import_id = {import_id} '
+                          "ORDER BY s.id"))
         move = import_writer._MOVE.replace("%(batch)s", str(import_id)).replace(
             "%(now)s", "now()")
         rows = conn.exec_driver_sql("EXPLAIN (ANALYZE, BUFFERS, TIMING) " + move).all()

@@ -84,38 +84,43 @@ def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int]
 # each trial's own cells first, then those every trial of the import shares
 _TRIAL_COLUMNS = ('campaign_id, "index", grader, initial_condition, block, import_id, '
                   "created_at, updated_at, version, station, video_url, notes")
-# Staging tables (no index, no key, no WAL; dropped at the end of the transaction) hold the
-# rows as sent. One statement then moves them: the trials, and the scores joined to the ids
-# the trials' insert returns, so no id travels back to the client and no stored trial is read.
-_STAGE_TRIALS = ('CREATE TEMP TABLE import_trial (campaign_id integer, "index" integer, '
-                 "grader text, initial_condition text, block integer) ON COMMIT DROP")
-_STAGE_SCORES = ('CREATE TEMP TABLE import_score (campaign_id integer, "index" integer, '
-                 "stage integer, score integer, intervention boolean, rationale text) "
+# The trials' ids, taken from their sequence in one statement, in the rows' order (as an
+# insert's defaults take them). Staging tables (no index, no key, no WAL; dropped at the end
+# of the transaction) then hold the rows as sent, each score with its trial's id, and one
+# statement moves them under the declared keys: no join, and no stored trial is read. (COPY
+# straight into the tables, keys checked there, measured 0.3 s more server CPU per 100k
+# trials; finding each score's trial by a join on the returned ids, 0.1 s more.)
+_TAKE_IDS = ("SELECT nextval((SELECT CAST(pg_get_serial_sequence('trial', 'id') AS regclass))) "
+             "FROM generate_series(1, %(n)s)")
+_STAGE_TRIALS = ('CREATE TEMP TABLE import_trial (id integer, campaign_id integer, '
+                 '"index" integer, grader text, initial_condition text, block integer) '
                  "ON COMMIT DROP")
-_MOVE = (f"WITH new AS (INSERT INTO trial ({_TRIAL_COLUMNS}) SELECT campaign_id, \"index\", "
-         "grader, initial_condition, block, %(batch)s, %(now)s, "
-         "%(now)s, 1, '', '', '' FROM import_trial RETURNING id, campaign_id, \"index\"), "
+_STAGE_SCORES = ("CREATE TEMP TABLE import_score (trial_id integer, stage integer, "
+                 "score integer, intervention boolean, rationale text) ON COMMIT DROP")
+_MOVE = (f"WITH new AS (INSERT INTO trial (id, {_TRIAL_COLUMNS}) SELECT id, campaign_id, "
+         '"index", grader, initial_condition, block, %(batch)s, %(now)s, %(now)s, 1, '
+         "'', '', '' FROM import_trial RETURNING 1), "
          "scores AS (INSERT INTO stage_score (trial_id, stage, score, intervention, rationale) "
-         "SELECT new.id, s.stage, s.score, s.intervention, s.rationale FROM import_score s "
-         'JOIN new ON new.campaign_id = s.campaign_id AND new."index" = s."index" RETURNING 1) '
+         "SELECT trial_id, stage, score, intervention, rationale FROM import_score RETURNING 1) "
          "SELECT (SELECT count(*) FROM new), (SELECT count(*) FROM scores)")
-# The join's sort or hash of 500k rows in memory, not on disk (the default is 4 MB).
-_MOVE_MEMORY = "SET LOCAL work_mem = '64MB'"
 
 
 def _insert_staged(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
                    now: Any) -> tuple[int, int]:
-    """PostgreSQL: the rows COPY'd into staging tables, then moved under the declared keys."""
+    """PostgreSQL: the trials' ids taken, the rows COPY'd into staging tables, then moved
+    under the declared keys. A score's id is its column's default, taken in the rows' (stage)
+    order."""
+    cursor.execute(_TAKE_IDS, {"n": len(camp)})
+    ids = np.sort(np.array(cursor.fetchall(), dtype=np.int64).reshape(-1))
     cursor.execute(_STAGE_TRIALS)
     _copy(cursor, "COPY import_trial FROM STDIN", [
-        camp, rows.index, _copy_cells(rows.graders), _copy_cells(rows.conditions),
+        ids, camp, rows.index, _copy_cells(rows.graders), _copy_cells(rows.conditions),
         _copy_cells(rows.blocks)])
     cursor.execute(_STAGE_SCORES)
     _copy(cursor, "COPY import_score FROM STDIN", [
-        np.repeat(camp, rows.sizes), np.repeat(rows.index, rows.sizes), np.asarray(rows.stages),
+        np.repeat(ids, rows.sizes), np.asarray(rows.stages),
         np.asarray(rows.scores), np.asarray(rows.interventions, dtype=bool),
         _copy_cells(rows.notes)])
-    cursor.execute(_MOVE_MEMORY)
     cursor.execute(_MOVE, {"batch": batch_id, "now": now})
     n_trials, n_scores = cursor.fetchone()
     return int(n_trials), int(n_scores)
