@@ -83,11 +83,9 @@ def instrument() -> None:
     timed(outcomes, "frame_outcomes")
     timed(imports, "lock_benchmark")
     timed(imports, "_target_campaigns")
-    timed(import_writer, "_copy", "COPY (client build + send + server store)")
+    timed(import_writer, "_copy", "COPY into staging (client build + send + server store)")
     timed(import_writer, "insert_trials", "insert_trials (all)")
-    for name in ("_insert_staged", "_insert_copied"):
-        if hasattr(import_writer, name):
-            timed(import_writer, name, "  of which the writer")
+    timed(import_writer, "_insert_staged", "  of which the writer")
     timed(outcomes, "add", "outcomes.add (counts + tallies)")
     timed(imports, "commit")
 
@@ -136,7 +134,7 @@ def one_import(admin_url: str, n_trials: int, folder: Path, profile: cProfile.Pr
             client = time.process_time() - client0
         out = {"trials": report.trials, "wall": wall, "client_cpu": client, "server_cpu": server,
                "phases": dict(PHASES)}
-        if explain and hasattr(import_writer, "_MOVE"):
+        if explain:
             out["plan"] = explain_move(engine, report.import_id)
         engine.dispose()
         return out
@@ -145,7 +143,7 @@ def one_import(admin_url: str, n_trials: int, folder: Path, profile: cProfile.Pr
 
 
 def explain_move(engine, import_id: int) -> str:
-    """The move statement's plan (EXPLAIN ANALYZE, rolled back) on a copy of what was
+    """The move statements' plans (EXPLAIN ANALYZE, rolled back) on a copy of what was
     imported: its rows staged again under new trial numbers and ids, so that the keys are
     checked as in the import and nothing stays."""
     with engine.connect() as conn:
@@ -159,11 +157,13 @@ def explain_move(engine, import_id: int) -> str:
                           "import_trial n ON n.campaign_id = t.campaign_id AND "
                           f'n."index" = t."index" + 1000000 WHERE t.import_id = {import_id} '
                           "ORDER BY s.id"))
-        move = import_writer._MOVE.replace("%(batch)s", str(import_id)).replace(
-            "%(now)s", "now()")
-        rows = conn.exec_driver_sql("EXPLAIN (ANALYZE, BUFFERS, TIMING) " + move).all()
+        plans = []
+        for move in (import_writer._MOVE_TRIALS, import_writer._MOVE_SCORES):
+            move = move.replace("%(batch)s", str(import_id)).replace("%(now)s", "now()")
+            plans += [r[0] for r in conn.exec_driver_sql(
+                "EXPLAIN (ANALYZE, BUFFERS, TIMING) " + move).all()]
         conn.rollback()
-    return "\n".join(r[0] for r in rows)
+    return "\n".join(plans)
 
 
 def main() -> None:
@@ -172,7 +172,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--postgres", default="postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
     parser.add_argument("--cprofile", default=None, help="write the last repeat's cProfile here")
-    parser.add_argument("--explain", action="store_true", help="print the move's EXPLAIN ANALYZE")
+    parser.add_argument("--explain", action="store_true", help="print the moves' EXPLAIN ANALYZE")
     args = parser.parse_args()
     instrument()
     print(f"load average {os.getloadavg()[0]:.1f}", flush=True)

@@ -86,10 +86,12 @@ _TRIAL_COLUMNS = ('campaign_id, "index", grader, initial_condition, block, impor
                   "created_at, updated_at, version, station, video_url, notes")
 # The trials' ids, taken from their sequence in one statement, in the rows' order (as an
 # insert's defaults take them). Staging tables (no index, no key, no WAL; dropped at the end
-# of the transaction) then hold the rows as sent, each score with its trial's id, and one
-# statement moves them under the declared keys: no join, and no stored trial is read. (COPY
-# straight into the tables, keys checked there, measured 0.3 s more server CPU per 100k
-# trials; finding each score's trial by a join on the returned ids, 0.1 s more.)
+# of the transaction) then hold the rows as sent, each score with its trial's id, and an
+# ``INSERT … SELECT`` per table moves them under the declared keys, counted by the driver: no
+# join, and no stored trial is read. (Per 100k trials, COPY straight into the tables, keys
+# checked there, measured 0.3 s more server CPU; finding each score's trial by a join on the
+# ids the trials' insert returned, 0.1 s more; one statement counting both inserts' RETURNING
+# rows, 0.1 s more.)
 _TAKE_IDS = ("SELECT nextval((SELECT CAST(pg_get_serial_sequence('trial', 'id') AS regclass))) "
              "FROM generate_series(1, %(n)s)")
 _STAGE_TRIALS = ('CREATE TEMP TABLE import_trial (id integer, campaign_id integer, '
@@ -97,19 +99,18 @@ _STAGE_TRIALS = ('CREATE TEMP TABLE import_trial (id integer, campaign_id intege
                  "ON COMMIT DROP")
 _STAGE_SCORES = ("CREATE TEMP TABLE import_score (trial_id integer, stage integer, "
                  "score integer, intervention boolean, rationale text) ON COMMIT DROP")
-_MOVE = (f"WITH new AS (INSERT INTO trial (id, {_TRIAL_COLUMNS}) SELECT id, campaign_id, "
-         '"index", grader, initial_condition, block, %(batch)s, %(now)s, %(now)s, 1, '
-         "'', '', '' FROM import_trial RETURNING 1), "
-         "scores AS (INSERT INTO stage_score (trial_id, stage, score, intervention, rationale) "
-         "SELECT trial_id, stage, score, intervention, rationale FROM import_score RETURNING 1) "
-         "SELECT (SELECT count(*) FROM new), (SELECT count(*) FROM scores)")
+_MOVE_TRIALS = (f"INSERT INTO trial (id, {_TRIAL_COLUMNS}) SELECT id, campaign_id, "
+                '"index", grader, initial_condition, block, %(batch)s, %(now)s, %(now)s, 1, '
+                "'', '', '' FROM import_trial")
+_MOVE_SCORES = ("INSERT INTO stage_score (trial_id, stage, score, intervention, rationale) "
+                "SELECT trial_id, stage, score, intervention, rationale FROM import_score")
 
 
 def _insert_staged(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
                    now: Any) -> tuple[int, int]:
     """PostgreSQL: the trials' ids taken, the rows COPY'd into staging tables, then moved
-    under the declared keys. A score's id is its column's default, taken in the rows' (stage)
-    order."""
+    under the declared keys (the trials first: the scores' keys find them). A score's id is
+    its column's default, taken in the rows' (stage) order."""
     cursor.execute(_TAKE_IDS, {"n": len(camp)})
     ids = np.sort(np.array(cursor.fetchall(), dtype=np.int64).reshape(-1))
     cursor.execute(_STAGE_TRIALS)
@@ -121,9 +122,10 @@ def _insert_staged(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int
         np.repeat(ids, rows.sizes), np.asarray(rows.stages),
         np.asarray(rows.scores), np.asarray(rows.interventions, dtype=bool),
         _copy_cells(rows.notes)])
-    cursor.execute(_MOVE, {"batch": batch_id, "now": now})
-    n_trials, n_scores = cursor.fetchone()
-    return int(n_trials), int(n_scores)
+    cursor.execute(_MOVE_TRIALS, {"batch": batch_id, "now": now})
+    n_trials = cursor.rowcount
+    cursor.execute(_MOVE_SCORES)
+    return n_trials, cursor.rowcount
 
 
 def _insert_rows(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
