@@ -84,41 +84,48 @@ def insert_trials(session: Session, rows: TrialRows, campaigns: dict[tuple, int]
 # each trial's own cells first, then those every trial of the import shares
 _TRIAL_COLUMNS = ('campaign_id, "index", grader, initial_condition, block, import_id, '
                   "created_at, updated_at, version, station, video_url, notes")
-# Staging tables (no index, no key, no WAL; dropped at the end of the transaction) hold the
-# rows as sent. One statement then moves them: the trials, and the scores joined to the ids
-# the trials' insert returns, so no id travels back to the client and no stored trial is read.
-_STAGE_TRIALS = ('CREATE TEMP TABLE import_trial (campaign_id integer, "index" integer, '
-                 "grader text, initial_condition text, block integer) ON COMMIT DROP")
-_STAGE_SCORES = ('CREATE TEMP TABLE import_score (campaign_id integer, "index" integer, '
-                 "stage integer, score integer, intervention boolean, rationale text) "
+# The trials' ids, taken from their sequence in one statement, in the rows' order (as an
+# insert's defaults take them). Staging tables (no index, no key, no WAL; dropped at the end
+# of the transaction) then hold the rows as sent, each score with its trial's id, and an
+# ``INSERT … SELECT`` per table moves them under the declared keys, counted by the driver: no
+# join, and no stored trial is read. (Per 100k trials, COPY straight into the tables, keys
+# checked there, measured 0.3 s more server CPU; finding each score's trial by a join on the
+# ids the trials' insert returned, 0.1 s more; one statement counting both inserts' RETURNING
+# rows, 0.1 s more.)
+_TAKE_IDS = ("SELECT nextval((SELECT CAST(pg_get_serial_sequence('trial', 'id') AS regclass))) "
+             "FROM generate_series(1, %(n)s)")
+_STAGE_TRIALS = ('CREATE TEMP TABLE import_trial (id integer, campaign_id integer, '
+                 '"index" integer, grader text, initial_condition text, block integer) '
                  "ON COMMIT DROP")
-_MOVE = (f"WITH new AS (INSERT INTO trial ({_TRIAL_COLUMNS}) SELECT campaign_id, \"index\", "
-         "grader, initial_condition, block, %(batch)s, %(now)s, "
-         "%(now)s, 1, '', '', '' FROM import_trial RETURNING id, campaign_id, \"index\"), "
-         "scores AS (INSERT INTO stage_score (trial_id, stage, score, intervention, rationale) "
-         "SELECT new.id, s.stage, s.score, s.intervention, s.rationale FROM import_score s "
-         'JOIN new ON new.campaign_id = s.campaign_id AND new."index" = s."index" RETURNING 1) '
-         "SELECT (SELECT count(*) FROM new), (SELECT count(*) FROM scores)")
-# The join's sort or hash of 500k rows in memory, not on disk (the default is 4 MB).
-_MOVE_MEMORY = "SET LOCAL work_mem = '64MB'"
+_STAGE_SCORES = ("CREATE TEMP TABLE import_score (trial_id integer, stage integer, "
+                 "score integer, intervention boolean, rationale text) ON COMMIT DROP")
+_MOVE_TRIALS = (f"INSERT INTO trial (id, {_TRIAL_COLUMNS}) SELECT id, campaign_id, "
+                '"index", grader, initial_condition, block, %(batch)s, %(now)s, %(now)s, 1, '
+                "'', '', '' FROM import_trial")
+_MOVE_SCORES = ("INSERT INTO stage_score (trial_id, stage, score, intervention, rationale) "
+                "SELECT trial_id, stage, score, intervention, rationale FROM import_score")
 
 
 def _insert_staged(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
                    now: Any) -> tuple[int, int]:
-    """PostgreSQL: the rows COPY'd into staging tables, then moved under the declared keys."""
+    """PostgreSQL: the trials' ids taken, the rows COPY'd into staging tables, then moved
+    under the declared keys (the trials first: the scores' keys find them). A score's id is
+    its column's default, taken in the rows' (stage) order."""
+    cursor.execute(_TAKE_IDS, {"n": len(camp)})
+    ids = np.sort(np.array(cursor.fetchall(), dtype=np.int64).reshape(-1))
     cursor.execute(_STAGE_TRIALS)
     _copy(cursor, "COPY import_trial FROM STDIN", [
-        camp.tolist(), rows.index.tolist(), _copy_cells(rows.graders),
-        _copy_cells(rows.conditions), _copy_cells(rows.blocks)])
+        ids, camp, rows.index, _copy_cells(rows.graders), _copy_cells(rows.conditions),
+        _copy_cells(rows.blocks)])
     cursor.execute(_STAGE_SCORES)
     _copy(cursor, "COPY import_score FROM STDIN", [
-        np.repeat(camp, rows.sizes).tolist(), np.repeat(rows.index, rows.sizes).tolist(),
-        rows.stages, rows.scores, ["t" if i else "f" for i in rows.interventions],
+        np.repeat(ids, rows.sizes), np.asarray(rows.stages),
+        np.asarray(rows.scores), np.asarray(rows.interventions, dtype=bool),
         _copy_cells(rows.notes)])
-    cursor.execute(_MOVE_MEMORY)
-    cursor.execute(_MOVE, {"batch": batch_id, "now": now})
-    n_trials, n_scores = cursor.fetchone()
-    return int(n_trials), int(n_scores)
+    cursor.execute(_MOVE_TRIALS, {"batch": batch_id, "now": now})
+    n_trials = cursor.rowcount
+    cursor.execute(_MOVE_SCORES)
+    return n_trials, cursor.rowcount
 
 
 def _insert_rows(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
@@ -149,6 +156,7 @@ def _insert_rows(cursor: Any, rows: TrialRows, camp: np.ndarray, batch_id: int,
 
 _COPY_ESCAPES = str.maketrans({"\\": "\\\\", "\t": "\\t", "\n": "\\n", "\r": "\\r"})
 _COPY_CHUNK = 50_000
+_TAB, _NEWLINE = ord("\t"), ord("\n")
 
 
 def _copy_cells(values: list) -> list[str]:
@@ -158,15 +166,56 @@ def _copy_cells(values: list) -> list[str]:
     return [shown[v] for v in values]
 
 
-def _copy(cursor: Any, statement: str, columns: list[list]) -> None:
-    """COPY rows given as columns of text cells, written in chunks so that PostgreSQL stores
-    one while the next is joined. Per row this is a join of strings; psycopg's ``write_row``
-    adapts each cell in turn, at about four times the cost."""
+def _copy(cursor: Any, statement: str, columns: list[np.ndarray | list[str]]) -> None:
+    """COPY rows given as columns (arrays of booleans or of integers ≥ 0, or lists of text
+    cells), written in chunks so that PostgreSQL stores one while the next is built."""
     n = len(columns[0])
     with cursor.copy(statement) as copy:
         for start in range(0, n, _COPY_CHUNK):
-            part = [map(str, c[start:start + _COPY_CHUNK]) for c in columns]
-            copy.write("\n".join(map("\t".join, zip(*part, strict=True))) + "\n")
+            copy.write(_copy_text([c[start:start + _COPY_CHUNK] for c in columns]))
+
+
+def _copy_text(columns: list[np.ndarray | list[str]]) -> bytes:
+    """Rows in COPY's text format. Where every text cell is the same in every row (an
+    import's scores, mostly: their notes are empty), each row has one length (integers
+    written with leading zeros, which PostgreSQL reads as written without), so numpy fills
+    the rows as one table of bytes; otherwise a string is joined per row, at about three times
+    the cost (psycopg's ``write_row``, adapting each cell in turn, costs four times more)."""
+    n = len(columns[0])
+    fixed = [_fixed_cells(c) if isinstance(c, np.ndarray) else _same_cell(c) for c in columns]
+    if n == 0 or any(f is None for f in fixed):
+        cells = [c if isinstance(c, list) else ["t" if v else "f" for v in c.tolist()]
+                 if c.dtype == bool else map(str, c.tolist()) for c in columns]
+        return ("\n".join(map("\t".join, zip(*cells, strict=True))) + "\n").encode(
+            "utf-8", "surrogatepass")
+    width = sum(f.shape[1] + 1 for f in fixed)  # each cell and the tab (or line end) after it
+    out = np.full((n, width), _TAB, dtype=np.uint8)
+    at = 0
+    for f in fixed:
+        out[:, at:at + f.shape[1]] = f
+        at += f.shape[1] + 1
+    out[:, -1] = _NEWLINE
+    return out.tobytes()
+
+
+def _fixed_cells(values: np.ndarray) -> np.ndarray | None:
+    """Booleans as ``t``/``f``, integers ≥ 0 as decimal digits as wide as the largest: one row
+    of bytes per value (None if an integer is negative)."""
+    if values.dtype == bool:
+        return np.where(values, ord("t"), ord("f")).astype(np.uint8)[:, None]
+    values = values.astype(np.int64)
+    if not len(values) or values.min() < 0:
+        return None
+    powers = 10 ** np.arange(len(str(int(values.max()))) - 1, -1, -1, dtype=np.int64)
+    return (values[:, None] // powers % 10 + 48).astype(np.uint8)
+
+
+def _same_cell(cells: list[str]) -> np.ndarray | None:
+    """A text column whose cells are all one value, as rows of its bytes (None otherwise)."""
+    if not cells or cells.count(cells[0]) != len(cells):
+        return None
+    value = np.frombuffer(cells[0].encode("utf-8", "surrogatepass"), dtype=np.uint8)
+    return np.broadcast_to(value, (len(cells), len(value)))
 
 
 def insert_grades(session: Session, graded: pd.DataFrame, campaigns: dict[tuple, int],
