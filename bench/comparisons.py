@@ -196,7 +196,7 @@ def paper_counts(trials) -> dict[str, int]:
     return found
 
 
-def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, exact_spread_max=20,
+def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, exact_spread_max=20, coverage_reps=0,
            print_=print) -> dict:
     """Every table of the module docstring; returns the numbers (the CI test reads them)."""
     rng = np.random.default_rng(seed)
@@ -235,15 +235,20 @@ def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, exact_spread_max=
         pops[(c.task, c.policy)] = (v, k / k.sum())
     pairs = [(pops[(t, "ViTacFormer")], p) for (t, pol), p in pops.items()
              if pol != "ViTacFormer" and (t, "ViTacFormer") in pops]
+    cover_reps = coverage_reps or max(reps // 4, 25)
     print_(f"\ncoverage of the 95% Δ intervals (Δ success exact over 25 (p1, p2), smallest; "
-           f"Δ HNS simulated over the paper's {len(pairs)} pairs, {reps} samples each, smallest)")
-    print_("| n | Δ success exact unconditional | Δ HNS permutation inversion |")
-    print_("|---:|---:|---:|")
+           f"Δ HNS simulated over all the paper's {len(pairs)} pairs, {cover_reps} samples each: "
+           "all pairs pooled, and the smallest pair with its exact 95% lower bound — a minimum "
+           f"over {len(pairs)} noisy shares sits below 0.95 even where every pair covers 95%)")
+    print_("| n | Δ success exact unconditional | Δ HNS pooled | Δ HNS smallest pair (lower bound) |")
+    print_("|---:|---:|---:|---:|")
     for n in ns:
         rate = rate_diff_coverage(n, n, grid) if n <= exact_coverage_max else float("nan")
-        hns = min(hns_coverage(p, n, max(reps // 4, 25), rng) for p in pairs[::3])
-        out["coverage"].append(dict(n=n, success=rate, hns=hns))
-        print_(f"| {n} | {rate:.3f} | {hns:.3f} |")
+        shares = [hns_coverage(p, n, cover_reps, rng) for p in pairs]
+        low = stats.binomtest(round(min(shares) * cover_reps), cover_reps).proportion_ci().low
+        out["coverage"].append(dict(n=n, success=rate, hns=float(np.mean(shares)),
+                                    hns_smallest=min(shares), hns_smallest_low=low))
+        print_(f"| {n} | {rate:.3f} | {np.mean(shares):.3f} | {min(shares):.3f} ({low:.3f}) |")
     print_(f"\npower at α = {ALPHA}: the tests printed now against the Bonferroni intervals "
            "printed before (success exact; HNS simulated, SD 0.2 per trial)")
     print_("| n per arm | true Δ | success: Boschloo | success: CP Bonferroni | HNS: permutation "
@@ -267,6 +272,8 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=400)
     ap.add_argument("--ns", default="2,3,5,10,20,50")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--coverage-reps", type=int, default=0,
+                    help="samples per pair for the Δ HNS coverage (default: a quarter of --reps)")
     ap.add_argument("--exact-spread-max", type=int, default=20,
                     help="enumerate the narrow-vs-wide null up to this many trials in arm b")
     args = ap.parse_args()
@@ -275,7 +282,7 @@ def main() -> None:
         Path(scoring.__file__).parent / "data" / "vitacformer_trials.csv", bm)
     t0 = time.perf_counter()
     report(trials, [int(x) for x in args.ns.split(",")], args.reps, args.seed,
-           exact_spread_max=args.exact_spread_max)
+           exact_spread_max=args.exact_spread_max, coverage_reps=args.coverage_reps)
     print(f"({time.perf_counter() - t0:.0f} s; permutation tests exact up to "
           f"{_permutation.EXACT_MAX_SPLITS:,} splits, else {_permutation.RESAMPLES:,} draws)")
 
