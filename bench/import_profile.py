@@ -21,17 +21,15 @@ import pstats
 import sys
 import tempfile
 import time
-import uuid
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
-from sqlalchemy import create_engine, text
-from sqlalchemy.engine import make_url
+from sqlalchemy import text
 from sqlmodel import Session
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from service_bench import trial_csv  # noqa: E402
+from service_bench import _database, trial_csv  # noqa: E402
 
 from app.core.db import create_db_engine  # noqa: E402
 from app.core.migrate import upgrade  # noqa: E402
@@ -90,23 +88,9 @@ def instrument() -> None:
     timed(imports, "commit")
 
 
-def fresh_database(admin_url: str) -> tuple[str, callable]:
-    admin = create_engine(admin_url, isolation_level="AUTOCOMMIT")
-    name = f"vitaceval_prof_{uuid.uuid4().hex[:8]}"
-    with admin.connect() as conn:
-        conn.execute(text(f'CREATE DATABASE "{name}"'))
-
-    def drop():
-        with admin.connect() as conn:
-            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        admin.dispose()
-
-    return make_url(admin_url).set(database=name).render_as_string(hide_password=False), drop
-
-
 def one_import(admin_url: str, n_trials: int, folder: Path, profile: cProfile.Profile | None,
                explain: bool) -> dict:
-    url, drop = fresh_database(admin_url)
+    url, drop = _database(admin_url, 0)
     try:
         settings = Settings(data_dir=folder, secret_key="bench", database_url=url)
         upgrade(settings)
