@@ -13,7 +13,7 @@ import pytest
 
 from app.jobs.worker import Worker
 from app.models import Job
-from tests.envs.fixtures import envs_dir, lerobot_made, lerobot_python  # noqa: F401
+from tests.envs.fixtures import envs_dir, lerobot_made, lerobot_python, register_made  # noqa: F401
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("lerobot-env")]
 
@@ -43,13 +43,7 @@ def test_a_lerobot_evaluation_runs_as_a_ray_task_and_fails_clearly_where_the_nod
     monkeypatch.setenv("VITACEVAL_ENVS_DIR", str(envs_dir))
     settings.storage_roots = [lerobot_made["dataset"].parent, tmp_path]
     settings.job_backend, settings.ray_address, settings.ray_auth_token_file = "ray", address, token_file
-    r = client.post("/api/v1/checkpoints/register", headers=researcher,
-                    json={"policy": "ACT", "path": str(lerobot_made["act"])})
-    assert r.status_code == 201, r.text
-    ckpt_id = r.json()["checkpoint_id"]
-    r = client.post("/api/v1/datasets", headers=researcher, json={"path": str(lerobot_made["dataset"])})
-    assert r.status_code == 201, r.text
-    dataset_id = r.json()["id"]
+    ckpt_id, dataset_id = register_made(client, researcher, lerobot_made)
     # The same policy as lerobot-train on a GPU saves it: its config says cuda, so its jobs ask for one.
     on_gpu = shutil.copytree(lerobot_made["act"], tmp_path / "gpu-act")
     config = json.loads((on_gpu / "config.json").read_text())

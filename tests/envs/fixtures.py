@@ -84,3 +84,15 @@ def lerobot_made(lerobot_python: Path) -> dict[str, Path]:
     for policy in POLICIES:
         found[policy] = folder / f"train-{policy}/checkpoints/last/pretrained_model"
     return found
+
+
+def register_made(client, headers: dict, made: dict[str, Path]) -> tuple[int, int]:
+    """(checkpoint id, dataset id): lerobot's tiny ACT checkpoint, as policy ACT, and its dataset,
+    registered over the API."""
+    r = client.post("/api/v1/checkpoints/register", headers=headers,
+                    json={"policy": "ACT", "path": str(made["act"])})
+    assert r.status_code == 201, r.text
+    checkpoint_id = r.json()["checkpoint_id"]
+    r = client.post("/api/v1/datasets", headers=headers, json={"path": str(made["dataset"])})
+    assert r.status_code == 201, r.text
+    return checkpoint_id, r.json()["id"]

@@ -102,23 +102,20 @@ def test_evaluate_reports_like_the_native_path(lerobot_made, envs_dir, tmp_path,
     assert report["features"] == {"observation.state": "state", "observation.images.top": "camera:top"}
 
 
-def test_a_dataset_that_does_not_match_is_refused_before_any_compute(lerobot_made, tmp_path):
+def test_a_dataset_that_does_not_match_is_refused_before_any_compute(lerobot_made, tmp_path, monkeypatch):
     from app.offline.lerobot_eval import predict_lerobot
 
     # No environment at all: the refusal comes before a runner would be started.
-    os.environ["VITACEVAL_ENVS_DIR"] = str(tmp_path / "no-envs")
-    try:
-        with pytest.raises(IncompatibleDatasetError) as caught:
-            predict_lerobot(lerobot_made["act"], FIXTURE_14, 0, 3)
-    finally:
-        del os.environ["VITACEVAL_ENVS_DIR"]
+    monkeypatch.setenv("VITACEVAL_ENVS_DIR", str(tmp_path / "no-envs"))
+    with pytest.raises(IncompatibleDatasetError) as caught:
+        predict_lerobot(lerobot_made["act"], FIXTURE_14, 0, 3)
     message = str(caught.value)
     assert "observation.state has 14 values per frame in the dataset, the policy expects 4" in message
     assert "observation.images.top is 96x128 in the dataset, the policy expects 24x32" in message
     assert "action has 14 values per frame" in message
 
 
-def test_a_runner_killed_halfway_fails_the_job_with_no_result(lerobot_made, envs_dir):
+def test_a_runner_killed_halfway_fails_the_job_with_no_result(lerobot_made, envs_dir, monkeypatch):
     from app.envs.manage import RUNNER_DIR
     from app.jobs.backends import LocalBackend
 
@@ -133,11 +130,8 @@ def test_a_runner_killed_halfway_fails_the_job_with_no_result(lerobot_made, envs
             subprocess.run(["kill", "-9", *killed], check=True)
         return True
 
-    os.environ["VITACEVAL_ENVS_DIR"] = str(envs_dir)
-    try:
-        outcome = LocalBackend().run(spec, timeout_s=600, heartbeat=kill_the_runner_once_under_way)
-    finally:
-        del os.environ["VITACEVAL_ENVS_DIR"]
+    monkeypatch.setenv("VITACEVAL_ENVS_DIR", str(envs_dir))
+    outcome = LocalBackend().run(spec, timeout_s=600, heartbeat=kill_the_runner_once_under_way)
     assert killed, "the evaluation ended before the test could kill its runner"
     assert outcome.result is None and not outcome.cancelled
     assert "the runner stopped during" in outcome.error and "exit -9" in outcome.error
@@ -186,17 +180,15 @@ def test_an_act_hdf5_dataset_feeds_a_lerobot_policy_as_lerobot_feeds_it(lerobot_
     assert report["latency_ms"]["device"] == "cpu"  # auto, on this machine
 
 
-def test_an_act_hdf5_dataset_without_the_policys_camera_is_refused_naming_it(lerobot_made, tmp_path):
+def test_an_act_hdf5_dataset_without_the_policys_camera_is_refused_naming_it(lerobot_made, tmp_path,
+                                                                            monkeypatch):
     from app.offline.errors import MissingColumnsError
     from app.offline.lerobot_eval import predict_lerobot
 
     hdf5 = _act_hdf5(tmp_path / "act-hdf5", camera="front")
-    os.environ["VITACEVAL_ENVS_DIR"] = str(tmp_path / "no-envs")  # refused before a runner starts
-    try:
-        with pytest.raises(MissingColumnsError) as caught:
-            predict_lerobot(lerobot_made["act"], hdf5, 0, 3)
-    finally:
-        del os.environ["VITACEVAL_ENVS_DIR"]
+    monkeypatch.setenv("VITACEVAL_ENVS_DIR", str(tmp_path / "no-envs"))  # refused before a runner starts
+    with pytest.raises(MissingColumnsError) as caught:
+        predict_lerobot(lerobot_made["act"], hdf5, 0, 3)
     message = str(caught.value)
     assert "lacks what the policy reads: observation.images.top" in message
     assert "/observations/images/front" in message and "/observations/qpos" in message

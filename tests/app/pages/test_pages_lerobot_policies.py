@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from app.jobs.worker import Worker
-from tests.envs.fixtures import envs_dir, lerobot_made, lerobot_python  # noqa: F401
+from tests.envs.fixtures import envs_dir, lerobot_made, lerobot_python, register_made  # noqa: F401
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("lerobot-env")]
 
@@ -24,13 +24,7 @@ def test_a_lerobot_checkpoint_registers_inspects_evaluates_and_shows(
 ):
     monkeypatch.setenv("VITACEVAL_ENVS_DIR", str(envs_dir))  # the worker's jobs inherit it
     settings.storage_roots = [lerobot_made["dataset"].parent]
-    r = client.post("/api/v1/checkpoints/register", headers=researcher,
-                    json={"policy": "ACT", "path": str(lerobot_made["act"])})
-    assert r.status_code == 201, r.text
-    ckpt_id = r.json()["checkpoint_id"]
-    r = client.post("/api/v1/datasets", headers=researcher, json={"path": str(lerobot_made["dataset"])})
-    assert r.status_code == 201, r.text
-    dataset_id = r.json()["id"]
+    ckpt_id, dataset_id = register_made(client, researcher, lerobot_made)
     _work(settings)
     info = client.get(f"/api/v1/checkpoints/{ckpt_id}/files", headers=researcher).json()
     assert info["inspection"] == "ok", info["inspection_error"]
