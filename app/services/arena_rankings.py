@@ -165,8 +165,7 @@ def _hns_ranking(session: Session, arena: Arena, *, site: str | None, task: str 
                 unscored.add(criterion.name)
                 continue
             tally = success.setdefault(policy, {}).setdefault(criterion.name, [0, 0])
-            tally[0] += criterion.passes(rubric.effective_scores(scores, [False] * len(scores)),
-                                         [False] * len(scores))
+            tally[0] += criterion.passes(scores, [False] * len(scores))  # no interventions: raw = effective
             tally[1] += 1
     criteria = sorted({name for by in success.values() for name in by})
     table = sorted(({"policy": p, "mean_hns": float(np.mean(v)), "trials": len(v),
