@@ -98,9 +98,22 @@ def half_vs_coin_size(n1: int, n2: int) -> tuple[float, float]:
     """Exact size of the Δ HNS test under "0.5 for sure against 0 or 1" (arm b's successes
     enumerated): (printed test, permutation test alone). Arm b shows no spread (all 0 or all 1)
     with probability 2^(1 − n2); so does arm a, always: Welch's t is then infinite, and only the
-    floor's pseudo-trials (``_permutation.variance_floor``) keep the test from rejecting."""
+    floor's pseudo-trials (``_permutation.floor_variance``) keep the test from rejecting."""
     pair = ((np.array([0.5]), np.array([1.0])), (np.array([0.0, 1.0]), np.array([0.5, 0.5])))
     return exact_size(pair, n1, n2)
+
+
+def constant_vs_coin_size(n1: int, n2: int) -> tuple[float, float]:
+    """The largest exact size of the Δ HNS test under "c for sure against a coin of c" (arm a
+    all at c, arm b 0 or 1 with mean c), over c = 0.05, 0.10, …, 0.95 and both orders (the
+    constant arm of n1 trials, then of n2): (size, the c that gives it). A coin arm's sample
+    variance is that of its own mean, not of c, so one that lands far from c looks precise;
+    Hsu's floor gives a binary arm the variance of its null mean instead."""
+    sizes = []
+    for c in np.round(np.arange(0.05, 0.951, 0.05), 2):
+        pair = ((np.array([c]), np.array([1.0])), (np.array([0.0, 1.0]), np.array([1 - c, c])))
+        sizes.append((max(exact_size(pair, n1, n2)[0], exact_size(pair, n2, n1)[0]), c))
+    return max(sizes)
 
 
 def _outcomes(n: int, k: int):
@@ -162,23 +175,54 @@ def success_power(p_a: float, p_b: float, n: int) -> tuple[float, float]:
     return (scoring.power_exact(p_a, p_b, n).power, float(w @ ((lo > 0) | (hi < 0))))
 
 
-def hns_power(mean_a, mean_b, sd, n, reps, rng) -> tuple[float, float]:
-    """(permutation test, Bonferroni betting interval excluding 0): simulated power."""
+class _PreviousFloor(_permutation._Null):
+    """The previous release's Hsu floor: each arm's own variance (a pseudo-trial at each end
+    only for an arm of no spread), no null variance for a binary arm."""
+
+    def __init__(self, va, ca, vb, cb, **kw) -> None:
+        super().__init__(va, ca, vb, cb, **kw)
+        if self.df is None:
+            return
+        own = []
+        for v, c in ((va, ca), (vb, cb)):
+            n = c.sum()
+            own.append(_permutation.pseudo_variance(v, c, 1.0) if len(v) == 1 else
+                       float(c @ (v - v @ c / n) ** 2) / (n - 1))
+        self.se_floor = float(np.sqrt(own[0] / self.na + own[1] / self.nb))
+        self.binary = (False, False)
+
+
+def _without_pseudo_trials(a, b, seed) -> float:
+    """The printed test as the previous release computed it (:class:`_PreviousFloor`)."""
+    keep = _permutation._Null
+    _permutation._Null = _PreviousFloor
+    try:
+        return scoring.hns_pvalue(a, b, seed=seed)
+    finally:
+        _permutation._Null = keep
+
+
+def hns_power(mean_a, mean_b, sd, n, reps, rng) -> tuple[float, float, float]:
+    """(permutation test, the same without the pseudo-trials of every arm, Bonferroni betting
+    interval excluding 0): simulated power, the same samples for all three."""
     pa, pb = scoring.lattice_population(mean_a, sd), scoring.lattice_population(mean_b, sd)
-    test = interval = 0
+    test = before = interval = 0
     for _ in range(reps):
         a, b = _sample(pa, n, rng), _sample(pb, n, rng)
-        test += scoring.hns_pvalue(a, b, seed=int(rng.integers(2**31))) <= ALPHA
+        seed = int(rng.integers(2**31))
+        test += scoring.hns_pvalue(a, b, seed=seed) <= ALPHA
+        before += _without_pseudo_trials(a, b, seed) <= ALPHA
         lo, hi = betting_diff_interval((a[0][None], a[1][None].astype(float)),
                                        (b[0][None], b[1][None].astype(float)), ALPHA)
         interval += bool(lo[0] > 0 or hi[0] < 0)
-    return test / reps, interval / reps
+    return test / reps, before / reps, interval / reps
 
 
 def paper_counts(trials) -> dict[str, int]:
     """How many of ViTacFormer's 30 comparisons each method finds at 5%."""
     cells = {(c.task, c.policy): c for c in scoring.summarize(trials)}
-    found = {"Δ HNS permutation": 0, "Δ HNS betting (Bonferroni)": 0,
+    found = {"Δ HNS permutation": 0, "Δ HNS permutation, own variances (previous release)": 0,
+             "Δ HNS betting (Bonferroni)": 0,
              "success Boschloo": 0, "success CP (Bonferroni)": 0, "comparisons": 0}
     for (task, policy), c in cells.items():
         ours = cells.get((task, "ViTacFormer"))
@@ -189,6 +233,8 @@ def paper_counts(trials) -> dict[str, int]:
                                                           c.hns_histogram).p_value <= ALPHA
         lo, hi = scoring.mean_diff_interval([(ours.hns_histogram, c.hns_histogram)])
         found["Δ HNS betting (Bonferroni)"] += bool(lo[0] > 0 or hi[0] < 0)
+        found["Δ HNS permutation, own variances (previous release)"] += (
+            _without_pseudo_trials(ours.hns_histogram, c.hns_histogram, 0) <= ALPHA)
         so, sc = ours.success["success"], c.success["success"]
         found["success Boschloo"] += scoring.exact_test_pvalue(so.k, so.n, sc.k, sc.n) <= ALPHA
         lo, hi = scoring.rate_diff_interval(so.k, so.n, sc.k, sc.n)
@@ -206,8 +252,9 @@ def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, exact_spread_max=
            "largest over the nulls)")
     print_("| n1 | n2 | Boschloo | Δ HNS | Δ HNS, unequal spreads | 0.5 vs {0, 1} exact: Δ HNS "
            "(permutation alone), larger of both orders | narrow vs wide exact, larger of both "
-           f"orders (n2 ≤ {exact_spread_max}) | plain permutation, unequal spreads |")
-    print_("|---:|---:|---:|---:|---:|---:|---:|---:|")
+           f"orders (n2 ≤ {exact_spread_max}) | c for sure vs a coin of c exact, largest over c "
+           "and both orders | plain permutation, unequal spreads |")
+    print_("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in ns:
         for n1, n2 in ((n, n), (n, 2 * n)):
             same = max(hns_size(p, n1, n2, reps, rng) for k, p in nulls.items()
@@ -222,12 +269,14 @@ def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, exact_spread_max=
             if n2 <= exact_spread_max:
                 wide = nulls["spread: narrow vs wide, mean 0.7"]
                 narrow = max(exact_size(wide, n1, n2)[0], exact_size(wide[::-1], n1, n2)[0])
+            coin, coin_c = constant_vs_coin_size(n1, n2)
             row = dict(n1=n1, n2=n2, boschloo=boschloo_size(n1, n2), hns=same,
                        hns_spread=spread, plain_spread=plain, hns_half_coin=exact,
-                       perm_half_coin=exact_perm, hns_narrow_wide=narrow)
+                       perm_half_coin=exact_perm, hns_narrow_wide=narrow, hns_constant_coin=coin)
             out["size"].append(row)
             print_(f"| {n1} | {n2} | {row['boschloo']:.4f} | {same:.3f} | {spread:.3f} "
-                   f"| {exact:.4f} ({exact_perm:.4f}) | {narrow:.4f} | {plain:.3f} |")
+                   f"| {exact:.4f} ({exact_perm:.4f}) | {narrow:.4f} | {coin:.4f} (c = {coin_c:g}) "
+                   f"| {plain:.3f} |")
     grid = [(a, b) for a in (0.05, 0.3, 0.5, 0.7, 0.95) for b in (0.05, 0.3, 0.5, 0.7, 0.95)]
     pops = {}
     for c in scoring.summarize(trials, intervals=False):
@@ -252,16 +301,18 @@ def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, exact_spread_max=
     print_(f"\npower at α = {ALPHA}: the tests printed now against the Bonferroni intervals "
            "printed before (success exact; HNS simulated, SD 0.2 per trial)")
     print_("| n per arm | true Δ | success: Boschloo | success: CP Bonferroni | HNS: permutation "
+           "| HNS: permutation, own variances in the floor (previous release) "
            "| HNS: betting Bonferroni |")
-    print_("|---:|---:|---:|---:|---:|---:|")
+    print_("|---:|---:|---:|---:|---:|---:|---:|")
     for n in [n for n in ns if n >= 5]:
         for delta in (0.1, 0.2, 0.3):
             s_test, s_int = success_power(0.9, 0.9 - 2 * delta, n)
-            h_test, h_int = hns_power(0.85, 0.85 - delta, 0.2, n, max(reps // 4, 25), rng)
+            h_test, h_before, h_int = hns_power(0.85, 0.85 - delta, 0.2, n, max(reps // 4, 25),
+                                                rng)
             out["power"].append(dict(n=n, delta=delta, success=s_test, success_bonferroni=s_int,
-                                     hns=h_test, hns_bonferroni=h_int))
+                                     hns=h_test, hns_own_variances=h_before, hns_bonferroni=h_int))
             print_(f"| {n} | {delta:.1f} (success {2 * delta:.1f}) | {s_test:.2f} | {s_int:.2f} "
-                   f"| {h_test:.2f} | {h_int:.2f} |")
+                   f"| {h_test:.2f} | {h_before:.2f} | {h_int:.2f} |")
     print_("\nthe paper's comparisons (ViTacFormer against each other policy of a task), found "
            "at 5%: " + ", ".join(f"{k} {v}" for k, v in out["paper"].items()))
     return out

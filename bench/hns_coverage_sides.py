@@ -18,6 +18,10 @@ its test), defined here, not in ``scoring``:
 
 Power: ``scoring.power_hns`` (400 samples, seed 0) on the README's designs, same seeds for all.
 
+The figures below were measured against the previous release's floor. ``scoring`` now ships
+``aug0.15`` (every arm, a whole pseudo-trial at each end for an arm of no spread) plus the null
+variance of a binary arm, so ``today`` here is that, and each variant is built on top of it.
+
 Measured (4,000 samples per pair, 2 cores, load ≈ 1.5; smallest pair's share at n = 5/10/20):
 today 0.932/0.927/0.934 (pooled 0.980/0.960/0.950); hall 0.935/0.933/0.933; hallmax
 0.963/0.935/0.940; aug0.1 0.942/0.942/0.949; aug0.15 0.962/0.950/0.953; aug0.2 0.976/0.956/0.954.

@@ -17,12 +17,17 @@ permutation distribution of t is too narrow (the test is liberal there); the flo
 exactly there and fades as n grows (t₉ at 10 trials, t₄₉ at 50). An arm whose trials all
 scored the same shows no spread, and then Welch's t is infinite (or huge, the other arm's spread
 alone): the permutation test rejects whatever the truth, an arm of [0, 1] outcomes all at 1 being
-what a mean of 0.6 gives 0.6ⁿ of the time. There the floor's t takes, for that arm, the variance
-of its trials with one pseudo-trial at 0 and one at 1 added (:func:`variance_floor`, Agresti &
-Caffo 2000): 1/(n + 2) at an end of the range. The floor's t is the printed test's only change
-(the permutation statistic is untouched, so the test stays exact under exchangeability, and the
-p-value is the larger of two), and arms with any spread keep their own variance, so no power is
-lost where both arms vary. Exact sizes: README's "Comparisons", ``bench/comparisons.py``.
+what a mean of 0.6 gives 0.6ⁿ of the time. And an arm that rarely reaches one end of the range
+often shows no trial there at all, so its mean and its spread are off together: the worst of
+the paper's pairs covered 93% with each arm's own variance. So the floor's t takes, for every
+arm, the larger of its own variance and that of its trials with 0.15 pseudo-trials at 0 and 0.15
+at 1 added, a whole pseudo-trial at each end where the arm shows no spread
+(:func:`floor_variance`; Agresti & Caffo 2000 add one success and one failure per arm). An arm
+whose trials all scored 0 or 1 also takes, where larger, the variance of its mean under H0
+(:meth:`_Null._floor_se`: a coin arm that landed far from the null mean otherwise looks precise).
+The floor's t is the printed test's only change (the permutation statistic is untouched, so the test
+stays exact under exchangeability, and the p-value is the larger of two). Exact sizes, coverage
+and what the pseudo-trials cost in power: README's "Comparisons", ``bench/comparisons.py``.
 
 Counting, not resampling: a split is fixed by how many trials of each distinct outcome go to
 arm a. Outcomes are coloured by value *and* arm (2d colours for d distinct values per arm), a
@@ -63,10 +68,13 @@ _FLAT_DIFF = 1e-9
 PRECISION = 1e-4  # width of the last bracket of each bound
 _POINTS = 16  # evenly spaced points per narrowing round
 _FIRST = (0.05, 0.15, 0.3, 0.5, 1.0, 2.0)  # round 1: the floor's end + se·f
+PSEUDO_TRIALS = 0.15  # at each end of [0, 1], in every arm's floor variance (floor_variance)
 MODEL = "location shift model (arm a = arm b + δ)"
 FLOOR = ("p-value never below Welch's t against Student's t with min(n_a, n_b) − 1 degrees of "
-         "freedom (Hsu 1938), an arm of no spread given the variance of its trials with a "
-         "pseudo-trial at 0 and one at 1 added (Agresti & Caffo 2000)")
+         "freedom (Hsu 1938), each arm's variance at least that of its trials with "
+         f"{PSEUDO_TRIALS:g} pseudo-trials at 0 and {PSEUDO_TRIALS:g} at 1 added (one at each "
+         "end for an arm of no spread; Agresti & Caffo 2000), and that of its null mean for an "
+         "arm whose trials all scored 0 or 1 (the score test's)")
 TEST = "studentized permutation test of Δ mean HNS (Welch t; Janssen 1997, Chung & Romano 2013)"
 
 
@@ -156,11 +164,14 @@ class _Null:
             var_b = float(cb @ (vb - vb @ cb / nb) ** 2) / (nb - 1)
             self.se = math.sqrt(var_a / na + var_b / nb)
             self.df = min(na, nb) - 1
-            # Hsu's floor takes each arm's variance, or the pseudo-observation floor where the
-            # arm shows no spread at all (:func:`variance_floor`)
-            floored = [variance_floor(v, n) if len(v) == 1 else var
-                       for v, n, var in ((va, na, var_a), (vb, nb, var_b))]
-            self.se_floor = math.sqrt(floored[0] / na + floored[1] / nb)
+            # Hsu's floor takes each arm's variance with pseudo-trials at 0 and 1 where that is
+            # larger (:func:`floor_variance`)
+            self.var_floor = (floor_variance(va, ca, var_a), floor_variance(vb, cb, var_b))
+            self.se_floor = math.sqrt(self.var_floor[0] / na + self.var_floor[1] / nb)
+            # an arm whose every trial scored 0 or 1 takes the variance of its null mean where
+            # that is larger (:meth:`_floor_se`)
+            self.binary = tuple(bool(np.all((v == 0.0) | (v == 1.0))) for v in (va, vb))
+            self.means = (float(va @ ca) / na, float(vb @ cb) / nb)
         else:
             self.se, self.df, self.se_floor = 1.0, None, 1.0
 
@@ -222,11 +233,37 @@ class _Null:
 
     def floor(self, delta: np.ndarray) -> np.ndarray:
         """Welch's t against Student's t with min(n_a, n_b) − 1 df, two-sided (Hsu's bound),
-        an arm of no spread taking the pseudo-observation variance (:func:`variance_floor`)."""
+        each arm taking its pseudo-trial variance where that is larger (:func:`floor_variance`)."""
         if self.df is None:
             return np.zeros(len(delta))
-        gap = self.diff - np.asarray(delta, dtype=np.float64)
-        return 2 * stdtr(self.df, -np.abs(gap) / self.se_floor)
+        delta = np.asarray(delta, dtype=np.float64)
+        return 2 * stdtr(self.df, -np.abs(self.diff - delta) / self._floor_se(delta))
+
+    def _floor_se(self, delta: np.ndarray) -> np.ndarray | float:
+        """The standard error of Hsu's floor at each δ: each arm's :func:`floor_variance`, and
+        for an arm whose trials all scored 0 or 1, the larger of that and p₀(1 − p₀)·n/(n − 1),
+        p₀ its mean under H0 (the pooled mean of arm b and arm a shifted by −δ, as the pooled
+        two-proportion test estimates it; arm a's is that + δ; both clipped to [0, 1]).
+
+        A binary arm's sample variance is a function of its sample mean, m(1 − m)·n/(n − 1), so
+        an arm that landed far from the null mean looks more precise than the null allows: one
+        success in 20 coin flips of mean 0.2 has variance 0.05, the coin 0.16. Taking the
+        variance at the null mean is the score test's answer (Wilson's interval against Wald's);
+        without it, "c for sure against a coin of mean c" was rejected up to 11.5% of the time
+        at 50 vs 100 (README, "Comparisons"). Arms with any other value keep their floor
+        variance: a bounded outcome of mean μ may vary up to μ(1 − μ), but HNS piled at 1.0
+        with a few 7/9s is not a coin, and that bound would cost every such comparison its power.
+        """
+        if not any(self.binary):
+            return self.se_floor
+        (ma, mb), (na, nb) = self.means, (self.na, self.nb)
+        null_b = np.clip((na * (ma - delta) + nb * mb) / (na + nb), 0.0, 1.0)
+        null_a = np.clip(null_b + delta, 0.0, 1.0)
+        var = []
+        for binary, floor, null, n in zip(self.binary, self.var_floor, (null_a, null_b), (na, nb),
+                                          strict=True):
+            var.append(np.maximum(floor, null * (1 - null) * n / (n - 1)) if binary else floor)
+        return np.sqrt(var[0] / na + var[1] / nb)
 
     def pvalue(self, delta, keep=None, fixed=(0.0, 0.0)) -> np.ndarray:
         """The printed two-sided p-value of H0: mean(a) − mean(b) = δ, for each δ."""
@@ -365,20 +402,37 @@ def _draws(na: int, nb: int, seed: int, resamples: int) -> np.ndarray:
     return running
 
 
-def variance_floor(values: np.ndarray, n: int) -> float:
-    """The variance Hsu's floor takes for an arm of ``n`` trials that all scored ``values[0]``
-    (no spread): that of the arm with one pseudo-trial at 0 and one at 1 added, as Agresti &
-    Caffo (2000) add a success and a failure to each arm of a difference of proportions.
+def floor_variance(values: np.ndarray, counts: np.ndarray, own: float | None = None) -> float:
+    """The variance Hsu's floor takes for an arm: the larger of its own (``own``, the sample
+    variance) and that of the arm with :data:`PSEUDO_TRIALS` pseudo-trials at 0 and as many at 1
+    added, or one at each end where every trial scored the same (:func:`pseudo_variance`).
 
-    An outcome in [0, 1] of mean μ has a variance up to μ(1 − μ), and n equal trials rule out
-    little of it (n trials all at 1 have probability μⁿ); the pseudo-trials give 1/(n + 2) at
-    an end of the range and 1/(2(n + 1)) at ½, and leave the floor of an arm with any spread
-    untouched. Without it Welch's t of such an arm is infinite, or as large as the other arm's
-    spread is small, and the test rejects whatever the truth (README, "Comparisons").
+    An outcome in [0, 1] of mean μ may vary up to μ(1 − μ), and a few trials rule out little of
+    it: an arm that rarely reaches one end of the range shows no trial there in most small
+    samples, and then both its mean and its spread are off in the same direction (Peg
+    Insertion's DP scores 1.0 in a fifth of its trials: ten trials miss it 11% of the time). The
+    pseudo-trials stand for that unseen mass. Their weight, 0.15 at each end, is the least that
+    brings every one of the paper's 30 pairs to 95% coverage (README, "Comparisons"); an arm of
+    no spread gets a whole pseudo-trial at each end (Agresti & Caffo 2000 add a success and a
+    failure to each arm of a difference of proportions), else Welch's t of such an arm is
+    infinite, or as large as the other arm's spread is small, and the test rejects whatever the
+    truth.
     """
-    v = float(values[0])
-    mean = (n * v + 1) / (n + 2)
-    return (n * (v - mean) ** 2 + mean**2 + (1 - mean) ** 2) / (n + 1)
+    values, counts = np.asarray(values, dtype=np.float64), np.asarray(counts, dtype=np.float64)
+    if own is None:
+        n = counts.sum()
+        own = float(counts @ (values - values @ counts / n) ** 2) / (n - 1)
+    flat = np.count_nonzero(counts) == 1
+    return max(own, pseudo_variance(values, counts, 1.0 if flat else PSEUDO_TRIALS))
+
+
+def pseudo_variance(values: np.ndarray, counts: np.ndarray, weight: float) -> float:
+    """The sample variance of an arm (``counts`` trials at ``values``) with ``weight``
+    pseudo-trials at 0 and ``weight`` at 1 added (frequency weights; divisor: their total − 1)."""
+    x = np.append(np.asarray(values, dtype=np.float64), [0.0, 1.0])
+    w = np.append(np.asarray(counts, dtype=np.float64), [weight, weight])
+    total = w.sum()
+    return float(w @ (x - x @ w / total) ** 2) / (total - 1)
 
 
 def _log_comb(n: int, k) -> np.ndarray:

@@ -402,22 +402,60 @@ def test_an_arm_of_no_spread_keeps_the_size_exactly(pop_a, pop_b, n1, n2, before
 
 @pytest.mark.parametrize("v", [0.0, 0.5, 2 / 3, 1.0])
 @pytest.mark.parametrize("n", [2, 5, 10, 50])
-def test_the_variance_floor_is_that_of_the_arm_with_a_pseudo_trial_at_each_end(v, n):
+def test_the_variance_floor_of_a_flat_arm_is_that_with_a_pseudo_trial_at_each_end(v, n):
     want = np.var(np.r_[np.full(n, v), 0.0, 1.0], ddof=1)
-    assert _permutation.variance_floor(np.array([v]), n) == pytest.approx(want, rel=1e-12)
+    got = _permutation.floor_variance(np.array([v]), np.array([float(n)]))
+    assert got == pytest.approx(want, rel=1e-12)
 
 
-def test_two_flat_arms_are_compared_through_their_pseudo_trial_variances():
-    """All 1 against all 0 (5 vs 5) is still found; 0.5 for sure against all 0 no longer."""
-    floor = _permutation.variance_floor
+@pytest.mark.parametrize("values,counts", [
+    ([7 / 9, 1.0], [3, 7]),  # Peg Insertion's ViTacFormer, ten trials
+    ([0.0, 1 / 9, 2 / 9, 4 / 9], [1, 3, 1, 2]),  # DP's, when none of its trials reached 1.0
+    ([0.0, 1.0], [5, 5]),  # coin flips: the pseudo-trials would narrow it; its own is kept
+])
+def test_every_arm_takes_the_variance_with_pseudo_trials_at_both_ends_where_it_is_larger(values,
+                                                                                          counts):
+    from statsmodels.stats.weightstats import DescrStatsW  # noqa: PLC0415
+
+    v, c = np.array(values), np.array(counts, dtype=float)
+    w = _permutation.PSEUDO_TRIALS
+    own = DescrStatsW(v, weights=c).var_ddof(1)
+    padded = DescrStatsW(np.r_[v, 0.0, 1.0], weights=np.r_[c, w, w]).var_ddof(1)
+    assert _permutation.floor_variance(v, c) == pytest.approx(max(own, padded), rel=1e-12)
+    assert (padded > own) == (values != [0.0, 1.0])
+
+
+def test_two_flat_arms_are_compared_through_their_pseudo_trial_or_null_variances():
+    """All 1 against all 0 (5 vs 5) is still found, both arms binary and so taking the variance
+    of the pooled null mean ½; 0.5 for sure against all 0 no longer: arm a takes its
+    pseudo-trial variance, arm b (binary) that of its null mean, ¼."""
     r = scoring.compare_hns((np.array([1.0]), np.array([5.0])), (np.array([0.0]), np.array([5.0])))
-    se = np.sqrt((floor(np.array([1.0]), 5) + floor(np.array([0.0]), 5)) / 5)
+    se = np.sqrt(2 * (0.5 * 0.5 * 5 / 4) / 5)
     assert r.p_value == pytest.approx(2 * stats.t.sf(1 / se, 4), rel=1e-9) and r.p_value < ALPHA
     assert 0 < r.ci_low < 1 == r.ci_high and r.p_permutation == pytest.approx(2 / 252)
     r = scoring.compare_hns((np.array([0.5]), np.array([5.0])), (np.array([0.0]), np.array([5.0])))
-    se = np.sqrt((floor(np.array([0.5]), 5) + floor(np.array([0.0]), 5)) / 5)
+    half = _permutation.floor_variance(np.array([0.5]), np.array([5.0]))
+    se = np.sqrt((half + 0.25 * 0.75 * 5 / 4) / 5)
     assert r.p_value == pytest.approx(2 * stats.t.sf(0.5 / se, 4), rel=1e-9) and r.p_value > ALPHA
     assert r.ci_low < 0 < r.ci_high and "Agresti" in r.method
+
+
+@pytest.mark.parametrize("n1,n2", [(10, 10), (20, 20), (20, 40), (40, 20), (50, 50)])
+def test_a_constant_arm_against_a_coin_of_the_same_mean_keeps_the_size(n1, n2):
+    """c for sure against a coin of mean c (c = 0.2, 0.5, 0.8), every outcome of the coin arm
+    enumerated: a coin arm that lands far from c has a small sample variance (one success in 20
+    flips of mean 0.2: 0.05, the coin's 0.16), and Hsu's floor with that variance rejected 7.2%
+    at 20 vs 20 (c = 0.2; up to 11.5% at n vs 2n over c = 0.05…0.95, README); a binary arm now
+    takes the variance of its null mean."""
+    for c in (0.2, 0.5, 0.8):
+        constant = (np.array([c]), np.array([float(n1)]))
+        size = 0.0
+        for k in range(n2 + 1):
+            coin = (np.array([0.0, 1.0]), np.array([n2 - k, k], dtype=float))
+            r = scoring.compare_hns(constant, coin)
+            assert (r.ci_low > 0 or r.ci_high < 0) == (r.p_value <= ALPHA), (c, k)
+            size += stats.binom.pmf(k, n2, c) * (r.p_value <= ALPHA)
+        assert size <= ALPHA, c
 
 
 def test_hns_interval_agrees_with_its_test_where_an_arm_shows_no_spread():
@@ -440,3 +478,29 @@ def test_hns_interval_agrees_with_its_test_where_an_arm_shows_no_spread():
                     assert r.ci_low <= r.diff <= r.ci_high
                     decisions.add(r.p_value <= ALPHA)
     assert decisions == {True, False}
+
+
+def _exact_coverage(pop_a, pop_b, n):
+    """P(the Δ HNS interval holds the true difference of means), every pair of samples of n
+    trials per arm enumerated and weighted by its multinomial probability."""
+    (va, pa), (vb, pb) = pop_a, pop_b
+    true = float(va @ pa - vb @ pb)
+    covered = 0.0
+    for ca in _compositions(n, len(va)):
+        for cb in _compositions(n, len(vb)):
+            r = scoring.compare_hns((va, np.array(ca, float)), (vb, np.array(cb, float)))
+            covered += (stats.multinomial.pmf(ca, n, pa) * stats.multinomial.pmf(cb, n, pb)
+                        * (r.ci_low - 1e-9 <= true <= r.ci_high + 1e-9))
+    return covered
+
+
+@pytest.mark.parametrize("policy", ["ACT", "HATO", "ViTacFormer w/o Two-Stage"])
+def test_delta_hns_interval_keeps_95_percent_where_the_arms_differ_in_shape(paper_trials, policy):
+    """Peg Insertion, ViTacFormer (HNS 1.0 in 7 trials of 10, else 7/9) against a policy whose
+    HNS is mostly low but sometimes 1.0, 5 trials per arm, exactly: with each arm's own variance
+    in Hsu's floor these intervals covered 0.931–0.938 (a sample that misses the rare 1.0s has
+    its mean and its spread off together); the pseudo-trials of every arm bring them above 95%."""
+    cells = {c.policy: c.hns_histogram for c in scoring.summarize(paper_trials, intervals=False)
+             if c.task == "peg_insertion"}
+    pop = {p: (v, k / k.sum()) for p, (v, k) in cells.items()}
+    assert _exact_coverage(pop["ViTacFormer"], pop[policy], 5) >= 0.95
