@@ -10,7 +10,8 @@
   nulls also exactly, in both orders (every pair of sample histograms; narrow vs wide up to 20
   trials in arm b).
 - **Coverage** of both Δ intervals: Δ success exactly (every outcome) at small n, Δ HNS by
-  simulation over the paper's pairs (ViTacFormer against each other policy of a task).
+  simulation over the paper's pairs (ViTacFormer against each other policy of a task), and with
+  ``--exact-coverage 5,10`` exactly over the 28 of them outside Make Hamburger.
 - **Power** (n per arm × true Δ) beside the Bonferroni intervals the tables printed before
   (difference of two one-sample intervals at 1 − α/2: Clopper–Pearson, betting).
 - **The paper's 30 comparisons**: how many each method finds at 5%.
@@ -166,6 +167,58 @@ def hns_coverage(pair, n, reps, rng) -> float:
     return hits / reps
 
 
+def paper_pairs(trials) -> dict[tuple[str, str], tuple[tuple, tuple]]:
+    """(task, policy) → (ViTacFormer's HNS population on that task, the policy's), for every
+    other policy of a task: the paper's 30 comparisons."""
+    pops = {}
+    for c in scoring.summarize(trials, intervals=False):
+        v, k = c.hns_histogram
+        pops[(c.task, c.policy)] = (v, k / k.sum())
+    return {(t, pol): (pops[(t, "ViTacFormer")], p) for (t, pol), p in pops.items()
+            if pol != "ViTacFormer" and (t, "ViTacFormer") in pops}
+
+
+def exact_hns_coverage(pair, n: int) -> float:
+    """P(the Δ HNS interval holds the true difference of means) with n trials per arm, every
+    pair of sample histograms enumerated and weighted by its multinomial probability."""
+    (va, pa), (vb, pb) = pair
+    true = float(va @ pa - vb @ pb)
+    arms = [[(np.array(c, dtype=float), float(stats.multinomial.pmf(c, n, p)))
+             for c in _outcomes(n, len(v))] for v, p in ((va, pa), (vb, pb))]
+    covered = 0.0
+    for ca, wa in arms[0]:
+        for cb, wb in arms[1]:
+            r = scoring.compare_hns((va, ca), (vb, cb))
+            covered += wa * wb * (r.ci_low - 1e-9 <= true <= r.ci_high + 1e-9)
+    return covered
+
+
+def exact_coverage_report(trials, ns, *, before: bool = True, print_=print) -> list[dict]:
+    """The smallest exact Δ HNS coverage over the paper's pairs outside Make Hamburger (its
+    9–10 HNS levels give billions of pairs of samples), at each n, now and (``before``) with
+    the previous release's floor (:class:`_PreviousFloor`)."""
+    pairs = {k: p for k, p in paper_pairs(trials).items() if k[0] != "make_hamburger"}
+    print_(f"\nexact coverage of the 95% Δ HNS interval, smallest over {len(pairs)} of the paper's "
+           "pairs (every pair of samples enumerated)")
+    print_("| n | now | pair | previous release | pair |")
+    print_("|---:|---:|---|---:|---|")
+    rows = []
+    for n in ns:
+        now = min((exact_hns_coverage(p, n), k) for k, p in pairs.items())
+        old = (float("nan"), ("", ""))
+        if before:
+            keep = _permutation._Null
+            _permutation._Null = _PreviousFloor
+            try:
+                old = min((exact_hns_coverage(p, n), k) for k, p in pairs.items())
+            finally:
+                _permutation._Null = keep
+        rows.append(dict(n=n, now=now[0], now_pair=now[1], before=old[0], before_pair=old[1]))
+        print_(f"| {n} | {now[0]:.4f} | {' vs '.join(now[1])} | {old[0]:.4f} | "
+               f"{' vs '.join(old[1])} |")
+    return rows
+
+
 def success_power(p_a: float, p_b: float, n: int) -> tuple[float, float]:
     """(exact test, Bonferroni Clopper–Pearson interval excluding 0): exact power."""
     k = np.arange(n + 1)
@@ -278,12 +331,7 @@ def report(trials, ns, reps, seed=0, *, exact_coverage_max=10, exact_spread_max=
                    f"| {exact:.4f} ({exact_perm:.4f}) | {narrow:.4f} | {coin:.4f} (c = {coin_c:g}) "
                    f"| {plain:.3f} |")
     grid = [(a, b) for a in (0.05, 0.3, 0.5, 0.7, 0.95) for b in (0.05, 0.3, 0.5, 0.7, 0.95)]
-    pops = {}
-    for c in scoring.summarize(trials, intervals=False):
-        v, k = c.hns_histogram
-        pops[(c.task, c.policy)] = (v, k / k.sum())
-    pairs = [(pops[(t, "ViTacFormer")], p) for (t, pol), p in pops.items()
-             if pol != "ViTacFormer" and (t, "ViTacFormer") in pops]
+    pairs = list(paper_pairs(trials).values())
     cover_reps = coverage_reps or max(reps // 4, 25)
     print_(f"\ncoverage of the 95% Δ intervals (Δ success exact over 25 (p1, p2), smallest; "
            f"Δ HNS simulated over all the paper's {len(pairs)} pairs, {cover_reps} samples each: "
@@ -327,6 +375,9 @@ def main() -> None:
                     help="samples per pair for the Δ HNS coverage (default: a quarter of --reps)")
     ap.add_argument("--exact-spread-max", type=int, default=20,
                     help="enumerate the narrow-vs-wide null up to this many trials in arm b")
+    ap.add_argument("--exact-coverage", default="",
+                    help="also enumerate the Δ HNS coverage at these n (e.g. 5,10: 10 takes about "
+                    "10 min per floor on one core)")
     args = ap.parse_args()
     bm = scoring.load_benchmark()
     trials = scoring.read_trials_csv(
@@ -334,6 +385,8 @@ def main() -> None:
     t0 = time.perf_counter()
     report(trials, [int(x) for x in args.ns.split(",")], args.reps, args.seed,
            exact_spread_max=args.exact_spread_max, coverage_reps=args.coverage_reps)
+    if args.exact_coverage:
+        exact_coverage_report(trials, [int(x) for x in args.exact_coverage.split(",")])
     print(f"({time.perf_counter() - t0:.0f} s; permutation tests exact up to "
           f"{_permutation.EXACT_MAX_SPLITS:,} splits, else {_permutation.RESAMPLES:,} draws)")
 

@@ -479,28 +479,3 @@ def test_hns_interval_agrees_with_its_test_where_an_arm_shows_no_spread():
                     decisions.add(r.p_value <= ALPHA)
     assert decisions == {True, False}
 
-
-def _exact_coverage(pop_a, pop_b, n):
-    """P(the Δ HNS interval holds the true difference of means), every pair of samples of n
-    trials per arm enumerated and weighted by its multinomial probability."""
-    (va, pa), (vb, pb) = pop_a, pop_b
-    true = float(va @ pa - vb @ pb)
-    covered = 0.0
-    for ca in _compositions(n, len(va)):
-        for cb in _compositions(n, len(vb)):
-            r = scoring.compare_hns((va, np.array(ca, float)), (vb, np.array(cb, float)))
-            covered += (stats.multinomial.pmf(ca, n, pa) * stats.multinomial.pmf(cb, n, pb)
-                        * (r.ci_low - 1e-9 <= true <= r.ci_high + 1e-9))
-    return covered
-
-
-@pytest.mark.parametrize("policy", ["ACT", "HATO", "ViTacFormer w/o Two-Stage"])
-def test_delta_hns_interval_keeps_95_percent_where_the_arms_differ_in_shape(paper_trials, policy):
-    """Peg Insertion, ViTacFormer (HNS 1.0 in 7 trials of 10, else 7/9) against a policy whose
-    HNS is mostly low but sometimes 1.0, 5 trials per arm, exactly: with each arm's own variance
-    in Hsu's floor these intervals covered 0.931–0.938 (a sample that misses the rare 1.0s has
-    its mean and its spread off together); the pseudo-trials of every arm bring them above 95%."""
-    cells = {c.policy: c.hns_histogram for c in scoring.summarize(paper_trials, intervals=False)
-             if c.task == "peg_insertion"}
-    pop = {p: (v, k / k.sum()) for p, (v, k) in cells.items()}
-    assert _exact_coverage(pop["ViTacFormer"], pop[policy], 5) >= 0.95

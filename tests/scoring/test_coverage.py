@@ -60,9 +60,29 @@ def test_the_comparison_bench_runs_small(paper_trials):
     assert all(row["hns"] <= floor for row in out["size"])
     # the unequal-spread nulls counted exactly (an arm of no spread at 5 vs 5 used to reject)
     assert all(row["hns_half_coin"] <= 0.05 and row["hns_narrow_wide"] <= 0.05
-               for row in out["size"])
+               and row["hns_constant_coin"] <= 0.05 for row in out["size"])
     paper = out["paper"]
     assert paper["comparisons"] == 30
     assert paper["Δ HNS permutation"] >= 16 > paper["Δ HNS betting (Bonferroni)"]
     assert paper["success Boschloo"] > paper["success CP (Bonferroni)"]
     assert all(row["hns"] >= row["hns_bonferroni"] for row in out["power"])
+
+
+@pytest.mark.parametrize("policy", ["ACT", "HATO", "ViTacFormer w/o Two-Stage"])
+def test_delta_hns_interval_keeps_95_percent_where_the_arms_differ_in_shape(paper_trials, policy):
+    """Peg Insertion, ViTacFormer (HNS 1.0 in 7 trials of 10, else 7/9) against a policy whose
+    HNS is mostly low but sometimes 1.0, 5 trials per arm, every pair of samples enumerated: with
+    each arm's own variance in Hsu's floor these intervals covered 0.931–0.938 (a sample that
+    misses the rare 1.0s has its mean and its spread off together); the pseudo-trials of every
+    arm bring them above 95%."""
+    pair = cmp_bench.paper_pairs(paper_trials)[("peg_insertion", policy)]
+    assert cmp_bench.exact_hns_coverage(pair, 5) >= 0.95
+
+
+@pytest.mark.slow
+def test_delta_hns_interval_keeps_95_percent_on_every_paper_pair_exactly(paper_trials):
+    """README: ViTacFormer against each other policy of the four short tasks (28 pairs), 5 trials
+    per arm, exactly: the smallest coverage is at least 95% (at 10 trials too, which takes about
+    ten minutes: ``bench/comparisons.py --exact-coverage 5,10``)."""
+    (row,) = cmp_bench.exact_coverage_report(paper_trials, [5], before=False, print_=lambda *_: None)
+    assert row["now"] >= 0.95, row
