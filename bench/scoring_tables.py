@@ -158,14 +158,16 @@ def hns_comparison_times(repeat: int) -> None:
     computed, and remembered by the tables' path (``compare_hns_pairs``)."""
     rng = np.random.default_rng(1)
     levels = np.arange(10) / 9  # a two-stage task of weights 1, 2: HNS in ninths
-    for n in (10, 100):
+    for n, kind in ((10, "lattice"), (100, "lattice"), (10, "binary"), (100, "binary")):
         a = scoring.histogram(rng.choice(levels, n, p=np.linspace(1, 4, 10) / 25))
-        b = scoring.histogram(rng.choice(levels, n))
+        # a binary arm (every trial 0 or 1) takes the null-mean variance in Hsu's floor, which
+        # then depends on δ
+        b = scoring.histogram(rng.choice(levels if kind == "lattice" else [0.0, 1.0], n))
         runs = 20 if n == 10 else 5
         t, res = timed(lambda a=a, b=b, runs=runs: [scoring.compare_hns(a, b)
                                                      for _ in range(runs)][-1], repeat)
         how = "exact" if res.exact else "Monte Carlo"
-        print(f"Δ HNS comparison, {n} vs {n} trials ({how}, {res.splits:,} splits): "
+        print(f"Δ HNS comparison, {n} vs {n} trials, {kind} arm b ({how}, {res.splits:,} splits): "
               f"{t / runs * 1000:6.2f} ms (test and interval, computed)")
         scoring._stats._MEMO.clear()
         scoring.compare_hns_pairs([(a, b)])

@@ -429,10 +429,11 @@ def floor_variance(values: np.ndarray, counts: np.ndarray, own: float | None = N
 def pseudo_variance(values: np.ndarray, counts: np.ndarray, weight: float) -> float:
     """The sample variance of an arm (``counts`` trials at ``values``) with ``weight``
     pseudo-trials at 0 and ``weight`` at 1 added (frequency weights; divisor: their total − 1)."""
-    x = np.append(np.asarray(values, dtype=np.float64), [0.0, 1.0])
-    w = np.append(np.asarray(counts, dtype=np.float64), [weight, weight])
-    total = w.sum()
-    return float(w @ (x - x @ w / total) ** 2) / (total - 1)
+    values, counts = np.asarray(values, dtype=np.float64), np.asarray(counts, dtype=np.float64)
+    total = float(counts.sum()) + 2 * weight
+    first = float(counts @ values) + weight  # Σ x (the pseudo-trial at 1 adds weight)
+    second = float(counts @ values**2) + weight  # Σ x²
+    return max(second - first**2 / total, 0.0) / (total - 1)
 
 
 def _log_comb(n: int, k) -> np.ndarray:
