@@ -411,8 +411,8 @@ def floor_variance(values: np.ndarray, counts: np.ndarray, own: float | None = N
     it: an arm that rarely reaches one end of the range shows no trial there in most small
     samples, and then both its mean and its spread are off in the same direction (Peg
     Insertion's DP scores 1.0 in a fifth of its trials: ten trials miss it 11% of the time). The
-    pseudo-trials stand for that unseen mass. Their weight, 0.15 at each end, is the least that
-    brings every one of the paper's 30 pairs to 95% coverage (README, "Comparisons"); an arm of
+    pseudo-trials stand for that unseen mass. Their weight, 0.15 at each end, is the least of
+    0.1, 0.15 and 0.2 that brings every one of the paper's 30 pairs to 95% coverage (README, "Comparisons"); an arm of
     no spread gets a whole pseudo-trial at each end (Agresti & Caffo 2000 add a success and a
     failure to each arm of a difference of proportions), else Welch's t of such an arm is
     infinite, or as large as the other arm's spread is small, and the test rejects whatever the
