@@ -400,6 +400,18 @@ def test_an_arm_of_no_spread_keeps_the_size_exactly(pop_a, pop_b, n1, n2, before
     assert _exact_size(pop_a, pop_b, n1, n2) <= ALPHA
 
 
+@pytest.mark.parametrize("pop_a,pop_b,n1,n2", [
+    (HALF, COIN, 100, 50),  # the coin arm's sample variance far from ½ (it was 0.0649)
+    (COIN, HALF, 50, 100),
+    (NARROW, WIDE, 20, 20),  # it was 0.0560
+    (WIDE, NARROW, 20, 20),
+])
+def test_unequal_spreads_keep_the_size_at_the_larger_designs(pop_a, pop_b, n1, n2):
+    """README's size table: every exact size ≤ α up to 50 vs 100, where the previous floor (each
+    arm's own variance, no null variance for a binary arm) was above it."""
+    assert _exact_size(pop_a, pop_b, n1, n2) <= ALPHA
+
+
 @pytest.mark.parametrize("v", [0.0, 0.5, 2 / 3, 1.0])
 @pytest.mark.parametrize("n", [2, 5, 10, 50])
 def test_the_variance_floor_of_a_flat_arm_is_that_with_a_pseudo_trial_at_each_end(v, n):
